@@ -1,0 +1,38 @@
+# Two commands for a newcomer: `make demo` and `make test`. Both create .venv and install
+# the pinned dependencies (requirements.txt) and this package (editable) first.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+# DDS traffic stays on this machine; every make invocation picks its own domain id
+# (0..101) unless the caller set one, and child processes inherit it.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c 'import random; print(random.randint(1, 101))')
+export MPLBACKEND := Agg
+
+.PHONY: venv demo academic test bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt setup.py
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -r requirements.txt
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/dnc-mpc academic --out runs/academic
+
+academic: $(STAMP)
+	$(BIN)/dnc-mpc academic --out runs/academic
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q test
+
+bench: $(STAMP)
+	$(BIN)/dnc-mpc bench
+
+clean:
+	rm -rf $(VENV) build install log runs .pytest_cache

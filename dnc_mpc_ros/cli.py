@@ -1,0 +1,45 @@
+"""The ``dnc-mpc`` command-line tool.
+
+Each subcommand lives in its own module, which exposes ``add_arguments(parser)`` and
+``run(args) -> int``; they are imported lazily so ``dnc-mpc --help`` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    'academic': ('dnc_mpc_ros.examples.academic_cli',
+                 "reproduce the paper's academic example (Section 6.1)"),
+    'vehicle-model': ('vehicle_sim.report',
+                      'steady state and linear model of the vehicle (Section 6.2)'),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='dnc-mpc',
+        description='Divide-and-conquer cooperative distributed MPC (Kong et al.).')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module)
+        _load(module).add_arguments(p)
+    return parser
+
+
+def _load(module: str):
+    return importlib.import_module(module)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(_load(args._module).run(args) or 0)
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,31 @@
+"""ament_python package setup for dnc_mpc_ros (controller side and vehicle_sim plant side)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'dnc_mpc_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
+    ],
+    # Versions are pinned in requirements.txt (the one place); names only here.
+    install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'PyYAML'],
+    zip_safe=True,
+    maintainer='dnc_mpc_ros maintainers',
+    maintainer_email='maintainers@dnc-mpc-ros.dev',
+    description='Divide-and-conquer cooperative distributed MPC for a 4WD vehicle on ROS 2',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'dnc-mpc = dnc_mpc_ros.cli:main',
+        ],
+    },
+)
