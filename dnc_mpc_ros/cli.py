@@ -1,7 +1,8 @@
 """The ``dnc-mpc`` command-line tool.
 
 Each subcommand lives in its own module, which exposes ``add_arguments(parser)`` and
-``run(args) -> int``; they are imported lazily so ``dnc-mpc --help`` stays fast.
+``run(args) -> int``. Only the chosen subcommand's module is imported (modules keep their
+heavy imports inside ``run``), so start-up stays fast.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='dnc-mpc',
         description='Divide-and-conquer cooperative distributed MPC (Kong et al.).')
@@ -27,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
-        _load(module).add_arguments(p)
+        if only is None or only == name:
+            _load(module).add_arguments(p)
     return parser
 
 
@@ -36,7 +38,9 @@ def _load(module: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    chosen = argv[0] if argv and argv[0] in SUBCOMMANDS else None
+    parser = build_parser(only=chosen or '')
     args = parser.parse_args(argv)
     return int(_load(args._module).run(args) or 0)
 

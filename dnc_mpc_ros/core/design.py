@@ -1,0 +1,117 @@
+"""A complete D&C design: reformulation, terminal ingredients, terminal sets, predictions.
+
+Built once (design time, may use cvxpy and LPs); every solver then only does matrix-vector
+work per sample.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import DesignError
+from .invariant import (InvarianceReport, Polytope, check_ball_invariance,
+                        check_polytope_invariance, maximal_invariant_set)
+from .model import DistributedProblem
+from .prediction import Prediction, stacked_weight
+from .terminal import TerminalDesign, design_terminal
+from .transform import Reformulation
+
+
+@dataclass(frozen=True)
+class DnCDesign:
+    """Everything the controllers need, computed once.
+
+    Attributes:
+        problem: the distributed problem (Section 2).
+        reform: the transformation and reformulated weights (Section 3).
+        terminal: gains ``K_j`` and weights ``P_i`` with their certificate (Section 4).
+        sets: the terminal polytope ``Xbar_T^j`` of each virtual subsystem.
+        set_reports: the LP invariance check of each polytope.
+        predictions: ``Prediction`` of each virtual subsystem ``(nominal)``.
+    """
+
+    problem: DistributedProblem
+    reform: Reformulation
+    terminal: TerminalDesign
+    sets: tuple[Polytope, ...]
+    set_reports: tuple[InvarianceReport, ...]
+    predictions: tuple[Prediction, ...]
+
+    @classmethod
+    def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
+              method: str = 'lmi', objective: str = 'closest') -> 'DnCDesign':
+        reform = Reformulation.of(problem)
+        terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
+        return cls.from_terminal(problem, reform, terminal)
+
+    @classmethod
+    def from_terminal(cls, problem: DistributedProblem, reform: Reformulation,
+                      terminal: TerminalDesign, sets: Sequence[Polytope] | None = None
+                      ) -> 'DnCDesign':
+        AK = terminal.closed_loop(reform)
+        if sets is None:
+            sets = [maximal_invariant_set(AK[j], terminal.K[j], problem.u_lower[j],
+                                          problem.u_upper[j]) for j in range(problem.M)]
+        reports = tuple(check_polytope_invariance(sets[j], AK[j], terminal.K[j],
+                                                  problem.u_lower[j], problem.u_upper[j])
+                        for j in range(problem.M))
+        for j, rep in enumerate(reports):
+            if not rep.ok:
+                raise DesignError(f'terminal set of virtual subsystem {j} is not positively '
+                                  f'invariant and admissible: {rep.to_dict()}')
+        preds = tuple(Prediction.of(reform.Abar[j], reform.Btilde[j], problem.N)
+                      for j in range(problem.M))
+        return cls(problem=problem, reform=reform, terminal=terminal, sets=tuple(sets),
+                   set_reports=reports, predictions=preds)
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def M(self) -> int:
+        return self.problem.M
+
+    @property
+    def N(self) -> int:
+        return self.problem.N
+
+    def stacked_Q(self, j: int, l: int, modified: bool = False) -> np.ndarray:
+        """``blkdiag(Qbar_jl x N, Pbar_jl)``; zero for ``j != l`` when ``modified``
+        (the weights of ``(modcent)``)."""
+        r = self.reform
+        Qjl = r.partition(r.Qbar, j, l)
+        Pjl = r.partition(self.terminal.Pbar, j, l)
+        if modified and j != l:
+            Qjl, Pjl = np.zeros_like(Qjl), np.zeros_like(Pjl)
+        return stacked_weight(Qjl, Pjl, self.N)
+
+    def stacked_R(self, j: int) -> np.ndarray:
+        """``blkdiag(rho_j R_j x N)``."""
+        return np.kron(np.eye(self.N), self.reform.R[j])
+
+    def ball_reports(self, radius: float = 1.0) -> tuple[InvarianceReport, ...]:
+        """Check the paper's claim that the unit ball is invariant for every ``Abar_Kj``."""
+        AK = self.terminal.closed_loop(self.reform)
+        return tuple(check_ball_invariance(AK[j], self.terminal.K[j], self.problem.u_lower[j],
+                                           self.problem.u_upper[j], radius)
+                     for j in range(self.M))
+
+    def info_share(self) -> tuple[float, ...]:
+        """Share of the plant-wide state node ``j`` needs without iterations: ``nbar_j / nhat``."""
+        return tuple(float(v) / self.problem.n_total for v in self.problem.n_virtual)
+
+    def to_dict(self) -> dict:
+        """The whole design, JSON-able, so others can check it."""
+        t = self.terminal
+        return {
+            'method': t.method,
+            'K': [k.tolist() for k in t.K],
+            'P': [p.tolist() for p in t.P],
+            'Phat_norm': float(np.linalg.norm(t.Phat)),
+            'Pbar_minus_Phat_fro': float(np.linalg.norm(t.Pbar - t.Phat)),
+            'certificate': t.certificate.to_dict(),
+            'terminal_sets': [dict(s.to_dict(), n_facets=s.n_facets) for s in self.sets],
+            'terminal_set_checks': [r.to_dict() for r in self.set_reports],
+            'unit_ball_checks': [r.to_dict() for r in self.ball_reports()],
+            'info': t.info,
+        }

@@ -1,0 +1,66 @@
+"""Condensed prediction matrices, built once per virtual subsystem.
+
+For ``x+ = A x + B u`` over horizon ``N`` the stacked trajectory ``X = [x(0); ..; x(N)]``
+satisfies the loop invariant ``X == Phi @ x0 + Gamma @ U`` with ``U = [u(0); ..; u(N-1)]``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import block_diag
+
+from .model import _frozen
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """``X = Phi x0 + Gamma U`` for one (virtual) subsystem.
+
+    Attributes:
+        Phi: ``((N+1) n) x n``, block ``k`` is ``A^k``.
+        Gamma: ``((N+1) n) x (N m)``, block ``(k, l)`` is ``A^(k-1-l) B`` for ``l < k``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    N: int
+    Phi: np.ndarray
+    Gamma: np.ndarray
+
+    @classmethod
+    def of(cls, A: np.ndarray, B: np.ndarray, N: int) -> 'Prediction':
+        n, m = B.shape
+        Phi = np.zeros(((N + 1) * n, n))
+        Gamma = np.zeros(((N + 1) * n, N * m))
+        Ak = np.eye(n)
+        powers = [Ak]
+        for _ in range(N):
+            Ak = A @ Ak
+            powers.append(Ak)
+        for k in range(N + 1):
+            Phi[k * n:(k + 1) * n] = powers[k]
+            for l in range(k):
+                Gamma[k * n:(k + 1) * n, l * m:(l + 1) * m] = powers[k - 1 - l] @ B
+        return cls(A=_frozen(A), B=_frozen(B), N=N, Phi=_frozen(Phi), Gamma=_frozen(Gamma))
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    def terminal_rows(self) -> slice:
+        """Rows of ``x(N)`` inside ``X``."""
+        return slice(self.N * self.n, (self.N + 1) * self.n)
+
+    def trajectory(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``X`` reshaped ``(N+1, n)``."""
+        return (self.Phi @ x0 + self.Gamma @ np.ravel(U)).reshape(self.N + 1, self.n)
+
+
+def stacked_weight(Q: np.ndarray, P: np.ndarray, N: int) -> np.ndarray:
+    """``blkdiag(Q, .., Q, P)`` (``N`` copies of ``Q``) acting on ``X``."""
+    return block_diag(*([Q] * N + [P]))

@@ -1,0 +1,496 @@
+"""The MPC solvers, all on OSQP, set up once and updated with vectors per sample.
+
+- :class:`LocalQP`: node ``j``'s QP over ``U_j`` with the constraints of ``(local)``
+  (box ``U_j`` and terminal set ``Xbar_T^j`` on ``xbar_j(N)``, which only ``u_j`` moves,
+  ``(nominal)``). Without a coupling vector it *is* ``(local)`` and needs only ``xbar_j``; with
+  the coupling vector of the other nodes' plans it is the cooperative subproblem
+  ``(withoutiterations)`` (the full plant-wide cost over ``u_j``, others fixed). Both share
+  one Hessian, because ``xbar_j`` depends on ``u_j`` only.
+- :class:`CentralizedQP`: ``(centralized)``; with ``modified=True`` the ``(modcent)`` problem.
+- Strategies for closed loops: :class:`CentralizedMPC`, :class:`DnCMPC` (no iterations),
+  :class:`CooperativeMPC` (standard cooperative iterations, Stewart et al. 2010, warm-started
+  from the shifted previous plan with the ``K_j`` tail, or D&C with iterations when
+  initialized by the no-iteration solution).
+
+A failed or infeasible solve never returns garbage: the result says so in ``status`` and
+carries the shifted previous plan (feasible for the nominal model) as the fallback.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .design import DnCDesign
+from .errors import SolverError
+
+OK_STATUSES = ('solved',)
+#: Status of a sample whose unconstrained optimum satisfies every constraint: it is then the
+#: exact QP solution (convexity), found with one matrix-vector product and no OSQP call.
+UNCONSTRAINED = 'solved (unconstrained optimum feasible)'
+INACCURATE_STATUSES = ('solved inaccurate',)
+#: Tolerance on constraint violation for accepting an inaccurate solution.
+FEASIBILITY_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """OSQP settings used by every QP (see OSQP's documentation)."""
+
+    eps_abs: float = 1e-8
+    eps_rel: float = 1e-8
+    max_iter: int = 20000
+    polish: bool = True
+    adaptive_rho: bool = True
+    time_limit: float = 0.0  # s, 0 = none
+
+    def osqp_kwargs(self) -> dict:
+        kw = dict(eps_abs=self.eps_abs, eps_rel=self.eps_rel, max_iter=self.max_iter,
+                  polishing=self.polish, adaptive_rho=self.adaptive_rho,
+                  warm_starting=True, verbose=False)
+        if self.time_limit > 0:
+            kw['time_limit'] = self.time_limit
+        return kw
+
+
+@dataclass
+class LocalSolution:
+    """One solve of node ``j``.
+
+    Attributes:
+        U: ``(N, m_j)`` planned inputs (deviation coordinates).
+        status: OSQP status, or ``'fallback: ...'``.
+        ok: the plan came from a successful solve.
+        solve_time: wall time of update + solve, s.
+        qp_iterations: OSQP iterations.
+    """
+
+    U: np.ndarray
+    status: str
+    ok: bool
+    solve_time: float
+    qp_iterations: int = 0
+
+
+def _unconstrained_if_feasible(Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
+                               ub: np.ndarray, Ht: np.ndarray, ht: np.ndarray
+                               ) -> np.ndarray | None:
+    """``U = -(2H)^-1 q`` if it satisfies ``lb <= U <= ub`` and ``Ht U <= ht``, else None.
+
+    For a strictly convex QP this is the exact optimum whenever it is feasible. It also keeps
+    OSQP from being called (and printing its polishing note) when no constraint is active.
+    """
+    U = -0.5 * (Hinv @ q)
+    if np.all(U >= lb) and np.all(U <= ub) and (ht.size == 0 or np.all(Ht @ U <= ht)):
+        return U
+    return None
+
+
+class LocalQP:
+    """Node ``j``'s QP, set up once: ``min U_j' H_j U_j + 2 q' U_j`` s.t. ``U_j in U_j^N``,
+    ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (``(local)``)."""
+
+    def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None):
+        self.design = design
+        self.j = j
+        self.settings = settings or SolverSettings()
+        pred = design.predictions[j]
+        self.pred = pred
+        self.N, self.n, self.m = design.N, pred.n, pred.m
+        Qjj = design.stacked_Q(j, j)
+        Rj = design.stacked_R(j)
+        H = pred.Gamma.T @ Qjj @ pred.Gamma + Rj
+        self.H = 0.5 * (H + H.T)
+        self.F = pred.Gamma.T @ Qjj @ pred.Phi          # q = F xbar_j0 (no coupling)
+        self._Hinv = np.linalg.inv(self.H)              # unconstrained optimum -Hinv q/2
+        self._coupling: dict[int, tuple[np.ndarray, np.ndarray]] | None = None
+        poly = design.sets[j]
+        tr = pred.terminal_rows()
+        self.Hf_Gamma = poly.H @ pred.Gamma[tr]
+        self.Hf_Phi = poly.H @ pred.Phi[tr]
+        self.hf = poly.h
+        self.lb = np.tile(design.problem.u_lower[j], self.N)
+        self.ub = np.tile(design.problem.u_upper[j], self.N)
+        nU = self.N * self.m
+        A = sp.vstack([sp.eye(nU), sp.csc_matrix(self.Hf_Gamma)]).tocsc()
+        self._l = np.concatenate([self.lb, np.full(poly.n_facets, -np.inf)])
+        self._u = np.concatenate([self.ub, self.hf])
+        self._solver = osqp.OSQP()
+        try:
+            self._solver.setup(P=sp.csc_matrix(np.triu(2.0 * self.H)), q=np.zeros(nU), A=A,
+                               l=self._l, u=self._u, **self.settings.osqp_kwargs())
+        except Exception as exc:  # noqa: BLE001
+            raise SolverError(f'node {j}: OSQP setup failed: {exc}') from exc
+
+    # ----------------------------------------------------------------- coupling
+    def _coupling_mats(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """``Gamma_j' Qbb_jl Phi_l`` and ``Gamma_j' Qbb_jl Gamma_l`` for ``l != j`` (lazy)."""
+        if self._coupling is None:
+            d, j = self.design, self.j
+            out = {}
+            for l in range(d.M):
+                if l == j:
+                    continue
+                G = self.pred.Gamma.T @ d.stacked_Q(j, l)
+                out[l] = (G @ d.predictions[l].Phi, G @ d.predictions[l].Gamma)
+            self._coupling = out
+        return self._coupling
+
+    def coupling_vector(self, xbar0: Sequence[np.ndarray], U: Sequence[np.ndarray]) -> np.ndarray:
+        """``sum_{l != j} Gamma_j' Qbb_jl X_l``: the linear term the other nodes' plans put on
+        ``U_j`` in the plant-wide cost (needs the plant-wide state and the others' plans)."""
+        v = np.zeros(self.N * self.m)
+        for l, (GP, GG) in self._coupling_mats().items():
+            v += GP @ xbar0[l] + GG @ np.ravel(U[l])
+        return v
+
+    # ----------------------------------------------------------------- solve
+    def constraint_residual(self, xbar_j0: np.ndarray, U: np.ndarray) -> float:
+        """Largest violation of the box and terminal constraints by ``U`` (0 when feasible)."""
+        Uf = np.ravel(U)
+        term = self.Hf_Gamma @ Uf + self.Hf_Phi @ xbar_j0 - self.hf
+        return float(max(0.0, np.max(Uf - self.ub), np.max(self.lb - Uf),
+                         np.max(term) if term.size else 0.0))
+
+    def solve(self, xbar_j0: np.ndarray, coupling: np.ndarray | None = None) -> LocalSolution:
+        """Solve for ``xbar_j0`` (and the coupling vector, for cooperative iterations)."""
+        t0 = time.perf_counter()
+        x0 = np.asarray(xbar_j0, dtype=float)
+        q = 2.0 * (self.F @ x0)
+        if coupling is not None:
+            q += 2.0 * coupling
+        self._u[self.lb.size:] = self.hf - self.Hf_Phi @ x0
+        U = _unconstrained_if_feasible(self._Hinv, q, self.lb, self.ub, self.Hf_Gamma,
+                                       self._u[self.lb.size:])
+        if U is not None:
+            return LocalSolution(U=U.reshape(self.N, self.m), status=UNCONSTRAINED, ok=True,
+                                 solve_time=time.perf_counter() - t0)
+        self._solver.update(q=q, u=self._u)
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - t0
+        status = str(res.info.status)
+        x = res.x
+        ok = status in OK_STATUSES and x is not None and np.all(np.isfinite(x))
+        if not ok and status in INACCURATE_STATUSES and x is not None and np.all(np.isfinite(x)):
+            ok = self.constraint_residual(x0, x) <= FEASIBILITY_TOL
+        if not ok:
+            return LocalSolution(U=np.full((self.N, self.m), np.nan), status=status, ok=False,
+                                 solve_time=elapsed, qp_iterations=int(res.info.iter))
+        U = np.clip(x, self.lb, self.ub).reshape(self.N, self.m)
+        return LocalSolution(U=U, status=status, ok=True, solve_time=elapsed,
+                             qp_iterations=int(res.info.iter))
+
+    # ----------------------------------------------------------------- plans
+    def shifted_plan(self, xbar_j0_prev: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
+        """The previous plan shifted one step, with ``K_j xbar_j(N)`` as the new last input.
+
+        Feasible for the nominal model: ``xbar_j(N)`` lies in the invariant terminal set, so
+        ``K_j xbar_j(N) in U_j`` and ``Abar_Kj xbar_j(N)`` stays in the set. Clipped to the box.
+        """
+        X = self.pred.trajectory(xbar_j0_prev, U_prev)
+        tail = self.design.terminal.K[self.j] @ X[-1]
+        U = np.vstack([np.asarray(U_prev)[1:], tail[None, :]])
+        return np.clip(U, self.design.problem.u_lower[self.j], self.design.problem.u_upper[self.j])
+
+    def terminal_controller_plan(self, xbar_j0: np.ndarray) -> np.ndarray:
+        """``u(k) = K_j xbar_j(k)`` along the closed loop, clipped: the plan of last resort."""
+        K, AK = self.design.terminal.K[self.j], self.design.terminal.closed_loop(
+            self.design.reform)[self.j]
+        x = np.asarray(xbar_j0, dtype=float)
+        out = []
+        for _ in range(self.N):
+            out.append(K @ x)
+            x = AK @ x
+        return np.clip(np.array(out), self.design.problem.u_lower[self.j],
+                       self.design.problem.u_upper[self.j])
+
+
+class CentralizedQP:
+    """``(centralized)`` over ``U = [U_1; ..; U_M]``; ``modified=True`` gives ``(modcent)``
+    (only the diagonal partitions ``Qbar_a``, ``Pbar_a``: separable into the ``(local)``
+    problems)."""
+
+    def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
+                 modified: bool = False):
+        self.design = design
+        self.settings = settings or SolverSettings()
+        M, N = design.M, design.N
+        preds = design.predictions
+        self.sizes = [N * p.m for p in preds]
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
+        nU = int(self.offsets[-1])
+        H = np.zeros((nU, nU))
+        self.F = [[None] * M for _ in range(M)]
+        for j in range(M):
+            sj = slice(self.offsets[j], self.offsets[j + 1])
+            for l in range(M):
+                sl = slice(self.offsets[l], self.offsets[l + 1])
+                Qjl = design.stacked_Q(j, l, modified=modified)
+                G = preds[j].Gamma.T @ Qjl
+                H[sj, sl] = G @ preds[l].Gamma
+                self.F[j][l] = G @ preds[l].Phi
+            H[sj, sj] += design.stacked_R(j)
+        self.H = 0.5 * (H + H.T)
+        self._Hinv = np.linalg.inv(self.H)
+        blocks, self.Hf_Phi, hf = [], [], []
+        for j in range(M):
+            tr = preds[j].terminal_rows()
+            blocks.append(sp.csc_matrix(design.sets[j].H @ preds[j].Gamma[tr]))
+            self.Hf_Phi.append(design.sets[j].H @ preds[j].Phi[tr])
+            hf.append(design.sets[j].h)
+        self.hf = np.concatenate(hf)
+        self.lb = np.concatenate([np.tile(design.problem.u_lower[j], N) for j in range(M)])
+        self.ub = np.concatenate([np.tile(design.problem.u_upper[j], N) for j in range(M)])
+        self._Ht = sp.block_diag(blocks).tocsr()
+        A = sp.vstack([sp.eye(nU), self._Ht]).tocsc()
+        self._l = np.concatenate([self.lb, np.full(self.hf.size, -np.inf)])
+        self._u = np.concatenate([self.ub, self.hf])
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=sp.csc_matrix(np.triu(2.0 * self.H)), q=np.zeros(nU), A=A,
+                           l=self._l, u=self._u, **self.settings.osqp_kwargs())
+
+    def split(self, Uflat: np.ndarray) -> list[np.ndarray]:
+        preds = self.design.predictions
+        return [Uflat[self.offsets[j]:self.offsets[j + 1]].reshape(self.design.N, preds[j].m)
+                for j in range(self.design.M)]
+
+    def solve(self, xbar0_parts: Sequence[np.ndarray]) -> LocalSolution:
+        """Solve for the plant-wide ``xbar0`` given as its parts ``[xbar_1, .., xbar_M]``;
+        ``U`` of the result is the flat ``[U_1; ..; U_M]``."""
+        t0 = time.perf_counter()
+        M = self.design.M
+        q = np.concatenate([2.0 * sum(self.F[j][l] @ xbar0_parts[l] for l in range(M))
+                            for j in range(M)])
+        self._u[self.lb.size:] = self.hf - np.concatenate(
+            [self.Hf_Phi[j] @ xbar0_parts[j] for j in range(M)])
+        U = _unconstrained_if_feasible(self._Hinv, q, self.lb, self.ub, self._Ht,
+                                       self._u[self.lb.size:])
+        if U is not None:
+            return LocalSolution(U=U, status=UNCONSTRAINED, ok=True,
+                                 solve_time=time.perf_counter() - t0)
+        self._solver.update(q=q, u=self._u)
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - t0
+        status = str(res.info.status)
+        x = res.x
+        ok = (status in OK_STATUSES + INACCURATE_STATUSES and x is not None
+              and np.all(np.isfinite(x)))
+        if not ok:
+            return LocalSolution(U=np.full(self.lb.size, np.nan), status=status, ok=False,
+                                 solve_time=elapsed, qp_iterations=int(res.info.iter))
+        return LocalSolution(U=np.clip(x, self.lb, self.ub), status=status, ok=True,
+                             solve_time=elapsed, qp_iterations=int(res.info.iter))
+
+
+# ====================================================================== strategies
+@dataclass
+class StepResult:
+    """One sample of a strategy.
+
+    Attributes:
+        U: ``[U_1, .., U_M]``, each ``(N, m_j)``: the plan (deviation inputs).
+        status: per node, the status of its last solve (``'fallback: ...'`` when it fell back).
+        fallback: per node, whether the plan is a fallback.
+        node_times: per node, the wall times of its solves this sample (one per iteration).
+        iterations: cooperative iterations performed.
+    """
+
+    U: list[np.ndarray]
+    status: list[str]
+    fallback: list[bool]
+    node_times: list[list[float]]
+    iterations: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def u0(self) -> np.ndarray:
+        """The first input of every node, stacked ``[u_1(0), .., u_M(0)]``."""
+        return np.concatenate([U[0] for U in self.U])
+
+    @property
+    def worst_node_time(self) -> float:
+        """The paper's Table 3 measure: max over nodes of the sum over iterations."""
+        return max(sum(t) for t in self.node_times)
+
+
+class _PlanMemory:
+    """The last accepted plan of every node and the state it was computed from."""
+
+    def __init__(self, M: int):
+        self.xbar0: list[np.ndarray | None] = [None] * M
+        self.U: list[np.ndarray | None] = [None] * M
+
+    def remember(self, j: int, xbar_j0: np.ndarray, U: np.ndarray) -> None:
+        self.xbar0[j] = np.array(xbar_j0, dtype=float)
+        self.U[j] = np.array(U, dtype=float)
+
+    def fallback(self, qp: LocalQP, xbar_j0: np.ndarray) -> tuple[np.ndarray, str]:
+        if self.U[qp.j] is not None:
+            return qp.shifted_plan(self.xbar0[qp.j], self.U[qp.j]), 'fallback: shifted plan'
+        return qp.terminal_controller_plan(xbar_j0), 'fallback: terminal controller'
+
+    def reset(self) -> None:
+        self.__init__(len(self.U))
+
+
+class DnCMPC:
+    """D&C without iterations ``(local)``: node ``j`` solves with ``xbar_j`` only."""
+
+    name = 'dnc'
+
+    def __init__(self, design: DnCDesign, settings: SolverSettings | None = None):
+        self.design = design
+        self.qps = [LocalQP(design, j, settings) for j in range(design.M)]
+        self.memory = _PlanMemory(design.M)
+
+    def reset(self) -> None:
+        self.memory.reset()
+
+    def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
+        sol = self.qps[j].solve(xbar_j0)
+        if sol.ok:
+            self.memory.remember(j, xbar_j0, sol.U)
+            return sol.U, sol.status, False, sol.solve_time
+        U, why = self.memory.fallback(self.qps[j], xbar_j0)
+        self.memory.remember(j, xbar_j0, U)
+        return U, f'{why} ({sol.status})', True, sol.solve_time
+
+    def step(self, xbar0: np.ndarray) -> StepResult:
+        parts = self.design.reform.split(xbar0)
+        outs = [self.solve_node(j, parts[j]) for j in range(self.design.M)]
+        return StepResult(U=[o[0] for o in outs], status=[o[1] for o in outs],
+                          fallback=[o[2] for o in outs], node_times=[[o[3]] for o in outs])
+
+
+class CentralizedMPC:
+    """``(centralized)``, one solver for all inputs."""
+
+    name = 'centralized'
+
+    def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
+                 modified: bool = False):
+        self.design = design
+        self.qp = CentralizedQP(design, settings, modified=modified)
+        self.memory = _PlanMemory(design.M)
+        self._settings = settings
+        self._fallback_qps = None  # built only if the centralized solve ever fails
+
+    def reset(self) -> None:
+        self.memory.reset()
+
+    def step(self, xbar0: np.ndarray) -> StepResult:
+        parts = self.design.reform.split(xbar0)
+        sol = self.qp.solve(parts)
+        if sol.ok:
+            U = self.qp.split(sol.U)
+            for j in range(self.design.M):
+                self.memory.remember(j, parts[j], U[j])
+            return StepResult(U=U, status=[sol.status] * self.design.M,
+                              fallback=[False] * self.design.M,
+                              node_times=[[sol.solve_time]])
+        if self._fallback_qps is None:
+            self._fallback_qps = [LocalQP(self.design, j, self._settings)
+                                 for j in range(self.design.M)]
+        U, status = [], []
+        for j, qp in enumerate(self._fallback_qps):
+            u, why = self.memory.fallback(qp, parts[j])
+            self.memory.remember(j, parts[j], u)
+            U.append(u)
+            status.append(f'{why} ({sol.status})')
+        return StepResult(U=U, status=status, fallback=[True] * self.design.M,
+                          node_times=[[sol.solve_time]])
+
+
+class CooperativeMPC:
+    """Cooperative iterations (Stewart, Venkat, Rawlings, Wright, Pannocchia 2010).
+
+    Each iteration every node ``j`` minimizes the full plant-wide cost ``(cennewcost)`` over
+    ``U_j`` with the others' plans fixed (a :class:`LocalQP` with a coupling vector), then
+    ``U_j <- w_j U_j* + (1 - w_j) U_j`` (weights sum to 1). Every iterate is feasible (the
+    constraints are uncoupled and convex) and the cost does not increase.
+
+    Args:
+        iterations: ``p``, the number of iterations per sample.
+        init: ``'shifted'`` (standard cooperative: the shifted previous plan with the ``K_j``
+            tail, the D&C plan at the first sample) or ``'dnc'`` (D&C with iterations: the
+            no-iteration D&C plan of this sample).
+        weights: ``w_j``, default ``1/M``.
+    """
+
+    def __init__(self, design: DnCDesign, iterations: int, init: str = 'shifted',
+                 weights: Sequence[float] | None = None,
+                 settings: SolverSettings | None = None):
+        if init not in ('shifted', 'dnc'):
+            raise ValueError(f"init must be 'shifted' or 'dnc', got {init!r}")
+        if iterations < 0:
+            raise ValueError(f'iterations must be >= 0, got {iterations}')
+        M = design.M
+        w = np.full(M, 1.0 / M) if weights is None else np.asarray(weights, dtype=float)
+        if w.shape != (M,) or np.any(w <= 0) or abs(w.sum() - 1.0) > 1e-12:
+            raise ValueError(f'weights must be {M} positive numbers summing to 1, got {w}')
+        self.design, self.p, self.init, self.w = design, int(iterations), init, w
+        self.name = f"{'coop' if init == 'shifted' else 'dnc_iter'}{self.p}"
+        self.dnc = DnCMPC(design, settings)
+        self.qps = self.dnc.qps
+        self.memory = _PlanMemory(M)
+
+    def reset(self) -> None:
+        self.memory.reset()
+        self.dnc.reset()
+
+    def initial_plan(self, xbar0: np.ndarray) -> tuple[list[np.ndarray], list[list[float]], str]:
+        M = self.design.M
+        if self.init == 'shifted' and all(u is not None for u in self.memory.U):
+            U = [self.qps[j].shifted_plan(self.memory.xbar0[j], self.memory.U[j])
+                 for j in range(M)]
+            return U, [[] for _ in range(M)], 'shifted'
+        res = self.dnc.step(xbar0)
+        return res.U, [list(t) for t in res.node_times], 'dnc'
+
+    def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
+                ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
+        """``p`` Jacobi iterations from ``U0``: ``(U, per-node times, statuses)``."""
+        parts = self.design.reform.split(xbar0)
+        U = [np.array(u, dtype=float) for u in U0]
+        M = self.design.M
+        times: list[list[float]] = [[] for _ in range(M)]
+        status = ['init'] * M
+        for _ in range(p):
+            cand = []
+            for j in range(M):
+                c = self.qps[j].coupling_vector(parts, U)
+                sol = self.qps[j].solve(parts[j], coupling=c)
+                times[j].append(sol.solve_time)
+                status[j] = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
+                cand.append(sol.U if sol.ok else U[j])
+            U = [self.w[j] * cand[j] + (1.0 - self.w[j]) * U[j] for j in range(M)]
+        return U, times, status
+
+    def step(self, xbar0: np.ndarray) -> StepResult:
+        U0, t_init, how = self.initial_plan(xbar0)
+        U, times, status = self.iterate(xbar0, U0, self.p)
+        parts = self.design.reform.split(xbar0)
+        for j in range(self.design.M):
+            self.memory.remember(j, parts[j], U[j])
+        return StepResult(U=U, status=status, fallback=[False] * self.design.M,
+                          node_times=[t_init[j] + times[j] for j in range(self.design.M)],
+                          iterations=self.p, info={'init': how})
+
+
+def make_strategy(design: DnCDesign, mode: str, iterations: int = 5,
+                  settings: SolverSettings | None = None):
+    """``mode``: ``'centralized'``, ``'dnc'``, ``'dnc_iter'`` or ``'coop'``."""
+    if mode == 'centralized':
+        return CentralizedMPC(design, settings)
+    if mode == 'dnc':
+        return DnCMPC(design, settings)
+    if mode == 'dnc_iter':
+        return CooperativeMPC(design, iterations, init='dnc', settings=settings)
+    if mode == 'coop':
+        return CooperativeMPC(design, iterations, init='shifted', settings=settings)
+    raise ValueError(f"mode must be one of centralized, dnc, dnc_iter, coop; got {mode!r}")

@@ -1,0 +1,358 @@
+"""The D&C core against the paper's identities and independent formulations."""
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from scipy.linalg import block_diag
+
+from dnc_mpc_ros.core.costs import cost_breakdown, relative_loss
+from dnc_mpc_ros.core.design import DnCDesign
+from dnc_mpc_ros.core.errors import DesignError, ModelError
+from dnc_mpc_ros.core.invariant import (Polytope, check_ball_invariance,
+                                        check_polytope_invariance, maximal_invariant_set)
+from dnc_mpc_ros.core.model import DistributedProblem
+from dnc_mpc_ros.core.solvers import (UNCONSTRAINED, CentralizedMPC, CentralizedQP,
+                                      CooperativeMPC, DnCMPC, make_strategy)
+from dnc_mpc_ros.core.terminal import (certify, design_diagonal_dominance, design_from_P,
+                                       design_lmi, lmi_matrix, solve_phat, terminal_gains)
+from dnc_mpc_ros.core.transform import Reformulation, permutation_matrix
+from dnc_mpc_ros.examples.academic import load_academic
+
+
+@pytest.fixture(scope='module')
+def academic():
+    ex = load_academic()
+    return ex, ex.design()
+
+
+def random_problem(seed: int = 1, n=((2, 1, 3), (1, 2, 1), (2, 2, 1)), m=(1, 2, 1), N=6):
+    """An M = 3 problem with unequal block sizes and a two-input subsystem."""
+    rng = np.random.default_rng(seed)
+    M = len(m)
+    A = [[0.9 * rng.standard_normal((n[i][j], n[i][j])) / np.sqrt(n[i][j]) for j in range(M)]
+         for i in range(M)]
+    B = [[rng.standard_normal((n[i][j], m[j])) for j in range(M)] for i in range(M)]
+    Q = []
+    for i in range(M):
+        G = rng.standard_normal((sum(n[i]), sum(n[i])))
+        Q.append(G @ G.T + 0.5 * np.eye(sum(n[i])))
+    R = [np.eye(m[j]) * (0.5 + j) for j in range(M)]
+    return DistributedProblem.create(A, B, Q, R, rho=[1.0, 0.7, 1.3],
+                                     u_lower=[-np.ones(k) for k in m],
+                                     u_upper=[np.ones(k) for k in m], N=N)
+
+
+# ----------------------------------------------------------------------- transformation
+def test_permutation_is_orthogonal_and_matches_texpress():
+    n = np.array([[2, 1], [3, 2]])
+    T = permutation_matrix(n)
+    assert np.array_equal(T.T @ T, np.eye(8))
+    # (texpress) for M = 2: rows x = [x11, x12, x21, x22], columns xbar = [x11, x21, x12, x22]
+    I = np.eye
+    expected = np.block([
+        [I(2), np.zeros((2, 3)), np.zeros((2, 1)), np.zeros((2, 2))],
+        [np.zeros((1, 2)), np.zeros((1, 3)), I(1), np.zeros((1, 2))],
+        [np.zeros((3, 2)), I(3), np.zeros((3, 1)), np.zeros((3, 2))],
+        [np.zeros((2, 2)), np.zeros((2, 3)), np.zeros((2, 1)), I(2)]])
+    assert np.array_equal(T, expected)
+
+
+def test_reformulated_model_is_block_diagonal_per_input():
+    p = random_problem()
+    r = Reformulation.of(p)
+    assert np.array_equal(r.T.T @ r.T, np.eye(p.n_total))
+    Abar = r.T.T @ p.plant_A() @ r.T                     # (reformu)
+    assert np.allclose(Abar, block_diag(*r.Abar))
+    for j in range(p.M):                                 # (nominal): Bbar_j = [0, Btilde_j, 0]
+        assert np.allclose(r.T.T @ p.plant_B(j), r.Bbar(j))
+    x = np.arange(p.n_total, dtype=float)
+    assert np.allclose(r.to_x(r.to_xbar(x)), x)
+    assert np.allclose(r.to_xbar(x), r.T.T @ x)
+
+
+def test_weight_partitions_follow_weights_equation():
+    p = random_problem()
+    r = Reformulation.of(p)
+    n = p.n_blocks
+    offs = [np.concatenate([[0], np.cumsum(n[i])]) for i in range(p.M)]
+    for j in range(p.M):
+        for l in range(p.M):
+            # (weights): Qbar_jl = diag_i(rho_i Q_i,(j,l)) (for M = 2: Q_i,j and Q_i,*)
+            expected = block_diag(*(p.rho[i] * p.Q[i][offs[i][j]:offs[i][j + 1],
+                                                      offs[i][l]:offs[i][l + 1]]
+                                    for i in range(p.M)))
+            assert np.allclose(r.partition(r.Qbar, j, l), expected)
+    hollow = r.coupled_part(r.Qbar)
+    assert np.allclose(hollow + r.block_diagonal_part(r.Qbar), r.Qbar)
+    for j in range(p.M):
+        assert np.allclose(r.partition(hollow, j, j), 0.0)
+
+
+# ----------------------------------------------------------------------- terminal design
+def test_lmi_certificate_holds_and_is_independent(academic):
+    ex, d = academic
+    cert = d.terminal.certificate
+    assert cert.ok and cert.lmi_max_eig < 0 and min(cert.P_min_eig) > 0
+    # recompute (requirement1) directly: AK'(Pbar - Phat)AK <= Pbar - Phat
+    AK = block_diag(*d.terminal.closed_loop(d.reform))
+    D = d.terminal.Pbar - d.terminal.Phat
+    assert np.linalg.eigvalsh(AK.T @ D @ AK - D).max() <= 1e-8
+    # Pbar really has the structure T' diag(rho_i P_i) T
+    assert np.allclose(d.terminal.Pbar, d.reform.T.T @ ex.problem.plant_P(d.terminal.P)
+                       @ d.reform.T)
+    # the ARE solution Phat is not structured, so Pbar differs from it
+    assert np.linalg.norm(d.terminal.Pbar - d.terminal.Phat) > 1e-3
+
+
+def test_min_trace_and_corollary1_routes():
+    p = random_problem(seed=3)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * 3, [1.0] * 3)
+    tr = design_lmi(p, r, K, objective='min_trace')
+    cl = design_lmi(p, r, K, objective='closest')
+    assert tr.certificate.ok and cl.certificate.ok
+    assert np.trace(tr.Pbar) <= np.trace(cl.Pbar) + 1e-6
+    try:
+        dd = design_diagonal_dominance(p, r, K)
+    except DesignError as exc:           # Corollary 1 is only sufficient: report, not hide
+        assert 'Corollary 1' in str(exc)
+    else:
+        assert dd.certificate.ok
+        Dm = dd.Pbar - dd.Phat
+        AK = block_diag(*dd.closed_loop(r))
+        Mdd = Dm - AK.T @ Dm @ AK
+        off = np.abs(Mdd).sum(axis=1) - np.abs(np.diag(Mdd))
+        assert np.all(np.diag(Mdd) >= off - 1e-7)
+
+
+def test_failed_certificate_is_refused(academic):
+    ex, d = academic
+    small = [0.01 * np.eye(P.shape[0]) for P in d.terminal.P]
+    cert = certify(ex.problem, d.reform, d.terminal.K, small)
+    assert not cert.lmi_ok
+    with pytest.raises(DesignError, match='certificate failed'):
+        design_from_P(ex.problem, d.reform, d.terminal.K, small)
+    assert lmi_matrix(d.reform, d.terminal.K, d.terminal.Pbar).shape == (18, 18)
+    Phat = solve_phat(d.reform, d.terminal.K)
+    assert np.allclose(Phat, d.terminal.Phat)
+
+
+def test_terminal_polytopes_are_invariant_and_unit_ball_is_not(academic):
+    ex, d = academic
+    AK = d.terminal.closed_loop(d.reform)
+    for j, poly in enumerate(d.sets):
+        rep = check_polytope_invariance(poly, AK[j], d.terminal.K[j], ex.problem.u_lower[j],
+                                        ex.problem.u_upper[j])
+        assert rep.ok and 15 <= poly.n_facets <= 30
+        # sampled check: points of the set stay inside and respect |K x| <= 4
+        rng = np.random.default_rng(j)
+        pts = rng.uniform(-3, 3, size=(4000, poly.dim))
+        inside = pts[np.all(pts @ poly.H.T <= poly.h, axis=1)]
+        assert inside.shape[0] > 10
+        nxt = inside @ AK[j].T
+        assert np.all(nxt @ poly.H.T <= poly.h + 1e-9)
+        assert np.all(np.abs(inside @ d.terminal.K[j].T) <= 4 + 1e-9)
+    balls = d.ball_reports()
+    assert not any(b.invariant for b in balls)     # ||A_Kj||_2 ~ 1.035, 1.045, 1.28
+    assert [round(1 + b.invariance_margin, 2) for b in balls] == [1.04, 1.04, 1.28] or \
+        all(b.invariance_margin > 0.03 for b in balls)
+
+
+def test_invariance_check_detects_non_invariant_polytope():
+    A = np.array([[1.2, 0.0], [0.0, 0.5]])   # not Schur: no box is invariant
+    box = Polytope(H=np.vstack([np.eye(2), -np.eye(2)]), h=np.ones(4))
+    rep = check_polytope_invariance(box, A, np.zeros((1, 2)), np.array([-1.0]), np.array([1.0]))
+    assert not rep.invariant and rep.admissible
+    A_s = np.array([[0.5, 0.1], [0.0, 0.4]])
+    K = np.array([[1.0, 1.0]])
+    poly = maximal_invariant_set(A_s, K, np.array([-1.0]), np.array([1.0]))
+    assert check_polytope_invariance(poly, A_s, K, np.array([-1.0]), np.array([1.0])).ok
+    assert check_ball_invariance(A_s, K, np.array([-1.0]), np.array([1.0]), 0.5).ok
+
+
+# ----------------------------------------------------------------------- solvers
+def _cvxpy_centralized(p: DistributedProblem, d: DnCDesign, x0: np.ndarray, modified=False):
+    """(centralized) in the ORIGINAL coordinates x (sparse, states as variables), by Clarabel.
+
+    Independent of the condensed matrices, the permutation shortcuts and OSQP.
+    """
+    N, r = p.N, d.reform
+    A = p.plant_A()
+    Bs = [p.plant_B(j) for j in range(p.M)]
+    Qx = p.plant_Q() if not modified else r.T @ r.block_diagonal_part(r.Qbar) @ r.T.T
+    Pbar = d.terminal.Pbar if not modified else r.block_diagonal_part(d.terminal.Pbar)
+    Px = r.T @ Pbar @ r.T.T
+    X = cp.Variable((N + 1, p.n_total))
+    U = [cp.Variable((N, p.m[j])) for j in range(p.M)]
+    cons = [X[0] == x0]
+    cost = 0
+    for k in range(N):
+        cons.append(X[k + 1] == A @ X[k] + sum(Bs[j] @ U[j][k] for j in range(p.M)))
+        cost += cp.quad_form(X[k], 0.5 * (Qx + Qx.T))
+        for j in range(p.M):
+            cost += cp.quad_form(U[j][k], p.rho[j] * p.R[j])
+            cons += [U[j][k] >= p.u_lower[j], U[j][k] <= p.u_upper[j]]
+    cost += cp.quad_form(X[N], 0.5 * (Px + Px.T))
+    xbarN = r.T.T @ X[N]
+    for j in range(p.M):
+        cons.append(d.sets[j].H @ xbarN[r.slices[j]] <= d.sets[j].h)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert prob.status == 'optimal'
+    return [u.value for u in U], prob.value
+
+
+@pytest.mark.parametrize('scale', [0.3, 1.0])
+def test_centralized_osqp_equals_independent_formulation(academic, scale):
+    ex, d = academic
+    x0 = scale * ex.initial_state('initial_state_2')
+    step = CentralizedMPC(d).step(d.reform.to_xbar(x0))
+    assert not any(step.fallback)
+    ref, ref_cost = _cvxpy_centralized(ex.problem, d, x0)
+    for j in range(ex.problem.M):
+        assert np.max(np.abs(step.U[j] - ref[j])) < 1e-6
+    gc = cost_breakdown(d, d.reform.to_xbar(x0), step.U).gc
+    assert gc == pytest.approx(ref_cost, rel=1e-7)
+    if scale == 1.0:      # large state: constraints active, OSQP (not the shortcut) answered
+        assert step.status[0] != UNCONSTRAINED
+
+
+def test_dnc_plan_solves_modcent(academic):
+    ex, d = academic
+    x0 = ex.initial_state('initial_state_1')
+    xbar0 = d.reform.to_xbar(x0)
+    dnc = DnCMPC(d).step(xbar0)
+    mod = CentralizedQP(d, modified=True).solve(d.reform.split(xbar0))
+    assert mod.ok
+    Umod = CentralizedQP(d, modified=True).split(mod.U)
+    ref, _ = _cvxpy_centralized(ex.problem, d, x0, modified=True)
+    for j in range(ex.problem.M):
+        assert np.max(np.abs(dnc.U[j] - Umod[j])) < 1e-6      # (modcent) == stacked (local)
+        assert np.max(np.abs(dnc.U[j] - ref[j])) < 1e-6
+    # and it is NOT the centralized plan (coupling dropped)
+    cen = CentralizedMPC(d).step(xbar0)
+    assert max(np.max(np.abs(dnc.U[j] - cen.U[j])) for j in range(3)) > 1e-3
+    b = cost_breakdown(d, xbar0, dnc.U)
+    assert b.gc == pytest.approx(b.local + b.cc)
+
+
+def test_dnc_node_needs_only_its_own_virtual_state(academic):
+    ex, d = academic
+    xbar0 = d.reform.to_xbar(ex.initial_state('initial_state_2'))
+    parts = d.reform.split(xbar0)
+    a = DnCMPC(d)
+    U1, *_ = a.solve_node(1, parts[1])
+    xbar_other = xbar0.copy()
+    for j in (0, 2):
+        xbar_other[d.reform.slices[j]] = 5.0           # change everybody else's state
+    U1b = DnCMPC(d).step(xbar_other).U[1]
+    assert np.allclose(U1, U1b)
+
+
+def test_cooperative_iterations_converge_to_centralized(academic):
+    ex, d = academic
+    xbar0 = d.reform.to_xbar(ex.initial_state('initial_state_2'))
+    gc_cen = cost_breakdown(d, xbar0, CentralizedMPC(d).step(xbar0).U).gc
+    coop = CooperativeMPC(d, 100, init='dnc')
+    step = coop.step(xbar0)
+    gc = cost_breakdown(d, xbar0, step.U).gc
+    assert abs(relative_loss(gc, gc_cen)) < 1e-4
+    # monotone: each iteration does not increase the global cost
+    U = DnCMPC(d).step(xbar0).U
+    last = cost_breakdown(d, xbar0, U).gc
+    for _ in range(10):
+        U, _, _ = coop.iterate(xbar0, U, 1)
+        now = cost_breakdown(d, xbar0, U).gc
+        assert now <= last + 1e-7
+        last = now
+
+
+def test_shifted_warm_start_and_strategy_factory(academic):
+    ex, d = academic
+    xbar0 = d.reform.to_xbar(ex.initial_state('initial_state_2'))
+    coop = make_strategy(d, 'coop', iterations=2)
+    s1 = coop.step(xbar0)
+    assert s1.info['init'] == 'dnc'
+    xbar1 = d.reform.Abar_full() @ xbar0 + sum(d.reform.Bbar(j) @ s1.U[j][0] for j in range(3))
+    s2 = coop.step(xbar1)
+    assert s2.info['init'] == 'shifted'
+    # the shifted plan is feasible for the nominal next state
+    for j, qp in enumerate(coop.qps):
+        shifted = qp.shifted_plan(d.reform.split(xbar0)[j], s1.U[j])
+        assert qp.constraint_residual(d.reform.split(xbar1)[j], shifted) < 1e-7
+    with pytest.raises(ValueError, match='mode'):
+        make_strategy(d, 'bogus')
+    with pytest.raises(ValueError, match='weights'):
+        CooperativeMPC(d, 3, weights=[0.5, 0.5, 0.5])
+
+
+def test_infeasible_sample_falls_back_to_feasible_plan(academic):
+    ex, d = academic
+    dnc = DnCMPC(d)
+    xbar0 = d.reform.to_xbar(0.5 * ex.initial_state('initial_state_2'))
+    first = dnc.step(xbar0)
+    assert not any(first.fallback)
+    huge = 1e3 * np.ones_like(xbar0)                      # terminal set unreachable
+    step = dnc.step(huge)
+    assert all(step.fallback)
+    assert all('fallback: shifted plan' in s for s in step.status)
+    for j in range(3):
+        assert np.all(np.isfinite(step.U[j])) and np.all(np.abs(step.U[j]) <= 4.0)
+    cold = DnCMPC(d).step(huge)                            # no previous plan
+    assert all('terminal controller' in s for s in cold.status)
+    assert all(np.all(np.abs(u) <= 4.0) for u in cold.U)
+    cen = CentralizedMPC(d)
+    cen.step(xbar0)
+    st = cen.step(huge)
+    assert all(st.fallback) and all(np.all(np.abs(u) <= 4.0) for u in st.U)
+
+
+# ----------------------------------------------------------------------- validation
+def _base_kwargs():
+    p = random_problem()
+    return dict(A=[[np.array(a) for a in row] for row in p.A],
+                B=[[np.array(b) for b in row] for row in p.B], Q=[np.array(q) for q in p.Q],
+                R=[np.array(r) for r in p.R], rho=list(p.rho),
+                u_lower=[np.array(v) for v in p.u_lower],
+                u_upper=[np.array(v) for v in p.u_upper], N=p.N)
+
+
+@pytest.mark.parametrize('mutate, field', [
+    (lambda k: k['A'][0].__setitem__(1, np.ones((2, 3))), 'A[0][1]'),
+    (lambda k: k['B'][1].__setitem__(0, np.ones((4, 1))), 'B[1][0]'),
+    (lambda k: k['Q'].__setitem__(0, np.triu(np.ones((6, 6)))), 'Q[0]'),
+    (lambda k: k['Q'].__setitem__(1, -np.eye(4)), 'Q[1]'),
+    (lambda k: k['Q'].__setitem__(2, np.eye(3)), 'Q[2]'),
+    (lambda k: k['R'].__setitem__(1, np.zeros((2, 2))), 'R[1]'),
+    (lambda k: k['rho'].__setitem__(2, 0.0), 'rho[2]'),
+    (lambda k: k['rho'].__setitem__(0, -1.0), 'rho[0]'),
+    (lambda k: k['u_lower'].__setitem__(0, np.array([2.0])), 'u_lower[0]'),
+    (lambda k: k['u_upper'].__setitem__(2, np.array([-2.0])), 'u_lower[2]'),
+    (lambda k: k.__setitem__('N', 0), 'N'),
+    (lambda k: k['Q'].__setitem__(0, np.full((6, 6), np.nan)), 'Q[0]'),
+])
+def test_validation_names_the_field(mutate, field):
+    kw = _base_kwargs()
+    mutate(kw)
+    with pytest.raises(ModelError) as info:
+        DistributedProblem.create(**kw)
+    assert info.value.field == field
+    assert field in str(info.value)
+
+
+def test_unstabilizable_virtual_subsystem_is_rejected():
+    kw = _base_kwargs()
+    kw['A'][1][1] = np.diag([1.5, 0.2])                    # unstable mode of x_22 ...
+    kw['B'][1][1] = np.array([[0.0, 0.0], [1.0, 1.0]])      # ... that u_2 cannot move
+    with pytest.raises(ModelError, match='not stabilizable'):
+        DistributedProblem.create(**kw)
+
+
+def test_lqr_weight_shapes_are_checked():
+    p = random_problem()
+    r = Reformulation.of(p)
+    with pytest.raises(ModelError, match='Q_L'):
+        terminal_gains(r, [np.eye(2)] * 3, [1.0] * 3)
+    with pytest.raises(ModelError, match='R_L'):
+        terminal_gains(r, [1.0] * 3, [0.0] * 3)
