@@ -406,6 +406,56 @@ class CentralizedMPC:
                           node_times=[[sol.solve_time]])
 
 
+class CooperativeNode:
+    """Node ``j``'s side of the cooperative iterations, for a distributed implementation.
+
+    One iteration: solve the plant-wide cost over ``U_j`` with the others' current plans fixed
+    (the coupling vector needs the plant-wide ``xbar`` and the peers' plans), then
+    ``U_j <- w_j U_j* + (1 - w_j) U_j``. :class:`CooperativeMPC` runs ``M`` of these in one
+    process; the ROS wheel nodes run one each and exchange plans, with identical numbers.
+    """
+
+    def __init__(self, design: DnCDesign, j: int, weight: float,
+                 settings: SolverSettings | None = None, qp: LocalQP | None = None):
+        self.design, self.j, self.w = design, j, float(weight)
+        self.qp = qp or LocalQP(design, j, settings)
+        self.memory = _PlanMemory(design.M)
+
+    def reset(self) -> None:
+        self.memory.reset()
+
+    def dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        """``(local)`` from ``xbar_j`` alone, with the fallback: ``(U_j, status, fb, time)``."""
+        sol = self.qp.solve(xbar_j0)
+        if sol.ok:
+            return sol.U, sol.status, False, sol.solve_time
+        U, why = self.memory.fallback(self.qp, xbar_j0)
+        return U, f'{why} ({sol.status})', True, sol.solve_time
+
+    def has_previous_plan(self) -> bool:
+        return self.memory.U[self.j] is not None
+
+    def shifted_plan(self) -> np.ndarray:
+        """The shifted previous plan with the ``K_j`` tail (standard cooperative warm start)."""
+        return self.qp.shifted_plan(self.memory.xbar0[self.j], self.memory.U[self.j])
+
+    def iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray]
+                ) -> tuple[np.ndarray, str, float]:
+        """One iteration from the current plans ``U`` (all nodes): ``(U_j new, status, time)``.
+
+        A failed solve keeps the current iterate (feasible), and says so.
+        """
+        c = self.qp.coupling_vector(parts, U)
+        sol = self.qp.solve(parts[self.j], coupling=c)
+        cand = sol.U if sol.ok else np.asarray(U[self.j])
+        status = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
+        return self.w * cand + (1.0 - self.w) * np.asarray(U[self.j]), status, sol.solve_time
+
+    def commit(self, xbar_j0: np.ndarray, U_j: np.ndarray) -> None:
+        """Remember the applied plan for the next sample's warm start and fallback."""
+        self.memory.remember(self.j, xbar_j0, U_j)
+
+
 class CooperativeMPC:
     """Cooperative iterations (Stewart, Venkat, Rawlings, Wright, Pannocchia 2010).
 
@@ -435,22 +485,26 @@ class CooperativeMPC:
             raise ValueError(f'weights must be {M} positive numbers summing to 1, got {w}')
         self.design, self.p, self.init, self.w = design, int(iterations), init, w
         self.name = f"{'coop' if init == 'shifted' else 'dnc_iter'}{self.p}"
-        self.dnc = DnCMPC(design, settings)
-        self.qps = self.dnc.qps
-        self.memory = _PlanMemory(M)
+        self.nodes = [CooperativeNode(design, j, w[j], settings) for j in range(M)]
+        self.qps = [n.qp for n in self.nodes]
+
+    @property
+    def memory(self) -> '_PlanMemory':
+        """A view that remembers into every node (used to seed a warm start)."""
+        return _JointMemory(self.nodes)
 
     def reset(self) -> None:
-        self.memory.reset()
-        self.dnc.reset()
+        for n in self.nodes:
+            n.reset()
 
-    def initial_plan(self, xbar0: np.ndarray) -> tuple[list[np.ndarray], list[list[float]], str]:
+    def initial_plan(self, parts: Sequence[np.ndarray]
+                     ) -> tuple[list[np.ndarray], list[list[float]], list[bool], str]:
         M = self.design.M
-        if self.init == 'shifted' and all(u is not None for u in self.memory.U):
-            U = [self.qps[j].shifted_plan(self.memory.xbar0[j], self.memory.U[j])
-                 for j in range(M)]
-            return U, [[] for _ in range(M)], 'shifted'
-        res = self.dnc.step(xbar0)
-        return res.U, [list(t) for t in res.node_times], 'dnc'
+        if self.init == 'shifted' and all(n.has_previous_plan() for n in self.nodes):
+            return [n.shifted_plan() for n in self.nodes], [[] for _ in range(M)], \
+                [False] * M, 'shifted'
+        outs = [n.dnc_plan(parts[n.j]) for n in self.nodes]
+        return [o[0] for o in outs], [[o[3]] for o in outs], [o[2] for o in outs], 'dnc'
 
     def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
@@ -461,25 +515,32 @@ class CooperativeMPC:
         times: list[list[float]] = [[] for _ in range(M)]
         status = ['init'] * M
         for _ in range(p):
-            cand = []
-            for j in range(M):
-                c = self.qps[j].coupling_vector(parts, U)
-                sol = self.qps[j].solve(parts[j], coupling=c)
-                times[j].append(sol.solve_time)
-                status[j] = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
-                cand.append(sol.U if sol.ok else U[j])
-            U = [self.w[j] * cand[j] + (1.0 - self.w[j]) * U[j] for j in range(M)]
+            outs = [n.iterate(parts, U) for n in self.nodes]
+            U = [o[0] for o in outs]
+            for j, o in enumerate(outs):
+                status[j] = o[1]
+                times[j].append(o[2])
         return U, times, status
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        U0, t_init, how = self.initial_plan(xbar0)
-        U, times, status = self.iterate(xbar0, U0, self.p)
         parts = self.design.reform.split(xbar0)
-        for j in range(self.design.M):
-            self.memory.remember(j, parts[j], U[j])
-        return StepResult(U=U, status=status, fallback=[False] * self.design.M,
+        U0, t_init, fb, how = self.initial_plan(parts)
+        U, times, status = self.iterate(xbar0, U0, self.p)
+        for n in self.nodes:
+            n.commit(parts[n.j], U[n.j])
+        return StepResult(U=U, status=status, fallback=fb,
                           node_times=[t_init[j] + times[j] for j in range(self.design.M)],
                           iterations=self.p, info={'init': how})
+
+
+class _JointMemory:
+    """``remember`` into each node's own memory (seeding the warm start of all nodes)."""
+
+    def __init__(self, nodes: Sequence[CooperativeNode]):
+        self.nodes = nodes
+
+    def remember(self, j: int, xbar_j0: np.ndarray, U: np.ndarray) -> None:
+        self.nodes[j].commit(xbar_j0, U)
 
 
 def make_strategy(design: DnCDesign, mode: str, iterations: int = 5,
