@@ -16,7 +16,8 @@ setup(
         ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
     ],
     # Versions are pinned in requirements.txt (the one place); names only here.
-    install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'PyYAML'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'casadi', 'cvxpy', 'clarabel',
+                      'PyYAML', 'rosbags', 'matplotlib', 'tqdm'],
     zip_safe=True,
     maintainer='dnc_mpc_ros maintainers',
     maintainer_email='maintainers@dnc-mpc-ros.dev',
@@ -26,6 +27,11 @@ setup(
     entry_points={
         'console_scripts': [
             'dnc-mpc = dnc_mpc_ros.cli:main',
+            # ROS 2 executables: ros2 run dnc_mpc_ros <name> (installed to lib/dnc_mpc_ros)
+            'vehicle_sim = vehicle_sim.node:main',
+            'wheel_controller = dnc_mpc_ros.nodes.wheel_controller:main',
+            'centralized_controller = dnc_mpc_ros.nodes.centralized_controller:main',
+            'bag_recorder = dnc_mpc_ros.nodes.bag_recorder:main',
         ],
     },
 )

@@ -1,0 +1,92 @@
+"""``dnc-mpc vehicle``: the vehicle closed loop in one process, without ROS, for fast studies.
+
+Compares strategies (centralized, D&C no iterations, D&C with 1 and 5 iterations,
+cooperative with 5) and attributions (value-optimal, equal, Kalman) on a scenario, on the
+nonlinear plant, and reports the closed-loop cost of each against centralized.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+#: (mode, iterations) of the default comparison
+STRATEGIES = (('centralized', 0), ('dnc', 0), ('dnc_iter', 1), ('dnc_iter', 5), ('coop', 5))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--scenario', default='cornering', help='config/scenarios/<name>.yaml')
+    parser.add_argument('--config', default=None, help='controller params file')
+    parser.add_argument('--attribution', nargs='+', default=None,
+                        choices=['value_optimal', 'equal', 'kalman'],
+                        help='attributions to compare (default: all three)')
+    parser.add_argument('--mode', default=None, choices=['centralized', 'dnc', 'dnc_iter',
+                                                         'coop'],
+                        help='run one strategy only')
+    parser.add_argument('--iterations', type=int, default=5)
+    parser.add_argument('--json', dest='json_path', default=None, help='write all runs here')
+    parser.add_argument('--no-progress', action='store_true')
+
+
+def build(scenario_name: str, config_path: str | None = None):
+    """Model, steady state, linear model, plant, scenario and controller (once)."""
+    from vehicle_sim.linearize import linearize
+    from vehicle_sim.model import TwoTrackModel
+    from vehicle_sim.parameters import load_vehicle_parameters
+    from vehicle_sim.plant import Plant
+    from vehicle_sim.scenario import load_scenario
+    from vehicle_sim.steady_state import solve_steady_state
+
+    from .closed_loop import linear_model_from_vehicle
+    from .controller import VehicleController, load_controller_config
+
+    params = load_vehicle_parameters()
+    model = TwoTrackModel(params)
+    lm = linearize(model, solve_steady_state(model), 0.1)
+    plant = Plant(model, lm.Ts)
+    scenario = load_scenario(scenario_name)
+    ctrl = VehicleController(linear_model_from_vehicle(lm), load_controller_config(config_path))
+
+    def p_of_t(t: float):
+        return scenario.parameters_at(t, params.steering_angle)
+    return ctrl, plant, scenario, p_of_t
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from .closed_loop import run_closed_loop
+
+    print('designing the distributed controller (minimal realizations, LMI, terminal sets)...',
+          flush=True)
+    ctrl, plant, scenario, p_of_t = build(args.scenario, args.config)
+    atts = args.attribution or ['value_optimal', 'equal', 'kalman']
+    strategies = [(args.mode, args.iterations if args.mode in ('dnc_iter', 'coop') else 0)] \
+        if args.mode else list(STRATEGIES)
+    runs = []
+    with tqdm(total=len(atts) * len(strategies), disable=args.no_progress,
+              file=sys.stderr) as bar:
+        for att in atts:
+            for mode, it in strategies:
+                runs.append(run_closed_loop(ctrl, plant, scenario, p_of_t, mode, it, att))
+                bar.update(1)
+    print(f'\nscenario {scenario.name}, {scenario.duration:g} s; closed-loop cost '
+          'sum_k sum_i rho_i (y_i\'Qy_i y_i + R_i du_i^2) on the nonlinear plant')
+    print(f'{"attribution":<14} {"strategy":<12} {"cost":>9} {"vs cent.":>9} {"fallbacks":>9} '
+          f'{"node ms (median)":>16} {"values decrease":>15}')
+    ref = {r.attribution: r.cost for r in runs if r.mode == 'centralized'}
+    for r in runs:
+        lv = np.asarray(r.local_values)
+        dec = float(np.mean(np.diff(lv) <= 1e-9 * max(1.0, lv[0]))) if lv.size > 1 else 1.0
+        rel = f'{100 * (r.cost / ref[r.attribution] - 1):+8.2f}%' if r.attribution in ref \
+            else '       -'
+        med = 1e3 * float(np.median(np.max(r.node_times, axis=1)))
+        print(f'{r.attribution:<14} {r.label:<12} {r.cost:>9.3f} {rel:>9} {r.fallbacks:>9} '
+              f'{med:>16.3f} {100 * dec:>14.0f}%')
+    if args.json_path:
+        Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_path).write_text(json.dumps([r.to_dict() for r in runs]))
+        print(f'wrote {args.json_path}')
+    return 0
