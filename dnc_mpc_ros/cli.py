@@ -16,6 +16,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
                  "reproduce the paper's academic example (Section 6.1)"),
     'vehicle-model': ('vehicle_sim.report',
                       'steady state and linear model of the vehicle (Section 6.2)'),
+    'run': ('dnc_mpc_ros.run_cli',
+            'the main job: every strategy over ROS 2 (one process per node), bags, table, '
+            'plot'),
     'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '
                 'attributions)'),

@@ -193,12 +193,20 @@ class VehicleController:
         return float(sum(x @ self.S[j] @ x for j, x in enumerate(xbar)))
 
     def stage_cost(self, dx: np.ndarray, du: np.ndarray) -> float:
-        """Plant-wide stage cost in outputs: ``sum_i rho_i (y_i' Qy_i y_i + R_i du_i^2)``."""
-        Qy = np.diag(self.config.output_weights)
-        st = self.structure
-        return float(sum(self.config.rho[i] * ((st.C[i] @ dx) @ Qy @ (st.C[i] @ dx)
-                                               + self.config.input_weight * du[i] ** 2)
-                         for i in range(st.M)))
+        """Plant-wide stage cost in outputs (see :func:`stage_cost`)."""
+        return stage_cost(self.config, dx, du)
+
+
+def stage_cost(config: ControllerConfig, dx: np.ndarray, du: np.ndarray) -> float:
+    """``sum_i rho_i (y_i' Qy_i y_i + R_i du_i^2)`` with ``y_i = C_i dx``: the closed-loop
+    cost every strategy is scored with (the same for all, computed from measurements)."""
+    from .structure import output_matrix
+    Qy = np.diag(config.output_weights)
+    total = 0.0
+    for i in range(len(config.rho)):
+        y = output_matrix(i, config.outputs) @ np.asarray(dx, float)
+        total += config.rho[i] * (y @ Qy @ y + config.input_weight * float(du[i]) ** 2)
+    return float(total)
 
 
 class Estimator:

@@ -1,0 +1,97 @@
+"""``dnc-mpc run``: the main job. Every strategy over ROS 2, one OS process per node, each
+run recorded as a rosbag2 bag under ``runs/``; a comparison table, a Fig. 3-like PNG and a
+JSON summary at the end."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--mode', default=None,
+                        choices=['centralized', 'dnc', 'dnc_iter', 'coop'],
+                        help='run one configuration only (default: all five strategies)')
+    parser.add_argument('--iterations', type=int, default=5,
+                        help='iterations for dnc_iter / coop with --mode')
+    parser.add_argument('--scenario', default='cornering')
+    parser.add_argument('--realtime', action='store_true',
+                        help='simulator on a wall timer instead of lock-step')
+    parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
+    parser.add_argument('--timeout', type=float, default=600.0, help='per run, s')
+    parser.add_argument('--no-progress', action='store_true')
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .system_run import DEFAULT_STRATEGIES, RunSpec, run_one
+
+    out = Path(args.out)
+    if args.mode:
+        it = args.iterations if args.mode in ('dnc_iter', 'coop') else 0
+        name = args.mode if it == 0 else f'{args.mode}{it}'
+        plan = {name: (args.mode, it)}
+    else:
+        plan = dict(DEFAULT_STRATEGIES)
+    results = []
+    with tqdm(total=len(plan), desc='closed-loop runs', disable=args.no_progress,
+              file=sys.stderr) as bar:
+        for name, (mode, it) in plan.items():
+            bar.set_postfix_str(name)
+            spec = RunSpec(name=name, mode=mode, iterations=it, scenario=args.scenario,
+                           realtime=args.realtime, out_dir=out)
+            results.append(run_one(spec, timeout=args.timeout))
+            bar.update(1)
+    _print_table(results)
+    png = out / 'fig3_vehicle.png'
+    _plot(results, png)
+    summary = out / 'summary.json'
+    summary.write_text(json.dumps(results, indent=1))
+    print(f'wrote {png}, {summary}; bags under {out}/<strategy>/bag')
+    return 0
+
+
+def _print_table(results: list[dict]) -> None:
+    ref = next((r.get('closed_loop_cost') for r in results if r['mode'] == 'centralized'), None)
+    print(f'\n{"strategy":<12} {"cost":>9} {"vs cent.":>9} {"settle V":>9} {"beta":>6} '
+          f'{"yaw":>6} {"peak |T|":>9} {"solve ms med/p99 (worst node)":>30} '
+          f'{"msgs/smp":>9} {"bytes/smp":>10}')
+    for r in results:
+        cost = r.get('closed_loop_cost', float('nan'))
+        rel = f'{100 * (cost / ref - 1):+7.2f}%' if ref else '      -'
+        st = r['solve_time_ms']
+        worst = max(st.values(), key=lambda v: v['median']) if st else None
+        solve = f'{worst["median"]:.3f} / {worst["p99"]:.3f}' if worst else 'n/a'
+        print(f'{r["name"]:<12} {cost:>9.3f} {rel:>9} {r.get("settling_V_s", float("nan")):>8.1f}s '
+              f'{r.get("settling_beta_s", float("nan")):>5.1f}s '
+              f'{r.get("settling_yaw_rate_s", float("nan")):>5.1f}s '
+              f'{r["peak_torque_Nm"]:>8.1f}  {solve:>30} '
+              f'{r["inter_node_msgs_per_sample"]:>9.1f} {r["inter_node_bytes_per_sample"]:>10.0f}')
+
+
+def _plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for r in results:
+        t = np.asarray(r['t']) - (r['t'][0] if r['t'] else 0.0)
+        ax[0].plot(t, r['V'], label=r['name'])
+        ax[1].plot(t, np.degrees(r['beta']), label=r['name'])
+        ax[2].plot(t, np.degrees(r['yaw_rate']), label=r['name'])
+    ax[0].set_ylabel('V (m/s)')
+    ax[1].set_ylabel('sideslip (deg)')
+    ax[2].set_ylabel('yaw rate (deg/s)')
+    ax[2].set_xlabel('time (s)')
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    ax[0].legend(ncol=3, fontsize=8)
+    fig.suptitle('Four-wheel vehicle, cornering scenario (cf. the paper\'s Fig. 3)')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

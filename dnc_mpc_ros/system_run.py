@@ -1,0 +1,211 @@
+"""``dnc-mpc run``: the closed loop over ROS 2, launch-free, one OS process per node.
+
+For each strategy: ``vehicle_sim`` (lock-step by default), four ``wheel_controller``
+processes (or one ``centralized_controller``) and ``bag_recorder`` are started as child
+processes with the caller's ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+The run ends when the simulator finishes its scenario; the others get SIGINT, the bag is
+closed and read back, and the metrics are computed from it.
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .interface import WHEELS
+
+#: name -> (mode, iterations)
+DEFAULT_STRATEGIES: dict[str, tuple[str, int]] = {
+    'centralized': ('centralized', 0), 'dnc': ('dnc', 0), 'dnc_iter1': ('dnc_iter', 1),
+    'dnc_iter5': ('dnc_iter', 5), 'coop5': ('coop', 5)}
+
+
+def ros_env() -> dict[str, str]:
+    """The environment for child processes: loopback-only discovery, one domain id."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+@dataclass
+class RunSpec:
+    name: str
+    mode: str
+    iterations: int
+    scenario: str = 'cornering'
+    realtime: bool = False
+    out_dir: Path = Path('runs')
+
+
+def _ros_args(params: dict) -> list[str]:
+    args = ['--ros-args']
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = 'true' if v else 'false'
+        args += ['-p', f'{k}:={v}']
+    return args
+
+
+def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
+    """The child-process command lines of one run (python -m, so no install step needed)."""
+    py = sys.executable
+    cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
+                             *_ros_args({'output': str(bag_dir)})]}
+    if spec.mode == 'centralized':
+        cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
+                                          '--ros-args']
+    else:
+        for w in WHEELS:
+            cmds[f'wheel_{w}'] = [py, '-m', 'dnc_mpc_ros.nodes.wheel_controller',
+                                  *_ros_args({'wheel': w, 'mode': spec.mode,
+                                              'iterations': max(spec.iterations, 1)})]
+    cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
+                           *_ros_args({'scenario': spec.scenario,
+                                       'mode': 'realtime' if spec.realtime else 'lockstep'})]
+    return cmds
+
+
+def run_one(spec: RunSpec, timeout: float = 600.0, log=print) -> dict:
+    """Start the processes, wait for the simulator to finish, stop the rest, read the bag."""
+    run_dir = spec.out_dir / spec.name
+    bag_dir = run_dir / 'bag'
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if bag_dir.exists():
+        import shutil
+        shutil.rmtree(bag_dir)
+    env = ros_env()
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    try:
+        for name, cmd in commands(spec, bag_dir).items():
+            logs[name] = open(run_dir / f'{name}.log', 'w', encoding='utf-8')
+            procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name],
+                                           stderr=subprocess.STDOUT, start_new_session=True)
+            if name == 'bag_recorder':
+                time.sleep(1.0)     # let the recorder subscribe before anything is published
+        sim = procs['vehicle_sim']
+        t0 = time.monotonic()
+        while sim.poll() is None:
+            dead = [n for n, p in procs.items() if p.poll() is not None and n != 'vehicle_sim']
+            if dead:
+                raise RuntimeError(f'{spec.name}: {dead} exited early; see {run_dir}/*.log')
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError(f'{spec.name}: the simulator did not finish in {timeout} s')
+            time.sleep(0.2)
+        wall = time.monotonic() - t0
+        if sim.returncode != 0:
+            raise RuntimeError(f'{spec.name}: vehicle_sim exited with {sim.returncode}; see '
+                               f'{run_dir}/vehicle_sim.log')
+    finally:
+        _stop_all(procs)
+        for fh in logs.values():
+            fh.close()
+    metrics = bag_metrics(bag_dir)
+    metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
+                    'bag': str(bag_dir), 'wall_time_s': wall,
+                    'exit_codes': {n: p.returncode for n, p in procs.items()}})
+    return metrics
+
+
+def _stop_all(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> None:
+    """SIGINT every child still running (the recorder last), then kill what is left."""
+    order = [n for n in procs if n != 'bag_recorder'] + (['bag_recorder'] if 'bag_recorder'
+                                                         in procs else [])
+    for name in order:
+        p = procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def bag_metrics(bag_dir: Path, band: float = 0.02) -> dict:
+    """Closed-loop metrics from a recorded bag (everything from the bag alone)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    series: dict[str, list] = {'vehicle/velocity': [], 'vehicle/sideslip': [],
+                               'vehicle/yaw_rate': []}
+    effort, speeds, stamps, solve_times, x_ss, u_ss = [], [], [], {}, None, None
+    msgs_between_nodes, bytes_between_nodes = 0, 0
+    with Reader(bag_dir) as reader:
+        for conn, _t, raw in reader.messages():
+            topic = conn.topic
+            if topic.startswith('wheel/') and (topic.endswith('/plan')
+                                               or topic.endswith('/torque_cmd')):
+                if topic.endswith('/plan'):
+                    msgs_between_nodes += 1
+                    bytes_between_nodes += len(raw)
+                continue
+            if topic in series:
+                series[topic].append(ts.deserialize_cdr(raw, conn.msgtype).data)
+            elif topic == 'vehicle/wheel_states':
+                m = ts.deserialize_cdr(raw, conn.msgtype)
+                effort.append(list(m.effort))
+                speeds.append(list(m.velocity))
+                stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+            elif topic == 'vehicle/linear_model/x_ss':
+                x_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
+            elif topic == 'vehicle/linear_model/u_ss':
+                u_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
+            elif topic == '/diagnostics':
+                m = ts.deserialize_cdr(raw, conn.msgtype)
+                for st in m.status:
+                    for kv in st.values:
+                        if 'solve' in kv.key and 'time' in kv.key:
+                            try:
+                                solve_times.setdefault(st.name, []).append(float(kv.value))
+                            except ValueError:
+                                pass
+    n = min(len(v) for v in series.values())
+    if n == 0:
+        raise RuntimeError(f'{bag_dir}: no vehicle samples recorded')
+    V = np.asarray(series['vehicle/velocity'][:n])
+    beta = np.asarray(series['vehicle/sideslip'][:n])
+    r = np.asarray(series['vehicle/yaw_rate'][:n])
+    out = {'samples': n, 't': stamps[:n], 'V': V.tolist(), 'beta': beta.tolist(),
+           'yaw_rate': r.tolist(), 'torques': effort[:n]}
+    if x_ss is not None:
+        for key, sig, ref in (('V', V, x_ss[0]), ('beta', beta, x_ss[1]),
+                              ('yaw_rate', r, x_ss[2])):
+            out[f'settling_{key}_s'] = settling_time(sig, ref, band, 0.1)
+    tq = np.asarray(effort[:n]) if effort else np.zeros((0, 4))
+    if x_ss is not None and u_ss is not None and len(speeds) >= n:
+        from .vehicle.controller import load_controller_config, stage_cost
+        cfg = load_controller_config()
+        X = np.column_stack([V, beta, r, np.asarray(speeds[:n])])
+        # effort of sample k+1 is the torque applied over sample k
+        U = np.vstack([tq[1:], tq[-1:]]) if len(tq) else np.zeros((n, 4))
+        out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, U[k] - u_ss)
+                                            for k in range(n)))
+    out['peak_torque_Nm'] = float(np.max(np.abs(tq))) if tq.size else float('nan')
+    out['solve_time_ms'] = {k: {'median': 1e3 * float(np.median(v)),
+                                'p99': 1e3 * float(np.percentile(v, 99))}
+                            for k, v in solve_times.items() if v}
+    out['inter_node_msgs_per_sample'] = msgs_between_nodes / n
+    out['inter_node_bytes_per_sample'] = bytes_between_nodes / n
+    return out
+
+
+def settling_time(sig: np.ndarray, ref: float, band: float, Ts: float) -> float:
+    """First time after which ``|sig - ref| <= band * |ref|`` holds to the end (s)."""
+    tol = band * abs(ref) if ref != 0 else band
+    outside = np.flatnonzero(np.abs(np.asarray(sig) - ref) > tol)
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] == len(sig) - 1:
+        return float('inf')
+    return float((outside[-1] + 1) * Ts)
