@@ -11,8 +11,8 @@
     # output weights Qy_i = diag(...), per unit of V (m/s), beta (rad), yaw rate (rad/s),
     # wheel speed (rad/s); the same for every wheel. Q_i = C_i' Qy_i C_i is not block
     # diagonal, which is what couples the wheels.
-    output_weights: [10.0, 2000.0, 50.0, 0.01]
-    input_weight: 1.0e-5             # R_i, per (N m)^2
+    output_weights: [1.0, 1000.0, 100.0, 0.01]
+    input_weight: 1.0e-4             # R_i, per (N m)^2
     rho: [1.0, 1.0, 1.0, 1.0]        # relative weights of the local costs
     terminal_lqr_q: 1.0              # Q_Lj = q I on each virtual subsystem (identity)
     terminal_lqr_r: 1.0e-2           # R_Lj, per (N m)^2 (1e-4 gave terminal sets too small

@@ -76,7 +76,7 @@ def test_closed_loop_costs_against_centralized(setup):
     assert cen.fallbacks == dnc.fallbacks == it5.fallbacks == 0
     assert dnc.cost / cen.cost - 1 < 0.25          # the target for no iterations
     assert it5.cost < dnc.cost                     # iterations recover most of the loss
-    assert it5.cost / cen.cost - 1 < 0.05          # measured +2.8 % (target 2 %: see README)
+    assert it5.cost / cen.cost - 1 < 0.02          # the target for 5 iterations
     x_end = np.asarray(dnc.x[-1])
     assert abs(x_end[0] - ctrl.lm.x_ss[0]) < 0.2   # back near the cornering point
     for rec in (cen, dnc, it5):

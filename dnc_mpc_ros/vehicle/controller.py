@@ -44,8 +44,8 @@ class ControllerConfig:
     horizon: int = 8
     torque_limit: float = 400.0
     outputs: tuple[str, ...] = ('V', 'beta', 'yaw_rate', 'w')
-    output_weights: tuple[float, ...] = (10.0, 2000.0, 50.0, 0.01)
-    input_weight: float = 1e-5
+    output_weights: tuple[float, ...] = (1.0, 1000.0, 100.0, 0.01)
+    input_weight: float = 1e-4
     rho: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     terminal_lqr_q: float = 1.0
     terminal_lqr_r: float = 1e-2
