@@ -23,7 +23,6 @@ setup(
     maintainer_email='maintainers@dnc-mpc-ros.dev',
     description='Divide-and-conquer cooperative distributed MPC for a 4WD vehicle on ROS 2',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'dnc-mpc = dnc_mpc_ros.cli:main',
