@@ -12,7 +12,8 @@ def config_dir() -> Path:
     """Return the ``config/`` directory.
 
     Order: ``$DNC_MPC_CONFIG_DIR``; the source checkout (editable install, next to this
-    package); ``<prefix>/share/dnc_mpc_ros/config`` (pip or colcon install); the ament index.
+    package); the package's share directory in the ament index (a colcon install, as
+    ``ros2 run`` uses it); ``<sys.prefix>/share/dnc_mpc_ros/config`` (a pip install).
     """
     env = os.environ.get('DNC_MPC_CONFIG_DIR')
     if env:
@@ -20,15 +21,22 @@ def config_dir() -> Path:
     here = Path(__file__).resolve().parent.parent / 'config'
     if here.is_dir():
         return here
+    try:
+        from ament_index_python.packages import (PackageNotFoundError,
+                                                 get_package_share_directory)
+        try:
+            share = Path(get_package_share_directory(PACKAGE_NAME)) / 'config'
+            if share.is_dir():
+                return share
+        except PackageNotFoundError:
+            pass
+    except ImportError:  # pragma: no cover - ament_index_python comes with the rclpy wheels
+        pass
     prefix = Path(sys.prefix) / 'share' / PACKAGE_NAME / 'config'
     if prefix.is_dir():
         return prefix
-    try:  # pragma: no cover - only on a colcon install without the above
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory(PACKAGE_NAME)) / 'config'
-    except Exception as exc:  # noqa: BLE001
-        raise FileNotFoundError(
-            'cannot find the dnc_mpc_ros config/ directory; set DNC_MPC_CONFIG_DIR') from exc
+    raise FileNotFoundError('cannot find the dnc_mpc_ros config/ directory (source checkout, '
+                            'ament index, or sys.prefix/share); set DNC_MPC_CONFIG_DIR')
 
 
 def config_file(name: str) -> Path:

@@ -45,7 +45,6 @@ def _env(prefix: Path, tmp: Path) -> dict:
     env['PATH'] = os.pathsep.join([str(prefix / 'bin'), env['PATH']])
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
-    env['DNC_MPC_CONFIG_DIR'] = str(prefix / 'share' / 'dnc_mpc_ros' / 'config')
     return env
 
 
