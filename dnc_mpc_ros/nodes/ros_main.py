@@ -1,0 +1,165 @@
+"""The shared ``main()`` of every node executable (STYLE.md, ros2/examples pattern).
+
+``spin_node(factory, args)`` does ``rclpy.init``, constructs the node, spins it, and on Ctrl-C
+(SIGINT) or SIGTERM ends cleanly: no traceback, exit code 0, the node's optional
+``on_shutdown()`` hook runs (the recorder closes its bag there), the node is destroyed, then
+``rclpy.try_shutdown()``.
+
+Why not plain ``rclpy.spin`` (measured with the rclpy 7.1.6 wheels): rclpy's own C signal
+handler shuts the context down *before* Python code sees the signal, so a shutdown hook would
+run on a dead context; every log call in it then also prints "Failed to publish log message to
+rosout: publisher's context is invalid" to stderr, and the hook could not publish a last
+message. So ``spin_node`` initializes rclpy without its signal handlers and installs its own
+Python handlers for SIGINT and SIGTERM, which only record the request; the spin loop waits at
+most :data:`SIGNAL_POLL_S` per turn, sees the request and leaves with the context still valid.
+The hook then logs normally. A signal while the node is being built is recorded too (the node,
+which may already hold an open bag, is built, then shut down without spinning). A second
+signal while building or spinning (something that never returns) raises ``KeyboardInterrupt``
+to force the way out; a signal during ``rclpy.init`` raises it at once (clean exit 0); signals
+during the hook are only recorded so that closing a bag is never interrupted. A context shut
+down from elsewhere (``ExternalShutdownException``) also ends the spin cleanly.
+
+A signal that arrives while Python is still importing (the first ~0.3 s) happens before any of
+this is installed; CPython may even swallow the ``KeyboardInterrupt`` there ("Exception ignored
+in ... _get_module_lock"), and the node then runs on. Supervisors should wait for the node's
+first log line before signalling, and escalate (second signal, then SIGKILL).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
+
+import rclpy
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    NameValidationException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+#: Exit codes of :func:`spin_node`.
+EXIT_OK = 0
+EXIT_CONFIG_ERROR = 2  # the node rejected its configuration (see CONFIG_ERRORS)
+
+#: Exceptions from a node's constructor that mean bad configuration, not a bug: reported as
+#: one line naming the parameter or topic, without a traceback.
+CONFIG_ERRORS: tuple[type[Exception], ...] = (
+    ValueError,
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+    NameValidationException,
+)
+
+#: Longest wait of one executor turn, s: the latency from a signal to the start of shutdown.
+SIGNAL_POLL_S = 0.1
+
+_DRAIN_POLL_S = 0.01
+_HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _SignalGate:
+    """Python-level SIGINT/SIGTERM handler whose behaviour depends on the phase of main()."""
+
+    phase: str            # 'starting' (rclpy.init) | 'running' (build, spin) | 'stopping'
+    received: list[int]   # signal numbers, in order of arrival
+
+    def __init__(self) -> None:
+        self.phase = 'starting'
+        self.received = []
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        """Install for SIGINT and SIGTERM (main thread only), remembering the old handlers."""
+        for signum in _HANDLED_SIGNALS:
+            self._previous[signum] = signal.signal(signum, self._handle)
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before :meth:`install`."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.received.append(signum)
+        if self.phase == 'starting':
+            raise KeyboardInterrupt  # nothing to save yet: leave by exception
+        if self.phase == 'running' and len(self.received) > 1:
+            raise KeyboardInterrupt  # a second request: building or spinning hangs, force it
+        # first signal while running, or any while stopping: the spin loop sees `received`
+
+
+def _drain(executor: Executor, duration_s: float) -> None:
+    """Keep serving callbacks for ``duration_s`` s so queued messages are not lost."""
+    deadline = time.monotonic() + duration_s
+    while rclpy.ok() and (left := deadline - time.monotonic()) > 0:
+        executor.spin_once(timeout_sec=min(_DRAIN_POLL_S, left))
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
+              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
+    """Run one node until SIGINT/SIGTERM or context shutdown; return the exit code.
+
+    After a stop request, a node with a ``shutdown_drain_s`` attribute (seconds) keeps being
+    spun that long, so messages already queued in its subscriptions are still handled (the
+    recorder uses it to get everything that was delivered into the bag); then its
+    ``on_shutdown()`` runs, with the context still valid.
+
+    Args:
+        node_factory: Builds the node after ``rclpy.init`` (usually the Node subclass itself);
+            it reads its parameters from the ``--ros-args`` in ``args``.
+        args: Command line arguments for ``rclpy.init`` (None: ``sys.argv``).
+        executor_factory: The executor to spin with (default SingleThreadedExecutor).
+
+    Returns:
+        0 after a clean stop, 2 when the node factory raised one of :data:`CONFIG_ERRORS`
+        (a rejected parameter: one line on stderr, no traceback). Any other exception
+        propagates after the cleanup, so a bug shows its traceback; the shutdown hook still
+        runs (the recorder's bag is still closed).
+    """
+    gate = _SignalGate()
+    gate.install()
+    node: Node | None = None
+    executor: Executor | None = None
+    try:
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            gate.phase = 'running'
+            node = node_factory()
+        except KeyboardInterrupt:
+            return EXIT_OK
+        except CONFIG_ERRORS as exc:
+            name = getattr(node_factory, '__name__', 'node')
+            print(f'[ERROR] {name}: {exc}', file=sys.stderr)
+            return EXIT_CONFIG_ERROR
+        executor = executor_factory()
+        executor.add_node(node)
+        try:
+            while not gate.received and rclpy.ok():
+                executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+            _drain(executor, float(getattr(node, 'shutdown_drain_s', 0.0)))
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return EXIT_OK
+    finally:
+        gate.phase = 'stopping'
+        try:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            if node is not None:
+                hook = getattr(node, 'on_shutdown', None)
+                try:
+                    if callable(hook):
+                        hook()
+                finally:
+                    node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            gate.restore()
