@@ -1,0 +1,291 @@
+"""Launch-free test harness for ROS nodes: isolated in-process contexts and child processes.
+
+Everything here relies on ``test/conftest.py``: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
+random ``ROS_DOMAIN_ID`` per test session, exported so child processes inherit them. No traffic
+leaves loopback and parallel sessions do not cross-talk.
+
+In process::
+
+    with RosHarness() as ros:
+        recorder = ros.add(BagRecorderNode(context=ros.context))
+        probe = ros.node('probe')                    # a plain helper node, already added
+        pub = probe.create_publisher(Float64, 'vehicle/velocity', 10)
+        ros.spin_until(lambda: pub.get_subscription_count() > 0, timeout=5.0)
+
+As a child process::
+
+    with NodeProcess.module('dnc_mpc_ros.nodes.bag_recorder', tmp_path,
+                            ros_args=['-p', 'output:=x']) as proc:
+        ...   # SIGINT, wait, SIGKILL if needed, always, even on test failure
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Self, TypeVar
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+N = TypeVar('N', bound=Node)
+
+#: Repository root: child processes run from here so ``python -m dnc_mpc_ros...`` imports the
+#: checkout even when the package is not installed.
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class RosHarness:
+    """An isolated ``rclpy.Context`` with a ``SingleThreadedExecutor`` on it.
+
+    ``rclpy.init(context=ctx)`` installs no signal handlers for a non-default context, so the
+    harness leaves pytest's Ctrl-C alone. On exit every node added is destroyed (after its
+    optional ``on_shutdown()`` hook), then the executor and the context are shut down.
+    """
+
+    context: Context
+    executor: SingleThreadedExecutor
+    nodes: list[Node]
+
+    def __init__(self, args: Sequence[str] | None = None) -> None:
+        """Args: command line for ``rclpy.init`` (e.g. ``['--ros-args', '-p', 'x:=1']``)."""
+        self._args = list(args) if args is not None else None
+        self.context = Context()
+        self.nodes = []
+
+    def __enter__(self) -> Self:
+        """Initialize the context and create the executor."""
+        rclpy.init(args=self._args, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        return self
+
+    def add(self, factory: Callable[[], N] | N) -> N:
+        """Add a node to the executor; a callable is called first to build it.
+
+        A node built by the factory must be created with ``context=harness.context``.
+        """
+        node = factory if isinstance(factory, Node) else factory()
+        self.executor.add_node(node)
+        self.nodes.append(node)
+        return node
+
+    def node(self, name: str, **kwargs) -> Node:
+        """A plain helper node (publishers, probes) in this context, already added."""
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def spin_once(self, timeout: float = 0.05) -> None:
+        """Run at most one ready callback, waiting at most ``timeout`` s for one."""
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 5.0,
+                   what: str | None = None) -> float:
+        """Spin until ``predicate()`` is true; return the seconds it took.
+
+        Raises:
+            TimeoutError: after ``timeout`` s, naming ``what`` (or the predicate).
+        """
+        start = time.monotonic()
+        deadline = start + timeout
+        while not predicate():
+            now = time.monotonic()
+            if now >= deadline:
+                name = what or getattr(predicate, '__name__', repr(predicate))
+                raise TimeoutError(f'spin_until: {name} not true after {timeout:.1f} s')
+            self.executor.spin_once(timeout_sec=min(0.05, deadline - now))
+        return time.monotonic() - start
+
+    def spin_for(self, duration: float) -> None:
+        """Spin for ``duration`` s (use :meth:`spin_until` where there is a condition)."""
+        deadline = time.monotonic() + duration
+        while (left := deadline - time.monotonic()) > 0:
+            self.executor.spin_once(timeout_sec=min(0.05, left))
+
+    def remove(self, node: Node) -> None:
+        """Take one node out: its ``on_shutdown()`` hook, then destroy it."""
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        _finish_node(node)
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        """Destroy all nodes (hooks first), shut down executor and context."""
+        try:
+            for node in reversed(self.nodes):
+                self.executor.remove_node(node)
+                _finish_node(node)
+            self.nodes.clear()
+        finally:
+            self.executor.shutdown(timeout_sec=1.0)
+            rclpy.try_shutdown(context=self.context)
+
+
+def _finish_node(node: Node) -> None:
+    """Call the optional ``on_shutdown()`` hook, then destroy the node."""
+    try:
+        hook = getattr(node, 'on_shutdown', None)
+        if callable(hook):
+            hook()
+    finally:
+        node.destroy_node()
+
+
+def wait_for_subscribers(harness: RosHarness, publishers: Sequence, count: int = 1,
+                         timeout: float = 10.0) -> float:
+    """Spin until every publisher has at least ``count`` matched subscriptions (DDS discovery)."""
+    def matched() -> bool:
+        return all(p.get_subscription_count() >= count for p in publishers)
+    names = ', '.join(p.topic_name for p in publishers)
+    return harness.spin_until(matched, timeout, what=f'subscriptions matched on {names}')
+
+
+class NodeProcess:
+    """A node executable run as a child OS process, stopped with SIGINT when done.
+
+    Use as a context manager: on exit (also on test failure) it sends SIGINT, waits up to
+    ``stop_timeout`` s, then SIGKILLs. The child inherits the environment (ROS_DOMAIN_ID,
+    LOCALHOST discovery); stdout and stderr go to files under ``log_dir`` so a chatty child can
+    never block on a full pipe, and are available as :attr:`stdout` / :attr:`stderr` after stop.
+    """
+
+    argv: list[str]
+    returncode: int | None
+    stdout: str
+    stderr: str
+
+    def __init__(self, argv: Sequence[str], log_dir: str | Path, *, name: str = 'node',
+                 stop_timeout: float = 10.0, env: dict[str, str] | None = None,
+                 cwd: str | Path = REPO_ROOT) -> None:
+        """Args:
+            argv: The command, e.g. ``[sys.executable, '-m', 'pkg.mod', '--ros-args', ...]``.
+            log_dir: Where ``<name>.stdout`` / ``<name>.stderr`` are written.
+            name: For the log file names and messages.
+            stop_timeout: Seconds to wait after SIGINT before SIGKILL.
+            env: Extra environment variables on top of ``os.environ``.
+            cwd: Working directory of the child (default: the repository root).
+        """
+        self.argv = list(argv)
+        self.name = name
+        self.stop_timeout = stop_timeout
+        self.env = {**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})}
+        self.cwd = Path(cwd)
+        self.log_dir = Path(log_dir)
+        self.returncode = None
+        self.stdout = ''
+        self.stderr = ''
+        self.killed = False
+        self._proc: subprocess.Popen | None = None
+
+    @classmethod
+    def module(cls, module: str, log_dir: str | Path, ros_args: Sequence[str] = (),
+               **kwargs) -> NodeProcess:
+        """``python -m <module> [--ros-args <ros_args>...]`` with this interpreter."""
+        argv = [sys.executable, '-m', module]
+        if ros_args:
+            argv += ['--ros-args', *ros_args]
+        return cls(argv, log_dir, name=kwargs.pop('name', module.rsplit('.', 1)[-1]), **kwargs)
+
+    @property
+    def pid(self) -> int:
+        """The child's process id (after start)."""
+        assert self._proc is not None, f'{self.name}: not started'
+        return self._proc.pid
+
+    def start(self) -> Self:
+        """Start the child process."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._out = open(self.log_dir / f'{self.name}.stdout', 'wb')  # noqa: SIM115
+        self._err = open(self.log_dir / f'{self.name}.stderr', 'wb')  # noqa: SIM115
+        self._proc = subprocess.Popen(self.argv, env=self.env, cwd=self.cwd,
+                                      stdin=subprocess.DEVNULL, stdout=self._out,
+                                      stderr=self._err)
+        return self
+
+    def poll(self) -> int | None:
+        """The exit code if the child has ended, else None."""
+        return None if self._proc is None else self._proc.poll()
+
+    def read_stderr(self) -> str:
+        """What the child has written to stderr so far (also while it runs)."""
+        return (self.log_dir / f'{self.name}.stderr').read_text(errors='replace')
+
+    def read_stdout(self) -> str:
+        """What the child has written to stdout so far (also while it runs)."""
+        return (self.log_dir / f'{self.name}.stdout').read_text(errors='replace')
+
+    def wait_for_output(self, text: str, timeout: float = 10.0) -> None:
+        """Wait until ``text`` appears on the child's stdout or stderr (e.g. a ready log line).
+
+        Raises:
+            RuntimeError: The child ended first (its stderr is in the message).
+            TimeoutError: Not seen within ``timeout`` s.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.read_stdout() or text in self.read_stderr():
+                return
+            if self.poll() is not None:
+                raise RuntimeError(f'{self.name} exited with {self.poll()} before printing '
+                                   f'{text!r}; stderr:\n{self.read_stderr()}')
+            time.sleep(0.02)
+        raise TimeoutError(f'{self.name}: {text!r} not printed within {timeout:.1f} s')
+
+    def send_signal(self, sig: int) -> None:
+        """Send ``sig`` to the child without waiting."""
+        assert self._proc is not None, f'{self.name}: not started'
+        self._proc.send_signal(sig)
+
+    def wait_exit(self, timeout: float) -> int:
+        """Wait for the child to end; raise ``subprocess.TimeoutExpired`` if it does not."""
+        assert self._proc is not None, f'{self.name}: not started'
+        return self._proc.wait(timeout=timeout)
+
+    def wait(self, timeout: float) -> int:
+        """Wait for the child to end by itself (SIGKILL after ``timeout`` s); its exit code."""
+        if self._proc is None:
+            raise RuntimeError(f'{self.name}: wait() before start()')
+        try:
+            self._proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.stop(signal.SIGKILL)
+            raise TimeoutError(f'{self.name} still running after {timeout:.1f} s; killed') from None
+        return self.stop()
+
+    def stop(self, sig: int = signal.SIGINT) -> int:
+        """Send ``sig``, wait, SIGKILL after ``stop_timeout`` s; return the exit code.
+
+        Idempotent: a second call returns the first result.
+        """
+        if self._proc is None:
+            raise RuntimeError(f'{self.name}: stop() before start()')
+        if self.returncode is None:
+            if self._proc.poll() is None:
+                self._proc.send_signal(sig)
+                try:
+                    self._proc.wait(timeout=self.stop_timeout)
+                except subprocess.TimeoutExpired:
+                    self.killed = True
+                    self._proc.kill()
+                    self._proc.wait()
+            self.returncode = self._proc.returncode
+            self._out.close()
+            self._err.close()
+            self.stdout = self.read_stdout()
+            self.stderr = self.read_stderr()
+        return self.returncode
+
+    def __enter__(self) -> Self:
+        """Start the child."""
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        """Stop the child (SIGINT, then SIGKILL), whatever happened in the block."""
+        if self._proc is not None:
+            self.stop()
