@@ -1,0 +1,233 @@
+"""``bag_recorder``: record the contract topics (DESIGN.md sections 5 and 6) into a rosbag2 bag.
+
+Subscriptions are ``raw=True``: the serialized CDR bytes go straight into the bag, never
+deserialized and reserialized. Each message is stamped with the latest simulation time seen on
+``/clock`` (integer nanoseconds; 0 before the first ``/clock``), kept non-decreasing. The bag is
+flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_shutdown`, after a short
+drain of what is already queued. Topic names in the bag are fully qualified (``/vehicle/...``).
+
+Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
+before its sample's ``/clock`` tick is stamped with the previous tick (one Ts early). When both
+are waiting, the executor serves ``/clock`` first (it is subscribed first), so with the lock-step
+simulator this shows only if a tick is delayed in transit. Messages with a header
+(``vehicle/wheel_states``, ``/diagnostics``) also carry their own sim-time stamp.
+
+Parameters:
+    output (string): bag directory to create; default ``runs/bag_<UTC timestamp>``.
+    topics (string[]): topics to record, each one of :data:`TOPIC_TYPES`; default all.
+    clock_best_effort (bool): subscribe to ``/clock`` best effort, to match best-effort clock
+        publishers (``rclcpp::ClockQoS``, ``ros2 bag play --clock``); default False: reliable,
+        like vehicle_sim's SAMPLE_QOS publisher, so no tick (and no stamp) is lost.
+
+Run: ``python -m dnc_mpc_ros.nodes.bag_recorder --ros-args -p output:=runs/my_bag``.
+"""
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
+from rosgraph_msgs.msg import Clock
+
+from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.nodes.messages import LATCHED_QOS
+from dnc_mpc_ros.nodes.ros_main import spin_node
+from dnc_mpc_ros.recording import BagWriter, message_class
+
+NODE_NAME = 'bag_recorder'
+NS_PER_S = 1_000_000_000
+
+_FLOAT64 = 'std_msgs/msg/Float64'
+_ARRAY = 'std_msgs/msg/Float64MultiArray'
+LATCHED_TOPICS: tuple[str, ...] = (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
+                                   ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)
+
+#: The fixed topic -> type map of the contract (DESIGN.md section 5), in recording order.
+TOPIC_TYPES: dict[str, str] = {
+    ifc.TOPIC_VELOCITY: _FLOAT64,
+    ifc.TOPIC_SIDESLIP: _FLOAT64,
+    ifc.TOPIC_YAW_RATE: _FLOAT64,
+    ifc.TOPIC_WHEEL_STATES: 'sensor_msgs/msg/JointState',
+    **{ifc.torque_cmd_topic(w): _FLOAT64 for w in ifc.WHEELS},
+    **{ifc.plan_topic(w): _ARRAY for w in ifc.WHEELS},
+    **{t: _ARRAY for t in LATCHED_TOPICS},
+    ifc.TOPIC_CLOCK: 'rosgraph_msgs/msg/Clock',
+    ifc.TOPIC_DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+
+#: Per-sample topics: reliable volatile like ``SAMPLE_QOS``, with a deeper queue so a busy
+#: recorder does not drop samples (depth does not affect QoS matching).
+RECORD_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: ``/clock`` with ``clock_best_effort``: matches any clock publisher, but a best-effort reader
+#: drops what arrives before it has discovered the writer (and under load).
+CLOCK_BEST_EFFORT_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                                   reliability=ReliabilityPolicy.BEST_EFFORT,
+                                   durability=DurabilityPolicy.VOLATILE)
+
+
+def _contract_name(topic: str) -> str:
+    """The key of ``topic`` in :data:`TOPIC_TYPES` (accepts ``vehicle/x`` and ``/vehicle/x``)."""
+    for name in TOPIC_TYPES:
+        if name.lstrip('/') == topic.lstrip('/'):
+            return name
+    raise ValueError(f"parameter 'topics': {topic!r} is not a contract topic; choose from "
+                     f'{", ".join(TOPIC_TYPES)}')
+
+
+def default_output() -> str:
+    """``runs/bag_<UTC timestamp>``, e.g. ``runs/bag_20250101T120000Z``."""
+    return f'runs/bag_{datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")}'
+
+
+def clock_to_ns(msg: Clock) -> int:
+    """Simulation time of a Clock message, integer nanoseconds."""
+    return int(msg.clock.sec) * NS_PER_S + int(msg.clock.nanosec)
+
+
+class BagRecorderNode(Node):
+    """Records the configured contract topics, stamped with simulation time, into one bag."""
+
+    #: After SIGINT/SIGTERM, ``spin_node`` keeps spinning this long (s) so messages already
+    #: delivered to our subscriptions still reach the bag before it is closed.
+    shutdown_drain_s: float = 0.25
+
+    bag: BagWriter
+    bag_path: Path
+    stamp_ns: int          # latest sim time from /clock, ns (non-decreasing)
+    errors: int            # messages that could not be recorded (logged, never raised)
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        """Declare parameters, open the bag, subscribe to every configured topic.
+
+        Args:
+            node_kwargs: Passed to ``rclpy.node.Node`` (tests give ``context=`` and
+                ``parameter_overrides=``).
+
+        Raises:
+            ValueError: A bad ``output`` (empty, or exists already) or ``topics`` entry; the
+                message names the parameter and value.
+        """
+        super().__init__(NODE_NAME, **node_kwargs)
+        output = self.declare_parameter('output', default_output()).value
+        topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
+        clock_best_effort = self.declare_parameter('clock_best_effort', False).value
+        if not output:
+            raise ValueError("parameter 'output' must be a non-empty directory path")
+        if not topics:
+            raise ValueError("parameter 'topics' must name at least one topic")
+        names = list(dict.fromkeys(_contract_name(t) for t in topics))
+
+        self.stamp_ns = 0
+        self.errors = 0
+        self._counts: dict[str, int] = {}
+        self._clock_backwards_warned = False
+        # Contract name -> fully qualified name (namespace and remapping applied).
+        resolved = {name: self.resolve_topic_name(name) for name in names}
+        self._clock_topic = self.resolve_topic_name(ifc.TOPIC_CLOCK)
+        self._record_clock = ifc.TOPIC_CLOCK in resolved
+        self.bag_path = Path(output)
+        try:
+            self.bag = BagWriter(self.bag_path, {resolved[n]: TOPIC_TYPES[n] for n in names},
+                                 latched=[resolved[n] for n in names if n in LATCHED_TOPICS])
+        except FileExistsError as exc:
+            raise ValueError(f"parameter 'output': {exc}") from exc
+        self._counts = {resolved[n]: 0 for n in names}
+
+        # /clock is always followed: it gives the stamps, recorded or not. It is subscribed
+        # first so that, when a /clock and a data message are ready in the same executor wait,
+        # the executor (which serves ready subscriptions in creation order) advances the stamp
+        # before recording the data of that sample.
+        self._subscriptions_by_topic: dict[str, Subscription] = {
+            self._clock_topic: self.create_subscription(
+                Clock, ifc.TOPIC_CLOCK, self._on_clock,
+                CLOCK_BEST_EFFORT_QOS if clock_best_effort else RECORD_QOS, raw=True,
+                event_callbacks=self._match_logger(self._clock_topic))}
+        for name in names:
+            if name == ifc.TOPIC_CLOCK:
+                continue
+            topic = resolved[name]
+            qos = LATCHED_QOS if name in LATCHED_TOPICS else RECORD_QOS
+            self._subscriptions_by_topic[topic] = self.create_subscription(
+                message_class(TOPIC_TYPES[name]), name, self._make_callback(topic), qos,
+                raw=True, event_callbacks=self._match_logger(topic))
+        self.get_logger().info(f'recording {len(names)} topics to {self.bag_path}')
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages received per recorded topic (fully qualified names), a copy."""
+        return dict(self._counts)
+
+    def _match_logger(self, topic: str) -> SubscriptionEventCallbacks:
+        """Debug log whenever publishers on ``topic`` connect or go (which sources are live)."""
+        def matched(info: QoSSubscriptionMatchedInfo) -> None:
+            self.get_logger().debug(f'{topic}: {info.current_count} publisher(s) matched')
+        return SubscriptionEventCallbacks(matched=matched)
+
+    def _make_callback(self, topic: str) -> Callable[[bytes], None]:
+        """A raw-subscription callback that records into ``topic``."""
+        def callback(raw: bytes) -> None:
+            self._record(topic, raw)
+        return callback
+
+    def _on_clock(self, raw: bytes) -> None:
+        """Advance the stamp from a /clock message (never backwards), then record it."""
+        try:
+            now_ns = clock_to_ns(deserialize_message(raw, Clock))
+        except Exception as exc:  # noqa: BLE001 - a bad message must not stop the recorder
+            self.errors += 1
+            self.get_logger().error(f'{self._clock_topic}: undecodable Clock message: {exc}',
+                                    throttle_duration_sec=5.0)
+            return
+        if now_ns >= self.stamp_ns:
+            self.stamp_ns = now_ns
+        elif not self._clock_backwards_warned:
+            self._clock_backwards_warned = True
+            self.get_logger().warning(
+                f'{self._clock_topic}: sim time went back from {self.stamp_ns} ns to {now_ns} '
+                'ns; holding stamps at the latest time so the bag stays monotone')
+        if self._record_clock:
+            self._record(self._clock_topic, raw)
+
+    def _record(self, topic: str, raw: bytes) -> None:
+        """Write one raw message at the current sim time; log, never raise, on failure."""
+        self._counts[topic] += 1
+        if self.bag.closed:
+            return
+        try:
+            self.bag.write(topic, self.stamp_ns, raw)
+        except Exception as exc:  # noqa: BLE001 - a bad message must not stop the recorder
+            self.errors += 1
+            self.get_logger().error(f'{topic}: message not recorded: {exc}',
+                                    throttle_duration_sec=5.0)
+
+    def on_shutdown(self) -> None:
+        """Flush and close the bag (idempotent); called by ``spin_node`` on SIGINT/SIGTERM."""
+        if getattr(self, 'bag', None) is None or self.bag.closed:
+            return
+        self.bag.close()
+        total = sum(self.bag.counts.values())
+        self.get_logger().info(f'wrote {total} messages on {len(self.bag.counts)} topics to '
+                               f'{self.bag_path}')
+
+    def destroy_node(self) -> None:
+        """Close the bag before the node goes, even when ``on_shutdown`` was not called."""
+        self.on_shutdown()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run dnc_mpc_ros bag_recorder``."""
+    return spin_node(BagRecorderNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
