@@ -10,3 +10,5 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 if not os.environ.get('ROS_DOMAIN_ID'):
     os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 101))
 os.environ.setdefault('MPLBACKEND', 'Agg')
+# rclpy wheels skip field type checks by default: Float64(data=1) would serialize garbage.
+os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')
