@@ -133,3 +133,27 @@ def _frozen(a: Any, dtype: type = float) -> np.ndarray:
     b = np.array(a, dtype=dtype)
     b.setflags(write=False)
     return b
+
+
+def linearization_check(model: TwoTrackModel, steady_state: SteadyState, lm: LinearModel,
+                        epsilons=(1e-2, 1e-3, 1e-4)) -> dict[str, Any]:
+    """One-sample prediction error of the ZOH model against the integrated nonlinear model.
+
+    Perturbs the steady state by ``eps * (dx, du)`` along a fixed direction (1 m/s, 1 deg,
+    5 deg/s, 1 rad/s per wheel; 10, -10, 10, 5 N m), integrates one sample with tight
+    tolerances, and compares with ``x_ss + A_d eps dx + B_d eps du``. For a correct
+    linearization the error is O(eps^2): the log-log slope is 2.
+    """
+    from .plant import Plant
+    plant = Plant(model, lm.Ts, abstol=1e-14, reltol=1e-12)
+    dx = np.r_[1.0, np.radians(1.0), np.radians(5.0), 1.0, 1.0, -1.0, 1.0]
+    du = np.r_[10.0, -10.0, 10.0, 5.0]
+    eps = np.asarray(epsilons, dtype=float)
+    errors = []
+    for e in eps:
+        x_next = plant.step(steady_state.x_ss + e * dx, steady_state.u_ss + e * du,
+                            steady_state.p_ss)
+        pred = steady_state.x_ss + lm.A_d @ (e * dx) + lm.B_d @ (e * du)
+        errors.append(float(np.linalg.norm(x_next - pred)))
+    slope = float(np.polyfit(np.log10(eps), np.log10(errors), 1)[0])
+    return {'epsilons': eps.tolist(), 'errors': errors, 'slope': slope}

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     """Compute, print and optionally write the steady state and linear model; 0 on success."""
     import numpy as np
 
-    from .linearize import linearize
+    from .linearize import linearization_check, linearize
     from .model import INPUT_UNITS, STATE_UNITS, TwoTrackModel
     from .parameters import VehicleConfigError, load_vehicle_parameters
     from .steady_state import SteadyStateError, solve_steady_state
@@ -88,6 +88,11 @@ def run(args: argparse.Namespace) -> int:
         print('discrete eigenvalues:')
         print('  ' + '  '.join(_fmt_complex(e) for e in lm.eig_d))
         print(f'  spectral radius {float(np.max(np.abs(lm.eig_d))):.6f}')
+        check = linearization_check(model, ss, lm)
+        print('\nlinear-model check (one sample, ZOH model vs integrated nonlinear model):')
+        for e, err in zip(check['epsilons'], check['errors'], strict=True):
+            print(f'  perturbation scale {e:.0e}: prediction error {err:.3e}')
+        print(f'  log-log slope {check["slope"]:.4f} (2 = second-order error, as it must be)')
 
     json_path = getattr(args, 'json', None)
     if json_path is not None:
@@ -102,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
             'vehicle_parameters': params.to_dict(),
         }
         doc.update(lm.to_dict())
+        doc['linearization_check'] = check
         path = Path(json_path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')

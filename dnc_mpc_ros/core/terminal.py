@@ -14,6 +14,7 @@ certificate fails is refused with :class:`~dnc_mpc_ros.core.errors.DesignError`.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -209,7 +210,10 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
     try:
-        prob.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():
+            # 'optimal_inaccurate' is reported in info; the numpy certificate decides.
+            warnings.simplefilter('ignore', UserWarning)
+            prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError as exc:
         raise DesignError(f'LMI (requirement1): solver failed: {exc}') from exc
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
