@@ -302,11 +302,10 @@ def test_topics_types_and_latched_model_before_start(ros, bus, ctrl):
     node = wheel_node(ros, ctrl, 'front_left', mode='coop')
     bus.connect([node], plans=False)
     assert node.get_name() == 'wheel_controller_front_left' and node.ctrl is ctrl
-    pubs = dict(node.get_publisher_names_and_types_by_node(node.get_name(), '/'))
-    assert pubs['/wheel/front_left/torque_cmd'] == ['std_msgs/msg/Float64']
-    assert pubs['/wheel/front_left/plan'] == ['std_msgs/msg/Float64MultiArray']
-    assert pubs['/diagnostics'] == ['diagnostic_msgs/msg/DiagnosticArray']
-    subs = dict(node.get_subscriber_names_and_types_by_node(node.get_name(), '/'))
+    name = node.get_name()
+    expected_pubs = {'/wheel/front_left/torque_cmd': 'std_msgs/msg/Float64',
+                     '/wheel/front_left/plan': 'std_msgs/msg/Float64MultiArray',
+                     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
     expected = {'/vehicle/velocity': 'std_msgs/msg/Float64',
                 '/vehicle/sideslip': 'std_msgs/msg/Float64',
                 '/vehicle/yaw_rate': 'std_msgs/msg/Float64',
@@ -314,6 +313,16 @@ def test_topics_types_and_latched_model_before_start(ros, bus, ctrl):
                 **{f'/wheel/{w}/plan': 'std_msgs/msg/Float64MultiArray'
                    for w in ifc.WHEELS if w != 'front_left'},
                 **{'/' + t: 'std_msgs/msg/Float64MultiArray' for t in bus.lm_pubs}}
+    graph = {}
+
+    def graph_complete() -> bool:   # the graph cache fills asynchronously (discovery)
+        graph['pubs'] = dict(node.get_publisher_names_and_types_by_node(name, '/'))
+        graph['subs'] = dict(node.get_subscriber_names_and_types_by_node(name, '/'))
+        return set(expected_pubs) <= set(graph['pubs']) and set(expected) <= set(graph['subs'])
+    ros.spin_until(graph_complete, 10.0, 'node graph complete')
+    pubs, subs = graph['pubs'], graph['subs']
+    for topic, typ in expected_pubs.items():
+        assert pubs[topic] == [typ], topic
     for topic, typ in expected.items():
         assert subs[topic] == [typ], topic
     assert '/wheel/front_left/plan' not in subs

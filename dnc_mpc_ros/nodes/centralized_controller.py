@@ -36,7 +36,11 @@ class CentralizedControllerNode(ControllerNodeBase):
     def __init__(self, node_name: str = NODE_NAME, controller: VehicleController | None = None,
                  **kwargs) -> None:
         super().__init__(node_name, controller=controller, **kwargs)
-        self.controller_config()  # refuse bad controller parameters now
+        try:
+            self.controller_config()  # refuse bad controller parameters now
+        except BaseException:
+            self.destroy_node()   # a refused node must not linger in the graph
+            raise
         self.core: CentralizedControllerCore | None = None
 
     def describe(self) -> str:

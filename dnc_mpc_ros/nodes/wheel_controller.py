@@ -98,9 +98,13 @@ class ControllerNodeBase(Node):
     def __init__(self, node_name: str, controller: VehicleController | None = None,
                  **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._declare_config_parameters()
-        self.linear_model_timeout = float(
-            self.declare_parameter('linear_model_timeout', 30.0).value)
+        try:
+            self._declare_config_parameters()
+            self.linear_model_timeout = float(
+                self.declare_parameter('linear_model_timeout', 30.0).value)
+        except BaseException:
+            self.destroy_node()   # a refused node must not linger in the graph
+            raise
         self.ctrl: VehicleController | None = None
         self.exit_code = 0
         self.gate = SampleGate()
@@ -304,6 +308,17 @@ class WheelControllerNode(ControllerNodeBase):
                 raise ValueError(f"parameter 'wheel' is required: one of {', '.join(ifc.WHEELS)}")
             node_name = f'{NODE_PREFIX}_{ifc.check_wheel(hint)}'
         super().__init__(node_name, controller=controller, **kwargs)
+        try:
+            self._declare_wheel_parameters(wheel)
+        except BaseException:
+            self.destroy_node()   # a refused node must not linger in the graph
+            raise
+        self.core: WheelControllerCore | None = None
+        self.superseded_samples = 0
+        self.rejected_plans = 0
+        self._round_started = 0.0
+
+    def _declare_wheel_parameters(self, wheel: str | None) -> None:
         self.wheel = ifc.check_wheel(self.declare_parameter('wheel', wheel or '').value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
         self.mode = self.declare_parameter('mode', 'dnc').value
@@ -317,10 +332,6 @@ class WheelControllerNode(ControllerNodeBase):
         if not self.peer_timeout > 0:
             raise ValueError(f"parameter 'peer_timeout' must be > 0 s; got {self.peer_timeout}")
         self.controller_config()  # refuse bad controller parameters now, not at the model
-        self.core: WheelControllerCore | None = None
-        self.superseded_samples = 0
-        self.rejected_plans = 0
-        self._round_started = 0.0
 
     @property
     def iterative(self) -> bool:
