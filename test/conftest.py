@@ -12,3 +12,8 @@ if not os.environ.get('ROS_DOMAIN_ID'):
 os.environ.setdefault('MPLBACKEND', 'Agg')
 # rclpy wheels skip field type checks by default: Float64(data=1) would serialize garbage.
 os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')
+# Terminal designs are cached on disk (the vehicle SDP takes seconds); keep the tests' cache
+# inside this session, so every run starts cold and leaves nothing in the home directory.
+if not os.environ.get('DNC_MPC_CACHE_DIR'):
+    import tempfile
+    os.environ['DNC_MPC_CACHE_DIR'] = tempfile.mkdtemp(prefix='dnc_mpc_cache_')

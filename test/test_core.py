@@ -356,3 +356,26 @@ def test_lqr_weight_shapes_are_checked():
         terminal_gains(r, [np.eye(2)] * 3, [1.0] * 3)
     with pytest.raises(ModelError, match='R_L'):
         terminal_gains(r, [1.0] * 3, [0.0] * 3)
+
+
+def test_design_cache_reuses_only_certified_designs(tmp_path):
+    import json
+
+    from dnc_mpc_ros.core.design_cache import build_cached
+    p = random_problem(seed=5)
+    first = build_cached(p, [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
+    files = list(tmp_path.glob('design_*.json'))
+    assert len(files) == 1 and 'cached' not in first.terminal.method
+    again = build_cached(p, [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
+    assert 'cached, re-certified' in again.terminal.method
+    for a, b in zip(first.terminal.P, again.terminal.P):
+        assert np.array_equal(a, b)
+    # a tampered entry (P_i far too small: (requirement1) fails) is recomputed, not used
+    data = json.loads(files[0].read_text())
+    data['P'] = [(0.001 * np.eye(len(P))).tolist() for P in data['P']]
+    files[0].write_text(json.dumps(data))
+    fixed = build_cached(p, [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
+    assert 'cached' not in fixed.terminal.method and fixed.terminal.certificate.ok
+    # another problem, another key
+    build_cached(random_problem(seed=6), [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob('design_*.json'))) == 2

@@ -30,6 +30,7 @@ import yaml
 from scipy.linalg import solve_discrete_are
 
 from ..core.design import DnCDesign
+from ..core.design_cache import build_cached
 from ..core.errors import ModelError
 from ..paths import config_file
 from .structure import REALIZATION_TOL, VehicleStructure
@@ -145,7 +146,8 @@ def local_value_matrix(design: DnCDesign, j: int) -> np.ndarray:
 class VehicleController:
     """The distributed vehicle controller, designed once from the linear model."""
 
-    def __init__(self, lm: LinearModelData, config: ControllerConfig | None = None):
+    def __init__(self, lm: LinearModelData, config: ControllerConfig | None = None,
+                 cache_dir: Path | None = None, use_cache: bool = True):
         lm.validate()
         self.lm = lm
         self.config = cfg = config or load_controller_config()
@@ -160,9 +162,13 @@ class VehicleController:
         self.problem = st.problem(Qy, [cfg.input_weight] * st.M, cfg.rho, self.du_lower,
                                   self.du_upper, cfg.horizon)
         nbar = self.problem.n_virtual
-        self.design = DnCDesign.build(
-            self.problem, QL=[cfg.terminal_lqr_q * np.eye(n) for n in nbar],
-            RL=[cfg.terminal_lqr_r] * st.M, method=cfg.terminal_design)
+        QL = [cfg.terminal_lqr_q * np.eye(n) for n in nbar]
+        RL = [cfg.terminal_lqr_r] * st.M
+        if use_cache:   # the SDP takes seconds; every node of a run designs the same thing
+            self.design = build_cached(self.problem, QL, RL, method=cfg.terminal_design,
+                                       cache_dir=cache_dir)
+        else:
+            self.design = DnCDesign.build(self.problem, QL, RL, method=cfg.terminal_design)
         self.S = [local_value_matrix(self.design, j) for j in range(st.M)]
         self.split_maps = {'equal': self._split_maps(value_weighted=False),
                            'value_optimal': self._split_maps(value_weighted=True)}

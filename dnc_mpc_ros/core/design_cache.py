@@ -1,0 +1,87 @@
+"""A file cache of terminal designs: the SDP of ``(requirement1)`` is the slow part of a
+design (seconds for the vehicle), and every node of a run designs the same thing.
+
+The key is a SHA-256 of the problem (every matrix, rounded to 12 significant digits), the
+LQR weights and the method. A cached design is never trusted: its ``P_i`` are re-certified
+in numpy (:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-checked by
+LP (:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .design import DnCDesign
+from .errors import DesignError
+from .invariant import Polytope
+from .model import DistributedProblem, _frozen
+from .terminal import design_from_P, design_terminal
+from .transform import Reformulation
+
+
+def default_cache_dir() -> Path:
+    """``$DNC_MPC_CACHE_DIR``, else ``~/.cache/dnc_mpc_ros``."""
+    env = os.environ.get('DNC_MPC_CACHE_DIR')
+    return Path(env) if env else Path.home() / '.cache' / 'dnc_mpc_ros'
+
+
+def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str,
+               objective: str) -> str:
+    h = hashlib.sha256()
+
+    def add(a) -> None:
+        arr = np.asarray(a, dtype=float)
+        h.update(str(arr.shape).encode())
+        h.update(np.array2string(arr.ravel(), precision=12, floatmode='maxprec',
+                                 threshold=10 ** 9).encode())
+    for row in problem.A:
+        for a in row:
+            add(a)
+    for row in problem.B:
+        for b in row:
+            add(b)
+    for seq in (problem.Q, problem.R, problem.u_lower, problem.u_upper, QL, RL):
+        for a in seq:
+            add(a)
+    add(problem.rho)
+    h.update(f'{problem.N}|{method}|{objective}'.encode())
+    return h.hexdigest()[:32]
+
+
+def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
+                 objective: str = 'closest', cache_dir: Path | None = None) -> DnCDesign:
+    """:meth:`DnCDesign.build`, reusing a verified cached design when there is one."""
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = cache_dir / f'design_{design_key(problem, QL, RL, method, objective)}.json'
+    reform = Reformulation.of(problem)
+    if path.is_file():
+        try:
+            data = json.loads(path.read_text())
+            terminal = design_from_P(problem, reform, [np.asarray(k) for k in data['K']],
+                                     [np.asarray(p) for p in data['P']],
+                                     method=data['method'] + ' (cached, re-certified)')
+            sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']))
+                    for s in data['terminal_sets']]
+            return DnCDesign.from_terminal(problem, reform, terminal, sets)
+        except (DesignError, KeyError, ValueError, TypeError):
+            pass  # stale or corrupt: recompute below and overwrite
+    terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
+    design = DnCDesign.from_terminal(problem, reform, terminal)
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        payload = {'method': terminal.method, 'K': [k.tolist() for k in terminal.K],
+                   'P': [p.tolist() for p in terminal.P],
+                   'terminal_sets': [s.to_dict() for s in design.sets]}
+        fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix='.tmp')
+        with os.fdopen(fd, 'w') as fh:
+            json.dump(payload, fh)
+        os.replace(tmp, path)   # atomic: concurrent nodes never read half a file
+    except OSError:
+        pass  # a read-only home is no reason to fail a design
+    return design
