@@ -362,7 +362,7 @@ def test_design_cache_reuses_only_certified_designs(tmp_path):
     import json
 
     from dnc_mpc_ros.core.design_cache import build_cached
-    p = random_problem(seed=5)
+    p = random_problem(seed=3)
     first = build_cached(p, [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
     files = list(tmp_path.glob('design_*.json'))
     assert len(files) == 1 and 'cached' not in first.terminal.method
@@ -377,5 +377,5 @@ def test_design_cache_reuses_only_certified_designs(tmp_path):
     fixed = build_cached(p, [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
     assert 'cached' not in fixed.terminal.method and fixed.terminal.certificate.ok
     # another problem, another key
-    build_cached(random_problem(seed=6), [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
+    build_cached(random_problem(seed=3, N=5), [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
     assert len(list(tmp_path.glob('design_*.json'))) == 2
