@@ -35,6 +35,11 @@ def run(args: argparse.Namespace) -> int:
         plan = {name: (args.mode, it)}
     else:
         plan = dict(DEFAULT_STRATEGIES)
+    # Design once here: the nodes find the verified design in the cache instead of each
+    # solving the same SDP (they re-certify it on load).
+    from .vehicle.vehicle_cli import build
+    print('designing the distributed controller once (cached for the nodes) ...', flush=True)
+    build(args.scenario)
     results = []
     with tqdm(total=len(plan), desc='closed-loop runs', disable=args.no_progress,
               file=sys.stderr) as bar:
