@@ -60,7 +60,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_table(results: list[dict]) -> None:
     ref = next((r.get('closed_loop_cost') for r in results if r['mode'] == 'centralized'), None)
-    print(f'\n{"strategy":<12} {"cost":>9} {"vs cent.":>9} {"settle V":>9} {"beta":>6} '
+    print('\nsettling: initial transient into a 2 % band of the steady state, before the first '
+          'disturbance ("-": not settled by then)')
+    print(f'{"strategy":<12} {"cost":>9} {"vs cent.":>9} {"settle V":>9} {"beta":>6} '
           f'{"yaw":>6} {"peak |T|":>9} {"solve ms med/p99 (worst node)":>30} '
           f'{"msgs/smp":>9} {"bytes/smp":>10}')
     for r in results:
@@ -69,11 +71,14 @@ def _print_table(results: list[dict]) -> None:
         st = r['solve_time_ms']
         worst = max(st.values(), key=lambda v: v['median']) if st else None
         solve = f'{worst["median"]:.3f} / {worst["p99"]:.3f}' if worst else 'n/a'
-        print(f'{r["name"]:<12} {cost:>9.3f} {rel:>9} {r.get("settling_V_s", float("nan")):>8.1f}s '
-              f'{r.get("settling_beta_s", float("nan")):>5.1f}s '
-              f'{r.get("settling_yaw_rate_s", float("nan")):>5.1f}s '
+        st_v, st_b, st_r = (_fmt_s(r.get(f'settling_{k}_s')) for k in ('V', 'beta', 'yaw_rate'))
+        print(f'{r["name"]:<12} {cost:>9.3f} {rel:>9} {st_v:>9} {st_b:>6} {st_r:>6} '
               f'{r["peak_torque_Nm"]:>8.1f}  {solve:>30} '
               f'{r["inter_node_msgs_per_sample"]:>9.1f} {r["inter_node_bytes_per_sample"]:>10.0f}')
+
+
+def _fmt_s(v) -> str:
+    return '-' if v is None else f'{v:.1f}s'
 
 
 def _plot(results: list[dict], path: Path) -> None:

@@ -74,7 +74,15 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     return cmds
 
 
-def run_one(spec: RunSpec, timeout: float = 600.0, log=print) -> dict:
+def first_disturbance(scenario_name: str) -> float:
+    """Time of the scenario's first disturbance (its duration when it has none), s."""
+    from vehicle_sim.scenario import load_scenario
+    sc = load_scenario(scenario_name)
+    return min([p.start for p in sc.yaw_moment_pulses] + [f.time for f in sc.friction_steps]
+               + [sc.duration])
+
+
+def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
     """Start the processes, wait for the simulator to finish, stop the rest, read the bag."""
     run_dir = spec.out_dir / spec.name
     bag_dir = run_dir / 'bag'
@@ -109,7 +117,7 @@ def run_one(spec: RunSpec, timeout: float = 600.0, log=print) -> dict:
         _stop_all(procs)
         for fh in logs.values():
             fh.close()
-    metrics = bag_metrics(bag_dir)
+    metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
                     'bag': str(bag_dir), 'wall_time_s': wall,
                     'exit_codes': {n: p.returncode for n, p in procs.items()}})
@@ -131,8 +139,12 @@ def _stop_all(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> None:
                 p.wait()
 
 
-def bag_metrics(bag_dir: Path, band: float = 0.02) -> dict:
-    """Closed-loop metrics from a recorded bag (everything from the bag alone)."""
+def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None = None) -> dict:
+    """Closed-loop metrics from a recorded bag (everything from the bag alone).
+
+    Settling times are those of the initial transient: within ``settle_window`` s (the time
+    of the scenario's first disturbance; default: the whole run).
+    """
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
@@ -143,7 +155,8 @@ def bag_metrics(bag_dir: Path, band: float = 0.02) -> dict:
     msgs_between_nodes, bytes_between_nodes = 0, 0
     with Reader(bag_dir) as reader:
         for conn, _t, raw in reader.messages():
-            topic = conn.topic
+            topic = conn.topic.lstrip('/') if conn.topic not in ('/clock', '/diagnostics') \
+                else conn.topic
             if topic.startswith('wheel/') and (topic.endswith('/plan')
                                                or topic.endswith('/torque_cmd')):
                 if topic.endswith('/plan'):
@@ -181,7 +194,8 @@ def bag_metrics(bag_dir: Path, band: float = 0.02) -> dict:
     if x_ss is not None:
         for key, sig, ref in (('V', V, x_ss[0]), ('beta', beta, x_ss[1]),
                               ('yaw_rate', r, x_ss[2])):
-            out[f'settling_{key}_s'] = settling_time(sig, ref, band, 0.1)
+            k_end = n if settle_window is None else min(n, int(round(settle_window / 0.1)))
+            out[f'settling_{key}_s'] = settling_time(sig[:k_end], ref, band, 0.1)
     tq = np.asarray(effort[:n]) if effort else np.zeros((0, 4))
     if x_ss is not None and u_ss is not None and len(speeds) >= n:
         from .vehicle.controller import load_controller_config, stage_cost
@@ -200,12 +214,13 @@ def bag_metrics(bag_dir: Path, band: float = 0.02) -> dict:
     return out
 
 
-def settling_time(sig: np.ndarray, ref: float, band: float, Ts: float) -> float:
-    """First time after which ``|sig - ref| <= band * |ref|`` holds to the end (s)."""
+def settling_time(sig: np.ndarray, ref: float, band: float, Ts: float) -> float | None:
+    """First time after which ``|sig - ref| <= band * |ref|`` holds to the end of ``sig``
+    (s); None when it is still outside the band at the end."""
     tol = band * abs(ref) if ref != 0 else band
     outside = np.flatnonzero(np.abs(np.asarray(sig) - ref) > tol)
     if outside.size == 0:
         return 0.0
     if outside[-1] == len(sig) - 1:
-        return float('inf')
+        return None
     return float((outside[-1] + 1) * Ts)
