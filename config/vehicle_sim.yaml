@@ -33,4 +33,5 @@ vehicle_sim:
     # ... or until this many seconds after start-up (then start anyway, with a warning), s
     start_timeout: 10.0
     # shut down (exit code 0) once the scenario's duration is simulated
+    wait_for_subscribers: ""   # e.g. "bag_recorder": hold sample 0 until it subscribes
     exit_on_done: true

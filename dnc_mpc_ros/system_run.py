@@ -70,7 +70,10 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                                               'iterations': max(spec.iterations, 1)})]
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
                            *_ros_args({'scenario': spec.scenario,
-                                       'mode': 'realtime' if spec.realtime else 'lockstep'})]
+                                       'mode': 'realtime' if spec.realtime else 'lockstep',
+                                       # the bag must hold every sample from sample 0 on
+                                       'wait_for_subscribers': 'bag_recorder',
+                                       'start_timeout': 60.0})]
     return cmds
 
 

@@ -136,6 +136,9 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         _D, low=0.0, high=3600.0)),
     'wait_for_controllers': (True, _descriptor(
         'lock-step: hold sample 0 until every wheel/<name>/torque_cmd has a publisher', _B)),
+    'wait_for_subscribers': ('', _descriptor(
+        'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
+        'per-sample topic before sample 0 (within start_timeout)', _S)),
     'exit_on_done': (True, _descriptor(
         'shut down when the scenario is over (else keep spinning, publishing nothing)', _B)),
 }
@@ -175,6 +178,8 @@ class VehicleSimNode(Node):
         self.start_timeout = float(p['start_timeout'])
         self.wait_for_controllers = bool(p['wait_for_controllers']) and self.mode == 'lockstep'
         self.exit_on_done = bool(p['exit_on_done'])
+        self.wait_for_subscribers = [n.strip() for n in str(p['wait_for_subscribers']).split(',')
+                                     if n.strip()]
         self.core = _build_core(p)
         self.state = 'waiting'
         self.failed = False
@@ -282,16 +287,29 @@ class VehicleSimNode(Node):
         if self.mode == 'lockstep' and self.core.all_commands_in():
             self._step()
 
+    def _missing_subscribers(self) -> list[str]:
+        """Nodes of ``wait_for_subscribers`` not yet subscribed to every per-sample topic."""
+        if not self.wait_for_subscribers:
+            return []
+        missing = set()
+        for topic in (ifc.TOPIC_VELOCITY, ifc.TOPIC_SIDESLIP, ifc.TOPIC_YAW_RATE,
+                      ifc.TOPIC_WHEEL_STATES, ifc.TOPIC_CLOCK):
+            names = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
+            missing.update(n for n in self.wait_for_subscribers if n not in names)
+        return sorted(missing)
+
     def _on_start_poll(self) -> None:
         now = time.monotonic()
         if self._ready_at is None:
-            missing = [w for w, s in self._cmd_subs.items() if s.get_publisher_count() == 0]
-            if not self.wait_for_controllers or not missing:
+            missing = [w for w, s in self._cmd_subs.items() if s.get_publisher_count() == 0] \
+                if self.wait_for_controllers else []
+            missing += self._missing_subscribers()
+            if not missing:
                 self._ready_at = now
             elif now - self._created_at >= self.start_timeout:
-                self.get_logger().warn(f'no publisher on the torque command of '
-                                       f'{", ".join(missing)} after {self.start_timeout:g} s; '
-                                       'starting anyway')
+                self.get_logger().warn(f'still missing {", ".join(missing)} (torque command '
+                                       'publishers or subscribers) after '
+                                       f'{self.start_timeout:g} s; starting anyway')
                 self._ready_at = now
         if self._ready_at is None or now - self._ready_at < self.start_delay:
             return
