@@ -11,7 +11,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell $(PYTHON) -c 'import random; print(random.randint(1, 101))')
 export MPLBACKEND := Agg
 
-.PHONY: venv demo academic test bench clean
+.PHONY: venv demo academic vehicle test bench clean
 
 venv: $(STAMP)
 
@@ -23,10 +23,13 @@ $(STAMP): requirements.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/dnc-mpc academic --out runs/academic
+	$(BIN)/dnc-mpc run --out runs
 
 academic: $(STAMP)
 	$(BIN)/dnc-mpc academic --out runs/academic
+
+vehicle: $(STAMP)
+	$(BIN)/dnc-mpc vehicle --json runs/vehicle_inprocess.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test

@@ -1,0 +1,89 @@
+"""Multi-process system test: vehicle_sim, four wheel controllers and the recorder as separate
+OS processes (launch-free), a lock-step run of the default scenario, read back from the bag.
+
+In lock-step the ROS run and the in-process run (`dnc-mpc vehicle`) give the same torques.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dnc_mpc_ros.recording import read_bag, summarize_bag
+from dnc_mpc_ros.system_run import RunSpec, run_one
+from dnc_mpc_ros.vehicle.closed_loop import run_closed_loop
+from dnc_mpc_ros.vehicle.vehicle_cli import build
+
+
+@pytest.fixture(scope='module')
+def reference():
+    """The in-process set-up (also warms the design cache the nodes then reuse)."""
+    return build('cornering')
+
+
+@pytest.mark.parametrize('mode, iterations', [('dnc', 0), ('dnc_iter', 2)])
+def test_lockstep_run_matches_in_process_and_bag_reads_back(tmp_path, reference, mode,
+                                                            iterations):
+    ctrl, plant, scenario, p_of_t = reference
+    res = run_one(RunSpec(name=f'{mode}{iterations}', mode=mode, iterations=iterations,
+                          out_dir=tmp_path), timeout=300)
+    assert all(code == 0 for code in res['exit_codes'].values()), res['exit_codes']
+    n = int(round(scenario.duration / ctrl.lm.Ts))
+    assert res['samples'] == n + 1                      # x(0) .. x(N), every one recorded
+
+    # the bag: topics, types, counts, monotone sim-time stamps
+    summary = summarize_bag(res['bag'])
+    expect = {'/vehicle/velocity': 'std_msgs/msg/Float64',
+              '/vehicle/wheel_states': 'sensor_msgs/msg/JointState',
+              '/wheel/front_left/torque_cmd': 'std_msgs/msg/Float64',
+              '/vehicle/linear_model/a_d': 'std_msgs/msg/Float64MultiArray',
+              '/clock': 'rosgraph_msgs/msg/Clock',
+              '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+    for topic, typ in expect.items():
+        assert summary[topic]['type'] == typ, topic
+        assert summary[topic]['monotone'], topic
+    for topic in ('/vehicle/velocity', '/vehicle/sideslip', '/vehicle/yaw_rate',
+                  '/vehicle/wheel_states', '/clock'):
+        assert summary[topic]['count'] == n + 1, topic
+    assert summary['/vehicle/linear_model/a_d']['count'] == 1
+    assert summary['/wheel/rear_right/torque_cmd']['count'] == n + 1
+    plans = summary['/wheel/front_left/plan']['count']
+    assert plans == (n + 1) * (iterations + 1 if iterations else 0)
+
+    # the same torques as the in-process closed loop, to 1e-9
+    ref = run_closed_loop(ctrl, plant, scenario, p_of_t, mode, iterations)
+    applied = [m.msg.effort for m in read_bag(res['bag'])
+               if m.topic == '/vehicle/wheel_states']
+    ros_u = np.asarray(applied[1:])        # effort of sample k+1 = torque applied over k
+    np.testing.assert_allclose(ros_u, np.asarray(ref.u), rtol=0, atol=1e-9)
+    assert res['closed_loop_cost'] == pytest.approx(ref.cost, rel=1e-3)
+
+    # converged back to the cornering point (V within 0.2 m/s, yaw rate within 1 deg/s)
+    assert abs(res['V'][-1] - ctrl.lm.x_ss[0]) < 0.2
+    assert abs(res['yaw_rate'][-1] - ctrl.lm.x_ss[2]) < np.radians(1.0)
+    assert res['peak_torque_Nm'] <= 400.0 + 1e-9
+
+
+def test_settling_time_definition():
+    from dnc_mpc_ros.system_run import settling_time
+    sig = np.array([0.0, 0.5, 0.9, 0.99, 1.0, 1.0])
+    assert settling_time(sig, 1.0, 0.02, 0.1) == pytest.approx(0.3)
+    assert settling_time(np.ones(4), 1.0, 0.02, 0.1) == 0.0
+    assert settling_time(np.array([1.0, 1.0, 0.5]), 1.0, 0.02, 0.1) is None
+
+
+def test_run_report_table_and_figure(tmp_path, capsys):
+    from dnc_mpc_ros import run_cli
+    t = [0.1 * k for k in range(5)]
+    fake = {'name': 'dnc', 'mode': 'dnc', 't': t, 'V': [10, 10.5, 10.9, 11, 11],
+            'beta': [0.02, 0.015, 0.0125, 0.0125, 0.0125], 'yaw_rate': [0.7, 0.75, 0.77, 0.776,
+                                                                          0.776],
+            'closed_loop_cost': 2.0, 'settling_V_s': 0.3, 'settling_beta_s': None,
+            'settling_yaw_rate_s': 0.2, 'peak_torque_Nm': 400.0,
+            'solve_time_ms': {'wheel_controller/front_left': {'median': 0.05, 'p99': 0.2}},
+            'inter_node_msgs_per_sample': 0.0, 'inter_node_bytes_per_sample': 0.0}
+    cen = dict(fake, name='centralized', mode='centralized', closed_loop_cost=1.6)
+    run_cli._print_table([cen, fake])
+    out = capsys.readouterr().out
+    assert '+25.00%' in out and 'dnc' in out and ' - ' in out
+    run_cli._plot([cen, fake], tmp_path / 'fig.png')
+    assert (tmp_path / 'fig.png').read_bytes()[:4] == b'\x89PNG'
