@@ -155,6 +155,7 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
     series: dict[str, list] = {'vehicle/velocity': [], 'vehicle/sideslip': [],
                                'vehicle/yaw_rate': []}
     effort, speeds, stamps, solve_times, x_ss, u_ss = [], [], [], {}, None, None
+    Ts = None
     msgs_between_nodes, bytes_between_nodes = 0, 0
     with Reader(bag_dir) as reader:
         for conn, _t, raw in reader.messages():
@@ -177,6 +178,8 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
                 x_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
             elif topic == 'vehicle/linear_model/u_ss':
                 u_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
+            elif topic == 'vehicle/linear_model/sample_time':
+                Ts = float(ts.deserialize_cdr(raw, conn.msgtype).data[0])
             elif topic == '/diagnostics':
                 m = ts.deserialize_cdr(raw, conn.msgtype)
                 for st in m.status:
@@ -194,20 +197,22 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
     r = np.asarray(series['vehicle/yaw_rate'][:n])
     out = {'samples': n, 't': stamps[:n], 'V': V.tolist(), 'beta': beta.tolist(),
            'yaw_rate': r.tolist(), 'torques': effort[:n]}
+    if Ts is None:
+        raise RuntimeError(f'{bag_dir}: no vehicle/linear_model/sample_time recorded')
     if x_ss is not None:
         for key, sig, ref in (('V', V, x_ss[0]), ('beta', beta, x_ss[1]),
                               ('yaw_rate', r, x_ss[2])):
-            k_end = n if settle_window is None else min(n, int(round(settle_window / 0.1)))
-            out[f'settling_{key}_s'] = settling_time(sig[:k_end], ref, band, 0.1)
+            k_end = n if settle_window is None else min(n, int(round(settle_window / Ts)))
+            out[f'settling_{key}_s'] = settling_time(sig[:k_end], ref, band, Ts)
     tq = np.asarray(effort[:n]) if effort else np.zeros((0, 4))
     if x_ss is not None and u_ss is not None and len(speeds) >= n:
         from .vehicle.controller import load_controller_config, stage_cost
         cfg = load_controller_config()
         X = np.column_stack([V, beta, r, np.asarray(speeds[:n])])
-        # effort of sample k+1 is the torque applied over sample k
-        U = np.vstack([tq[1:], tq[-1:]]) if len(tq) else np.zeros((n, 4))
-        out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, U[k] - u_ss)
-                                            for k in range(n)))
+        # effort of sample k+1 is the torque applied over sample k: stages k = 0 .. n-2 (the
+        # last state has no recorded input), as the in-process loop sums them
+        out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, tq[k + 1] - u_ss)
+                                            for k in range(n - 1)))
     out['peak_torque_Nm'] = float(np.max(np.abs(tq))) if tq.size else float('nan')
     out['solve_time_ms'] = {k: {'median': 1e3 * float(np.median(v)),
                                 'p99': 1e3 * float(np.percentile(v, 99))}

@@ -355,7 +355,8 @@ def test_four_dnc_nodes_equal_dnc_mpc_one_command_per_sample(ros, bus, ctrl, att
 
 
 def test_samples_are_never_mixed(ros, bus, ctrl):
-    node = wheel_node(ros, ctrl, 'front_right')
+    # a wide spread, so the test's deliberate 0.2 s pauses stay inside one sample
+    node = wheel_node(ros, ctrl, 'front_right', sample_spread=5.0)
     bus.connect([node])
     xa, xb = measured(ctrl, 1), measured(ctrl, 2)
     effort = np.array(ctrl.lm.u_ss)
@@ -374,6 +375,21 @@ def test_samples_are_never_mixed(ros, bus, ctrl):
     ros.spin_for(0.2)
     assert bus.n_cmds(['front_right']) == [1]
     assert bus.diag['wheel_controller/front_right']['dropped_partial'] == '1'
+
+
+def test_a_lost_message_never_pairs_with_the_next_sample(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'rear_right')          # default spread, 0.05 s
+    bus.connect([node])
+    xa, xb = measured(ctrl, 1), measured(ctrl, 2)
+    effort = np.array(ctrl.lm.u_ss)
+    bus.publish(xa, effort, TS_NS, topics=('beta', 'r', 'ws'))  # sample a's V is lost
+    ros.spin_until(lambda: node.gate.missing == (ifc.TOPIC_VELOCITY,), 5.0, '3 of 4 in')
+    ros.spin_for(0.3)                                  # the next sample comes later
+    bus.publish(xb, effort, 2 * TS_NS)                 # V, beta, r, ws of sample b
+    ros.spin_until(lambda: bus.n_cmds(['rear_right']) == [1], 5.0, 'one command')
+    expected = reference(ctrl, DnCMPC(ctrl.design))(xb, effort)[3]
+    assert bus.cmds['rear_right'][0] == pytest.approx(expected, abs=1e-9)
+    assert node.gate.dropped_partial == 1
 
 
 def test_bad_inputs_hold_the_last_safe_command(ros, bus, ctrl):
@@ -448,7 +464,7 @@ def test_four_iterative_nodes_equal_cooperative_mpc(ros, bus, ctrl, mode, init):
         assert nd.core.degraded_samples == 0 and nd.superseded_samples == 0
         assert nd.last_result.iterations == 2
     keys = [key for key, _ in bus.plans['rear_right']]
-    assert keys == [((k + 1) * TS_NS, r) for k in range(len(DEVIATIONS)) for r in range(3)]
+    assert keys == [((k + 1) * TS_NS, r) for k in range(len(DEVIATIONS)) for r in range(2)]
     assert bus.diag['wheel_controller/rear_right']['iterations'] == '2'
     record_times(f'{mode}2 (per wheel node, all rounds)', nodes)
 
@@ -496,3 +512,27 @@ def test_executable_gives_up_after_linear_model_timeout(tmp_path):
             time.sleep(0.05)
     assert proc.returncode == 3, proc.stderr
     assert 'no linear model after 1 s: missing vehicle/linear_model/a_d' in proc.stderr
+
+
+def test_a_held_sample_forgets_the_plan_so_no_fallback_is_mis_shifted(ctrl):
+    from dnc_mpc_ros.nodes.controller_core import Sample, WheelControllerCore
+    core = WheelControllerCore(ctrl, 'front_left', 'coop', 2)
+    x = measured(ctrl, 1)
+    good = Sample(index=0, V=x[0], beta=x[1], yaw_rate=x[2], wheel_speeds=tuple(x[3:]),
+                  efforts=tuple(ctrl.lm.u_ss), stamp_ns=TS_NS)
+    core.begin_sample(good)
+    core.round([np.zeros((8, 1))] * 4)
+    core.round([np.zeros((8, 1))] * 4)
+    core.finish()
+    assert core.node.has_previous_plan()
+    held = core.hold(Sample(index=1, stamp_ns=2 * TS_NS, rejected=('vehicle/velocity: NaN',)))
+    assert held.held and not core.node.has_previous_plan()
+
+    now = [0.0]
+    gate = SampleGate(max_spread_s=0.05, clock=lambda: now[0])
+    gate.offer(ifc.TOPIC_SIDESLIP, 0.01)       # sample a: V lost
+    gate.offer(ifc.TOPIC_YAW_RATE, 0.7)
+    now[0] = 1.0                               # the next sample, a command timeout later
+    assert not gate.offer(ifc.TOPIC_VELOCITY, 11.0)
+    assert gate.dropped_partial == 1 and gate.missing == (ifc.TOPIC_SIDESLIP, ifc.TOPIC_YAW_RATE,
+                                                          ifc.TOPIC_WHEEL_STATES)

@@ -126,6 +126,32 @@ def test_min_trace_and_corollary1_routes():
         assert np.all(np.diag(Mdd) >= off - 1e-7)
 
 
+def test_corollary1_lp_certifies_a_diagonally_dominant_design():
+    """Corollary 1 is only sufficient: on a weakly coupled, fast plant it succeeds, and its
+    matrix is diagonally dominant with a nonnegative diagonal."""
+    rng = np.random.default_rng(0)
+    M, n = 3, 2
+    A = [[0.05 * rng.standard_normal((n, n)) for _ in range(M)] for _ in range(M)]
+    B = [[0.1 * rng.standard_normal((n, 1)) for _ in range(M)] for _ in range(M)]
+    Q = []
+    for _ in range(M):
+        G = rng.standard_normal((M * n, M * n))
+        Q.append(0.1 * G @ G.T + np.eye(M * n))
+    p = DistributedProblem.create(A, B, Q, [np.eye(1)] * M, rho=[1, 0.5, 2],
+                                  u_lower=[[-1]] * M, u_upper=[[1]] * M, N=5)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * M, [1.0] * M)
+    dd = design_diagonal_dominance(p, r, K)
+    assert dd.certificate.ok and dd.method == 'dd/min_trace'
+    D = dd.Pbar - dd.Phat
+    AK = block_diag(*dd.closed_loop(r))
+    Mdd = D - AK.T @ D @ AK
+    off = np.abs(Mdd).sum(axis=1) - np.abs(np.diag(Mdd))
+    assert np.all(np.diag(Mdd) >= off - 1e-7)
+    for P in dd.P:                       # P_i diagonally dominant, positive diagonal
+        assert np.all(np.diag(P) >= np.abs(P).sum(axis=1) - np.abs(np.diag(P)) - 1e-9)
+
+
 def test_failed_certificate_is_refused(academic):
     ex, d = academic
     small = [0.01 * np.eye(P.shape[0]) for P in d.terminal.P]

@@ -47,7 +47,7 @@ def test_lockstep_run_matches_in_process_and_bag_reads_back(tmp_path, reference,
     assert summary['/vehicle/linear_model/a_d']['count'] == 1
     assert summary['/wheel/rear_right/torque_cmd']['count'] == n + 1
     plans = summary['/wheel/front_left/plan']['count']
-    assert plans == (n + 1) * (iterations + 1 if iterations else 0)
+    assert plans == (n + 1) * iterations       # rounds 0 .. p-1; the last is not sent
 
     # the same torques as the in-process closed loop, to 1e-9
     ref = run_closed_loop(ctrl, plant, scenario, p_of_t, mode, iterations)
@@ -55,7 +55,7 @@ def test_lockstep_run_matches_in_process_and_bag_reads_back(tmp_path, reference,
                if m.topic == '/vehicle/wheel_states']
     ros_u = np.asarray(applied[1:])        # effort of sample k+1 = torque applied over k
     np.testing.assert_allclose(ros_u, np.asarray(ref.u), rtol=0, atol=1e-9)
-    assert res['closed_loop_cost'] == pytest.approx(ref.cost, rel=1e-3)
+    assert res['closed_loop_cost'] == pytest.approx(ref.cost, rel=1e-9)
 
     # converged back to the cornering point (V within 0.2 m/s, yaw rate within 1 deg/s)
     assert abs(res['V'][-1] - ctrl.lm.x_ss[0]) < 0.2

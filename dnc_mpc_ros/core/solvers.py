@@ -94,7 +94,8 @@ class LocalQP:
     """Node ``j``'s QP, set up once: ``min U_j' H_j U_j + 2 q' U_j`` s.t. ``U_j in U_j^N``,
     ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (``(local)``)."""
 
-    def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None):
+    def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None,
+                 coupling: bool = False):
         self.design = design
         self.j = j
         self.settings = settings or SolverSettings()
@@ -108,6 +109,8 @@ class LocalQP:
         self.F = pred.Gamma.T @ Qjj @ pred.Phi          # q = F xbar_j0 (no coupling)
         self._Hinv = np.linalg.inv(self.H)              # unconstrained optimum -Hinv q/2
         self._coupling: dict[int, tuple[np.ndarray, np.ndarray]] | None = None
+        if coupling:
+            self._coupling_mats()
         poly = design.sets[j]
         tr = pred.terminal_rows()
         self.Hf_Gamma = poly.H @ pred.Gamma[tr]
@@ -140,12 +143,22 @@ class LocalQP:
             self._coupling = out
         return self._coupling
 
-    def coupling_vector(self, xbar0: Sequence[np.ndarray], U: Sequence[np.ndarray]) -> np.ndarray:
+    def coupling_state_term(self, xbar0: Sequence[np.ndarray]) -> np.ndarray:
+        """``sum_{l != j} Gamma_j' Qbb_jl Phi_l xbar_l``: the part of the coupling vector fixed
+        within a sample (compute once per sample, not per iteration)."""
+        v = np.zeros(self.N * self.m)
+        for l, (GP, _) in self._coupling_mats().items():
+            v += GP @ xbar0[l]
+        return v
+
+    def coupling_vector(self, xbar0: Sequence[np.ndarray], U: Sequence[np.ndarray],
+                        state_term: np.ndarray | None = None) -> np.ndarray:
         """``sum_{l != j} Gamma_j' Qbb_jl X_l``: the linear term the other nodes' plans put on
         ``U_j`` in the plant-wide cost (needs the plant-wide state and the others' plans)."""
-        v = np.zeros(self.N * self.m)
-        for l, (GP, GG) in self._coupling_mats().items():
-            v += GP @ xbar0[l] + GG @ np.ravel(U[l])
+        v = (self.coupling_state_term(xbar0) if state_term is None
+             else np.array(state_term, dtype=float))
+        for l, (_, GG) in self._coupling_mats().items():
+            v += GG @ np.ravel(U[l])
         return v
 
     # ----------------------------------------------------------------- solve
@@ -253,6 +266,14 @@ class CentralizedQP:
         self._solver.setup(P=sp.csc_matrix(np.triu(2.0 * self.H)), q=np.zeros(nU), A=A,
                            l=self._l, u=self._u, **self.settings.osqp_kwargs())
 
+    def constraint_residual(self, xbar0_parts: Sequence[np.ndarray], Uflat: np.ndarray
+                            ) -> float:
+        """Largest violation of the box and terminal constraints by ``Uflat`` (0: feasible)."""
+        term = self._Ht @ Uflat - (self.hf - np.concatenate(
+            [self.Hf_Phi[j] @ xbar0_parts[j] for j in range(self.design.M)]))
+        return float(max(0.0, np.max(Uflat - self.ub), np.max(self.lb - Uflat),
+                         np.max(term) if term.size else 0.0))
+
     def split(self, Uflat: np.ndarray) -> list[np.ndarray]:
         preds = self.design.predictions
         return [Uflat[self.offsets[j]:self.offsets[j + 1]].reshape(self.design.N, preds[j].m)
@@ -277,8 +298,9 @@ class CentralizedQP:
         elapsed = time.perf_counter() - t0
         status = str(res.info.status)
         x = res.x
-        ok = (status in OK_STATUSES + INACCURATE_STATUSES and x is not None
-              and np.all(np.isfinite(x)))
+        ok = status in OK_STATUSES and x is not None and np.all(np.isfinite(x))
+        if not ok and status in INACCURATE_STATUSES and x is not None and np.all(np.isfinite(x)):
+            ok = self.constraint_residual(xbar0_parts, x) <= FEASIBILITY_TOL
         if not ok:
             return LocalSolution(U=np.full(self.lb.size, np.nan), status=status, ok=False,
                                  solve_time=elapsed, qp_iterations=int(res.info.iter))
@@ -377,8 +399,8 @@ class CentralizedMPC:
         self.design = design
         self.qp = CentralizedQP(design, settings, modified=modified)
         self.memory = _PlanMemory(design.M)
-        self._settings = settings
-        self._fallback_qps = None  # built only if the centralized solve ever fails
+        # set up now, not on the first failed sample: fallback plans need each node's QP
+        self._fallback_qps = [LocalQP(design, j, settings) for j in range(design.M)]
 
     def reset(self) -> None:
         self.memory.reset()
@@ -393,9 +415,6 @@ class CentralizedMPC:
             return StepResult(U=U, status=[sol.status] * self.design.M,
                               fallback=[False] * self.design.M,
                               node_times=[[sol.solve_time]])
-        if self._fallback_qps is None:
-            self._fallback_qps = [LocalQP(self.design, j, self._settings)
-                                 for j in range(self.design.M)]
         U, status = [], []
         for j, qp in enumerate(self._fallback_qps):
             u, why = self.memory.fallback(qp, parts[j])
@@ -418,7 +437,7 @@ class CooperativeNode:
     def __init__(self, design: DnCDesign, j: int, weight: float,
                  settings: SolverSettings | None = None, qp: LocalQP | None = None):
         self.design, self.j, self.w = design, j, float(weight)
-        self.qp = qp or LocalQP(design, j, settings)
+        self.qp = qp or LocalQP(design, j, settings, coupling=True)
         self.memory = _PlanMemory(design.M)
 
     def reset(self) -> None:
@@ -439,13 +458,19 @@ class CooperativeNode:
         """The shifted previous plan with the ``K_j`` tail (standard cooperative warm start)."""
         return self.qp.shifted_plan(self.memory.xbar0[self.j], self.memory.U[self.j])
 
-    def iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray]
-                ) -> tuple[np.ndarray, str, float]:
+    def state_term(self, parts: Sequence[np.ndarray]) -> np.ndarray:
+        """The coupling vector's part fixed within a sample: compute once, pass to
+        :meth:`iterate` every round."""
+        return self.qp.coupling_state_term(parts)
+
+    def iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray],
+                state_term: np.ndarray | None = None) -> tuple[np.ndarray, str, float]:
         """One iteration from the current plans ``U`` (all nodes): ``(U_j new, status, time)``.
 
-        A failed solve keeps the current iterate (feasible), and says so.
+        A failed solve keeps the current iterate (feasible), and says so. ``state_term``:
+        :meth:`state_term` of this sample (computed here when not given).
         """
-        c = self.qp.coupling_vector(parts, U)
+        c = self.qp.coupling_vector(parts, U, state_term=state_term)
         sol = self.qp.solve(parts[self.j], coupling=c)
         cand = sol.U if sol.ok else np.asarray(U[self.j])
         status = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
@@ -514,8 +539,9 @@ class CooperativeMPC:
         M = self.design.M
         times: list[list[float]] = [[] for _ in range(M)]
         status = ['init'] * M
+        terms = [n.state_term(parts) for n in self.nodes] if p else []
         for _ in range(p):
-            outs = [n.iterate(parts, U) for n in self.nodes]
+            outs = [n.iterate(parts, U, terms[n.j]) for n in self.nodes]
             U = [o[0] for o in outs]
             for j, o in enumerate(outs):
                 status[j] = o[1]

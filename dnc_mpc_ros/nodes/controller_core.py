@@ -130,14 +130,23 @@ def validate_wheel_states(ws: WheelStates, topic: str = TOPIC_WHEEL_STATES) -> W
 class SampleGate:
     """One fresh message per input topic, then one complete :class:`Sample`.
 
-    Invariant: the stored messages are all from the same sample, as far as arrival order
-    tells: a repeated topic before completion starts a new set. (Float64 messages carry no
-    stamp, so a message *lost* on one topic together with a reordering on another cannot be
-    detected; in lock-step the simulator sends nothing new until every command is in.)
+    Invariant: the stored messages are all from the same sample. The Float64 topics carry no
+    stamp, so two rules keep samples apart: a repeated topic before completion starts a new
+    set, and a partial set older than ``max_spread_s`` (wall time since its first message)
+    is dropped before anything new is stored. The simulator publishes one sample's messages
+    together (microseconds apart, in any order across topics) and the next sample no sooner
+    than ``Ts`` (real time) or ``command_timeout`` (lock-step, when a command is missing)
+    later, so a message lost on one topic can no longer pair with the next sample's.
     """
 
-    def __init__(self, topics: Sequence[str] = INPUT_TOPICS):
+    def __init__(self, topics: Sequence[str] = INPUT_TOPICS, max_spread_s: float = 0.05,
+                 clock=time.monotonic):
+        if not max_spread_s > 0:
+            raise ValueError(f'max_spread_s must be > 0, got {max_spread_s}')
         self.topics = tuple(topics)
+        self.max_spread_s = float(max_spread_s)
+        self._clock = clock
+        self._first_at = 0.0
         self._slots: dict[str, tuple[object, str | None]] = {}
         self.samples = 0           # complete sets released
         self.dropped_partial = 0   # stale partial sets dropped
@@ -165,10 +174,17 @@ class SampleGate:
             reason = str(exc)
             self.rejected_inputs += 1
             self.last_reject = reason
+        now = self._clock()
+        if self._slots and now - self._first_at > self.max_spread_s:
+            # an old partial set (a message was lost): never complete it with a newer sample
+            self.dropped_partial += 1
+            self._slots.clear()
         if topic in self._slots:
             # a second message on this topic before the set completed: the set is stale
             self.dropped_partial += 1
             self._slots.clear()
+        if not self._slots:
+            self._first_at = now
         self._slots[topic] = (value, reason)
         return self.ready
 
@@ -360,7 +376,9 @@ class WheelControllerCore:
         else:
             parts = self.estimator.update(dx, du)
         a = dict(sample=sample, parts=parts, rounds=0, times=[], fallback=False,
-                 degraded=False, dnc=None, status='', init='')
+                 degraded=False, dnc=None, status='', init='',
+                 # the coupling terms fixed within the sample: once, not once per round
+                 state_term=self.node.state_term(parts) if self.mode != 'dnc' else None)
         self._active = a
         if self.mode == 'coop' and self.node.has_previous_plan() and not self._memory_stale:
             a['U'], a['status'], a['init'] = self.node.shifted_plan(), 'shifted plan', 'shifted'
@@ -385,7 +403,7 @@ class WheelControllerCore:
             raise RuntimeError('round: no iteration pending')
         U = [np.asarray(a['U'] if l == self.j else U_all[l], dtype=float)
              for l in range(self.M)]
-        new, status, t = self.node.iterate(a['parts'], U)
+        new, status, t = self.node.iterate(a['parts'], U, a['state_term'])
         a['U'], a['status'] = new, status
         a['times'].append(t)
         a['rounds'] += 1
@@ -450,6 +468,9 @@ class WheelControllerCore:
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1
         self._memory_stale = True
+        # The previous plan is now a sample older than its shift assumes: forget it, so a
+        # later fallback is the terminal-controller plan, never a mis-shifted one.
+        self.node.reset()
         self.estimator.reset()   # a skipped sample breaks the Kalman prediction chain
         return CommandResult(commands=np.array([self.last_command]),
                              status=f'holding last safe command: {why}', held=True,
@@ -493,6 +514,7 @@ class CentralizedControllerCore:
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1
+        self.mpc.reset()         # no mis-shifted fallback after a skipped sample
         self.estimator.reset()
         return CommandResult(commands=self.last_commands.copy(),
                              status=f'holding last safe command: {why}', held=True,

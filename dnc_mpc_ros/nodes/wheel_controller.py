@@ -102,12 +102,17 @@ class ControllerNodeBase(Node):
             self._declare_config_parameters()
             self.linear_model_timeout = float(
                 self.declare_parameter('linear_model_timeout', 30.0).value)
+            # wall time one sample's four messages may spread over; an older partial set is
+            # dropped (a message was lost), so it never pairs with the next sample's
+            sample_spread = float(self.declare_parameter('sample_spread', 0.05).value)
+            if not sample_spread > 0:
+                raise ValueError(f"parameter 'sample_spread' must be > 0 s; got {sample_spread}")
         except BaseException:
             self.destroy_node()   # a refused node must not linger in the graph
             raise
         self.ctrl: VehicleController | None = None
         self.exit_code = 0
-        self.gate = SampleGate()
+        self.gate = SampleGate(max_spread_s=sample_spread)
         self.solve_times: deque[float] = deque(maxlen=SOLVE_TIME_HISTORY)
         self.commands_sent = 0
         self.last_result: CommandResult | None = None
@@ -392,7 +397,9 @@ class WheelControllerNode(ControllerNodeBase):
             peers = self.buffer.complete(core.stamp_ns, core.rounds_done)
             if peers is None:
                 return   # wait for the peers (or peer_timeout)
-            self._publish_plan(core.round([peers.get(l) for l in range(core.M)]))
+            U = core.round([peers.get(l) for l in range(core.M)])
+            if core.rounds_left > 0:   # the last iterate is applied, nobody waits for it
+                self._publish_plan(U)
         if core.active:
             self._publish(core.finish())
 

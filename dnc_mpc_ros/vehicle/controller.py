@@ -9,7 +9,9 @@ Attribution (the ``x_ij`` are virtual, so each node must reconstruct its ``xbar_
 
 - ``'kalman'``: a steady-state Kalman filter per subsystem ``i`` (decentralized estimation,
   assumption A3) on ``x_i+ = A_i x_i + sum_j Bbar_ij u_j``, ``y_i = C_i x_i`` with the applied
-  torques from the bus as known inputs. Node ``j`` runs the filters' ``j`` blocks.
+  torques from the bus as known inputs. The gain of filter ``i`` couples its blocks, so the
+  filters cannot be split by input: every node runs all four (from bus data only) and takes
+  its ``xbar_j``; the work is repeated per node (small: 16 states per filter).
 - ``'equal'`` and ``'value_optimal'``: split the measured deviation every sample,
   ``dx = sum_j V_j a_j`` (``a_j``: coordinates of input ``j``'s controllable subspace),
   minimizing ``sum_j a_j' Pi_j a_j``. With ``Pi_j = I`` this is the equal (minimum-norm)
