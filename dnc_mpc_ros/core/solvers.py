@@ -90,6 +90,29 @@ def _unconstrained_if_feasible(Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
     return None
 
 
+def _solve_sample(solver: osqp.OSQP, Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
+                  ub: np.ndarray, Ht, u_all: np.ndarray, residual, t0: float
+                  ) -> tuple[np.ndarray | None, str, int, float]:
+    """The per-sample path of every QP: the unconstrained shortcut, else OSQP (vectors only).
+
+    ``u_all`` is the full upper-bound vector (box rows, then terminal rows). Returns
+    ``(x clipped to the box, or None when the solve failed; status; OSQP iterations; wall
+    time)``. An inaccurate OSQP answer is accepted only if ``residual(x)`` (the largest
+    constraint violation) is at most :data:`FEASIBILITY_TOL`.
+    """
+    U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, u_all[lb.size:])
+    if U is not None:
+        return U, UNCONSTRAINED, 0, time.perf_counter() - t0
+    solver.update(q=q, u=u_all)
+    res = solver.solve(raise_error=False)
+    elapsed = time.perf_counter() - t0
+    status, x = str(res.info.status), res.x
+    finite = x is not None and bool(np.all(np.isfinite(x)))
+    ok = finite and (status in OK_STATUSES or (status in INACCURATE_STATUSES
+                                               and residual(x) <= FEASIBILITY_TOL))
+    return (np.clip(x, lb, ub) if ok else None), status, int(res.info.iter), elapsed
+
+
 class LocalQP:
     """Node ``j``'s QP, set up once: ``min U_j' H_j U_j + 2 q' U_j`` s.t. ``U_j in U_j^N``,
     ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (``(local)``)."""
@@ -177,25 +200,14 @@ class LocalQP:
         if coupling is not None:
             q += 2.0 * coupling
         self._u[self.lb.size:] = self.hf - self.Hf_Phi @ x0
-        U = _unconstrained_if_feasible(self._Hinv, q, self.lb, self.ub, self.Hf_Gamma,
-                                       self._u[self.lb.size:])
-        if U is not None:
-            return LocalSolution(U=U.reshape(self.N, self.m), status=UNCONSTRAINED, ok=True,
-                                 solve_time=time.perf_counter() - t0)
-        self._solver.update(q=q, u=self._u)
-        res = self._solver.solve(raise_error=False)
-        elapsed = time.perf_counter() - t0
-        status = str(res.info.status)
-        x = res.x
-        ok = status in OK_STATUSES and x is not None and np.all(np.isfinite(x))
-        if not ok and status in INACCURATE_STATUSES and x is not None and np.all(np.isfinite(x)):
-            ok = self.constraint_residual(x0, x) <= FEASIBILITY_TOL
-        if not ok:
+        x, status, iters, elapsed = _solve_sample(
+            self._solver, self._Hinv, q, self.lb, self.ub, self.Hf_Gamma, self._u,
+            lambda U: self.constraint_residual(x0, U), t0)
+        if x is None:
             return LocalSolution(U=np.full((self.N, self.m), np.nan), status=status, ok=False,
-                                 solve_time=elapsed, qp_iterations=int(res.info.iter))
-        U = np.clip(x, self.lb, self.ub).reshape(self.N, self.m)
-        return LocalSolution(U=U, status=status, ok=True, solve_time=elapsed,
-                             qp_iterations=int(res.info.iter))
+                                 solve_time=elapsed, qp_iterations=iters)
+        return LocalSolution(U=x.reshape(self.N, self.m), status=status, ok=True,
+                             solve_time=elapsed, qp_iterations=iters)
 
     # ----------------------------------------------------------------- plans
     def shifted_plan(self, xbar_j0_prev: np.ndarray, U_prev: np.ndarray) -> np.ndarray:
@@ -288,24 +300,14 @@ class CentralizedQP:
                             for j in range(M)])
         self._u[self.lb.size:] = self.hf - np.concatenate(
             [self.Hf_Phi[j] @ xbar0_parts[j] for j in range(M)])
-        U = _unconstrained_if_feasible(self._Hinv, q, self.lb, self.ub, self._Ht,
-                                       self._u[self.lb.size:])
-        if U is not None:
-            return LocalSolution(U=U, status=UNCONSTRAINED, ok=True,
-                                 solve_time=time.perf_counter() - t0)
-        self._solver.update(q=q, u=self._u)
-        res = self._solver.solve(raise_error=False)
-        elapsed = time.perf_counter() - t0
-        status = str(res.info.status)
-        x = res.x
-        ok = status in OK_STATUSES and x is not None and np.all(np.isfinite(x))
-        if not ok and status in INACCURATE_STATUSES and x is not None and np.all(np.isfinite(x)):
-            ok = self.constraint_residual(xbar0_parts, x) <= FEASIBILITY_TOL
-        if not ok:
+        x, status, iters, elapsed = _solve_sample(
+            self._solver, self._Hinv, q, self.lb, self.ub, self._Ht, self._u,
+            lambda U: self.constraint_residual(xbar0_parts, U), t0)
+        if x is None:
             return LocalSolution(U=np.full(self.lb.size, np.nan), status=status, ok=False,
-                                 solve_time=elapsed, qp_iterations=int(res.info.iter))
-        return LocalSolution(U=np.clip(x, self.lb, self.ub), status=status, ok=True,
-                             solve_time=elapsed, qp_iterations=int(res.info.iter))
+                                 solve_time=elapsed, qp_iterations=iters)
+        return LocalSolution(U=x, status=status, ok=True, solve_time=elapsed,
+                             qp_iterations=iters)
 
 
 # ====================================================================== strategies
