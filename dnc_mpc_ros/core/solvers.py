@@ -362,27 +362,30 @@ class _PlanMemory:
 
 
 class DnCMPC:
-    """D&C without iterations ``(local)``: node ``j`` solves with ``xbar_j`` only."""
+    """D&C without iterations ``(local)``: node ``j`` solves with ``xbar_j`` only.
+
+    Each node is a :class:`CooperativeNode` used for its ``(local)`` plan alone, the same
+    object the ROS wheel nodes run, so both give the same numbers.
+    """
 
     name = 'dnc'
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None):
         self.design = design
-        self.qps = [LocalQP(design, j, settings) for j in range(design.M)]
-        self.memory = _PlanMemory(design.M)
+        self.nodes = [CooperativeNode(design, j, 1.0 / design.M,
+                                      qp=LocalQP(design, j, settings))
+                      for j in range(design.M)]
+        self.qps = [n.qp for n in self.nodes]
 
     def reset(self) -> None:
-        self.memory.reset()
+        for n in self.nodes:
+            n.reset()
 
     def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
-        sol = self.qps[j].solve(xbar_j0)
-        if sol.ok:
-            self.memory.remember(j, xbar_j0, sol.U)
-            return sol.U, sol.status, False, sol.solve_time
-        U, why = self.memory.fallback(self.qps[j], xbar_j0)
-        self.memory.remember(j, xbar_j0, U)
-        return U, f'{why} ({sol.status})', True, sol.solve_time
+        U, status, fb, t = self.nodes[j].dnc_plan(xbar_j0)
+        self.nodes[j].commit(xbar_j0, U)
+        return U, status, fb, t
 
     def step(self, xbar0: np.ndarray) -> StepResult:
         parts = self.design.reform.split(xbar0)
