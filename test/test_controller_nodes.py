@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import statistics
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -497,9 +496,7 @@ def test_executable_waits_for_the_model_and_stops_cleanly(tmp_path):
 def test_executable_refuses_a_bad_wheel(tmp_path):
     with NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path,
                             ros_args=['-p', 'wheel:=middle']) as proc:
-        deadline = time.monotonic() + 20.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        proc.wait_exit(20.0)
     assert proc.returncode == 2
     assert "parameter 'wheel' must be one of" in proc.stderr
 
@@ -507,9 +504,7 @@ def test_executable_refuses_a_bad_wheel(tmp_path):
 def test_executable_gives_up_after_linear_model_timeout(tmp_path):
     with NodeProcess.module('dnc_mpc_ros.nodes.centralized_controller', tmp_path,
                             ros_args=['-p', 'linear_model_timeout:=1.0']) as proc:
-        deadline = time.monotonic() + 20.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        proc.wait_exit(20.0)
     assert proc.returncode == 3, proc.stderr
     assert 'no linear model after 1 s: missing vehicle/linear_model/a_d' in proc.stderr
 

@@ -333,7 +333,6 @@ class WheelControllerCore:
         self.fallbacks = 0
         self.degraded_samples = 0
         self.held_samples = 0
-        self._memory_stale = False   # a held sample skipped a commit: no shifted warm start
         self._active: dict | None = None
 
     @property
@@ -380,7 +379,7 @@ class WheelControllerCore:
                  # the coupling terms fixed within the sample: once, not once per round
                  state_term=self.node.state_term(parts) if self.mode != 'dnc' else None)
         self._active = a
-        if self.mode == 'coop' and self.node.has_previous_plan() and not self._memory_stale:
+        if self.mode == 'coop' and self.node.has_previous_plan():
             a['U'], a['status'], a['init'] = self.node.shifted_plan(), 'shifted plan', 'shifted'
         else:
             a['U'] = self._dnc_plan()
@@ -436,7 +435,6 @@ class WheelControllerCore:
             return res
         cmd = float(np.clip(self.u_ss_j + U[0, 0], -self.limit, self.limit))
         self.node.commit(a['parts'][self.j], U)
-        self._memory_stale = False
         self.last_command = cmd
         self.fallbacks += int(fallback)
         self.degraded_samples += int(a['degraded'])
@@ -467,7 +465,6 @@ class WheelControllerCore:
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1
-        self._memory_stale = True
         # The previous plan is now a sample older than its shift assumes: forget it, so a
         # later fallback is the terminal-controller plan, never a mis-shifted one.
         self.node.reset()

@@ -35,7 +35,7 @@ from ..core.design import DnCDesign
 from ..core.design_cache import build_cached
 from ..core.errors import ModelError
 from ..paths import config_file
-from .structure import REALIZATION_TOL, VehicleStructure
+from .structure import REALIZATION_TOL, VehicleStructure, output_matrix
 
 ATTRIBUTIONS = ('value_optimal', 'equal', 'kalman')
 
@@ -208,11 +208,10 @@ class VehicleController:
 def stage_cost(config: ControllerConfig, dx: np.ndarray, du: np.ndarray) -> float:
     """``sum_i rho_i (y_i' Qy_i y_i + R_i du_i^2)`` with ``y_i = C_i dx``: the closed-loop
     cost every strategy is scored with (the same for all, computed from measurements)."""
-    from .structure import output_matrix
     Qy = np.diag(config.output_weights)
     total = 0.0
     for i in range(len(config.rho)):
-        y = output_matrix(i, config.outputs) @ np.asarray(dx, float)
+        y = output_matrix(i, tuple(config.outputs)) @ np.asarray(dx, float)
         total += config.rho[i] * (y @ Qy @ y + config.input_weight * float(du[i]) ** 2)
     return float(total)
 
@@ -264,7 +263,7 @@ class KalmanAttribution(Estimator):
                                     cfg.kalman_measurement_noise * np.eye(q))
             self.L.append(Pk @ self.C[i].T @ np.linalg.inv(
                 self.C[i] @ Pk @ self.C[i].T + cfg.kalman_measurement_noise * np.eye(q)))
-        self.n_blocks = p.n_blocks
+        self._sub_offsets = np.cumsum(p.n_sub)[:-1]
         self.reform = r
         self.init = SplitAttribution(ctrl.split_maps['value_optimal'], 'value_optimal')
         self.x: list[np.ndarray] | None = None
@@ -286,26 +285,10 @@ class KalmanAttribution(Estimator):
         return self._to_virtual()
 
     def _to_subsystems(self, xbar: list[np.ndarray]) -> list[np.ndarray]:
-        n = self.n_blocks
-        M = n.shape[0]
-        out = []
-        for i in range(M):
-            parts = []
-            for j in range(M):
-                off = int(n[:i, j].sum())
-                parts.append(xbar[j][off:off + n[i, j]])
-            out.append(np.concatenate(parts))
-        return out
+        """``[x_1, .., x_M]`` from ``[xbar_1, .., xbar_M]`` (``x = T xbar``)."""
+        x = self.reform.to_x(np.concatenate(xbar))
+        return np.split(x, self._sub_offsets)
 
     def _to_virtual(self) -> list[np.ndarray]:
-        n = self.n_blocks
-        M = n.shape[0]
-        xbar = []
-        for j in range(M):
-            parts = []
-            for i in range(M):
-                off = int(n[i, :j].sum())
-                parts.append(self.x[i][off:off + n[i, j]])
-            xbar.append(np.concatenate(parts))
-        return xbar
-
+        """``[xbar_1, .., xbar_M]`` from the filters' ``[x_1, .., x_M]`` (``xbar = T' x``)."""
+        return self.reform.split(self.reform.to_xbar(np.concatenate(self.x)))

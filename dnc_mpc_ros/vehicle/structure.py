@@ -18,6 +18,7 @@ wheel-spin modes are dead-beat at ``Ts = 0.1 s``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -27,8 +28,6 @@ from ..interface import WHEELS
 
 #: Default relative singular-value tolerance for the minimal realizations.
 REALIZATION_TOL = 1e-9
-#: Default outputs of subsystem i: indices into the state [V, beta, r, w_fl, w_fr, w_rl, w_rr]
-BODY_OUTPUTS = (0, 1, 2)
 
 
 def _range_basis(M: np.ndarray, tol: float) -> np.ndarray:
@@ -59,9 +58,13 @@ def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = REALIZATION_TOL)
     return _range_basis(np.vstack(rows).T, tol)
 
 
+@lru_cache(maxsize=64)
 def output_matrix(wheel: int, outputs: Sequence[str] = ('V', 'beta', 'yaw_rate', 'w')
                   ) -> np.ndarray:
-    """``C_i`` selecting subsystem ``i``'s outputs; ``'w'`` means its own wheel speed."""
+    """``C_i`` selecting subsystem ``i``'s outputs; ``'w'`` means its own wheel speed.
+
+    Cached (read-only result): the closed-loop cost asks for it every sample.
+    """
     names = {'V': 0, 'beta': 1, 'yaw_rate': 2}
     C = np.zeros((len(outputs), 7))
     for r, name in enumerate(outputs):
@@ -71,6 +74,7 @@ def output_matrix(wheel: int, outputs: Sequence[str] = ('V', 'beta', 'yaw_rate',
             C[r, names[name]] = 1.0
         else:
             raise ValueError(f"output '{name}' is not one of V, beta, yaw_rate, w")
+    C.setflags(write=False)
     return C
 
 
@@ -104,7 +108,7 @@ class VehicleStructure:
                              f'and {B_d.shape}')
         M = len(WHEELS)
         V = [controllable_basis(A_d, B_d[:, j], tol) for j in range(M)]
-        C = [output_matrix(i, outputs) for i in range(M)]
+        C = [output_matrix(i, tuple(outputs)) for i in range(M)]
         W, bA, bB, bC = [], [], [], []
         for i in range(M):
             Wi, Ai, Bi, Ci = [], [], [], []
