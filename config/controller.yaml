@@ -25,3 +25,15 @@
     attribution: 'value_optimal'
     kalman_process_noise: 1.0e-2     # Kalman filter (attribution 'kalman'): Qn = q I
     kalman_measurement_noise: 1.0e-4 # Rn = r I on y_i
+    # physical ranges of the inputs; a message outside them is rejected like NaN (the node
+    # answers that sample with its shifted plan). Speed V m/s, sideslip rad, yaw rate rad/s,
+    # wheel speeds rad/s ([low, high]); wheel_states efforts must be within torque_limit.
+    plausible_speed: [0.0, 100.0]
+    plausible_sideslip: [-1.5708, 1.5708]
+    plausible_yaw_rate: [-10.0, 10.0]
+    plausible_wheel_speed: [-400.0, 400.0]
+    # the linear model: largest |entry| of A_d and B_d, largest |eigenvalue| of A_d, and the
+    # sample time range, s
+    plausible_model_entry: 1000.0
+    plausible_spectral_radius: 1.5
+    plausible_sample_time: [0.001, 1.0]

@@ -16,7 +16,7 @@ vehicle_sim:
     # sample time Ts of the plant and of the published linear model, s (paper: 0.1)
     sample_time: 0.1
     # lock-step: wall time to wait for a wheel's command before holding its previous torque
-    # (counted in /diagnostics), s; may be changed at run time
+    # (a timeout, counted in /diagnostics), s; read-only
     command_timeout: 1.0
     # commands are clamped to +-torque_limit, N m (paper: motor limits +-400 N m)
     torque_limit: 400.0
@@ -26,12 +26,24 @@ vehicle_sim:
     # integrator tolerances (absolute in the units of x: m/s, rad, rad/s)
     abstol: 1.0e-10
     reltol: 1.0e-8
-    # wall time between ready-to-start and sample 0, so that subscribers connect, s
-    start_delay: 1.0
-    # lock-step: hold sample 0 until every wheel/<name>/torque_cmd topic has a publisher ...
+    # the controller nodes that must be active (lifecycle state) and subscribed to the state
+    # topics before sample 0; the centralized run names [centralized_controller]
+    controllers: [wheel_controller_front_left, wheel_controller_front_right,
+                  wheel_controller_rear_left, wheel_controller_rear_right]
+    # false: do not wait for them (start after start_delay: open loop until commands come)
     wait_for_controllers: true
-    # ... or until this many seconds after start-up (then start anyway, with a warning), s
-    start_timeout: 10.0
-    # shut down (exit code 0) once the scenario's duration is simulated
-    wait_for_subscribers: ""   # e.g. "bag_recorder": hold sample 0 until it subscribes
+    # comma-separated node names that must subscribe to every per-sample topic before sample 0
+    # (e.g. "bag_recorder", so that the bag holds the whole run)
+    wait_for_subscribers: ""
+    # longest wait for all of the above; then the node exits with code 4 naming what is
+    # missing (a design on a machine without a stored one takes about 15 s), s
+    start_timeout: 60.0
+    # wall time between everything ready and sample 0, s
+    start_delay: 0.0
+    # a run in which a command timed out (lock-step) or was late (real time) ends with exit
+    # code 5 and the counts in its last log line, unless this is true
+    tolerate_timeouts: false
+    # wall time between /diagnostics statuses, s (and at once when the level changes)
+    diagnostics_period: 1.0
+    # shut down once the scenario's duration is simulated
     exit_on_done: true

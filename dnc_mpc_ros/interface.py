@@ -1,15 +1,40 @@
-"""The ROS interface contract (DESIGN.md section 5): names only, no rclpy imports.
+"""The ROS interface contract: topic names, message types and frames, no rclpy imports.
 
 Units: V in m/s, sideslip beta in rad, yaw rate in rad/s, wheel speeds in rad/s,
-torques in N m, time in s.
+torques in N m, time in s. Every per-sample message carries the sample's stamp (sim time
+``t_k = k Ts``) in ``header.stamp``; consumers pair messages by that stamp exactly. The types
+are standard common_interfaces messages chosen for what they mean (README, "Interface"):
+
+=========================  ==================================  ===================================
+topic                      type                                field read
+=========================  ==================================  ===================================
+``vehicle/velocity``       ``geometry_msgs/TwistStamped``      ``twist.linear.x`` = V (frame
+                                                               ``velocity_frame``: x along the
+                                                               CoG's velocity)
+``vehicle/sideslip``       ``geometry_msgs/Vector3Stamped``    ``vector.z`` = beta, the rotation
+                                                               vector from ``base_link`` x to the
+                                                               velocity
+``vehicle/yaw_rate``       ``geometry_msgs/TwistStamped``      ``twist.angular.z`` = yaw rate
+                                                               (frame ``base_link``)
+``vehicle/wheel_states``   ``sensor_msgs/JointState``          ``velocity`` (rad/s), ``effort``
+                                                               (torque applied over the previous
+                                                               sample, N m)
+``wheel/<w>/torque_cmd``   ``geometry_msgs/WrenchStamped``     ``wrench.torque.y`` = drive torque
+                                                               about the axle (frame
+                                                               ``<w>_wheel``)
+``wheel/<w>/plan``         ``trajectory_msgs/JointTrajectory`` ``points[i].effort[0]`` = planned
+                                                               torque at ``t_k + i Ts``;
+                                                               ``header.frame_id`` =
+                                                               ``iterate:<r>``
+=========================  ==================================  ===================================
 """
 from __future__ import annotations
 
 WHEELS: tuple[str, ...] = ('front_left', 'front_right', 'rear_left', 'rear_right')
 
-TOPIC_VELOCITY = 'vehicle/velocity'          # std_msgs/Float64, m/s
-TOPIC_SIDESLIP = 'vehicle/sideslip'          # std_msgs/Float64, rad
-TOPIC_YAW_RATE = 'vehicle/yaw_rate'          # std_msgs/Float64, rad/s
+TOPIC_VELOCITY = 'vehicle/velocity'          # geometry_msgs/TwistStamped, m/s
+TOPIC_SIDESLIP = 'vehicle/sideslip'          # geometry_msgs/Vector3Stamped, rad
+TOPIC_YAW_RATE = 'vehicle/yaw_rate'          # geometry_msgs/TwistStamped, rad/s
 TOPIC_WHEEL_STATES = 'vehicle/wheel_states'  # sensor_msgs/JointState
 TOPIC_CLOCK = '/clock'                       # rosgraph_msgs/Clock
 TOPIC_DIAGNOSTICS = '/diagnostics'           # diagnostic_msgs/DiagnosticArray
@@ -20,22 +45,73 @@ TOPIC_LM_B = LINEAR_MODEL_PREFIX + 'b_d'                  # Float64MultiArray, 7
 TOPIC_LM_X_SS = LINEAR_MODEL_PREFIX + 'x_ss'              # Float64MultiArray, 7
 TOPIC_LM_U_SS = LINEAR_MODEL_PREFIX + 'u_ss'              # Float64MultiArray, 4
 TOPIC_LM_TS = LINEAR_MODEL_PREFIX + 'sample_time'         # Float64MultiArray, 1 (s)
+LINEAR_MODEL_TOPICS: tuple[str, ...] = (TOPIC_LM_A, TOPIC_LM_B, TOPIC_LM_X_SS, TOPIC_LM_U_SS,
+                                        TOPIC_LM_TS)
+
+#: The per-sample state topics every controller pairs by stamp, in publishing order.
+STATE_TOPICS: tuple[str, ...] = (TOPIC_VELOCITY, TOPIC_SIDESLIP, TOPIC_YAW_RATE,
+                                 TOPIC_WHEEL_STATES)
+
+#: Frames named in the headers.
+FRAME_BODY = 'base_link'
+FRAME_VELOCITY = 'velocity_frame'
+
+#: ROS type names (``pkg/msg/Type``) of every topic of the contract.
+TYPE_TWIST = 'geometry_msgs/msg/TwistStamped'
+TYPE_VECTOR3 = 'geometry_msgs/msg/Vector3Stamped'
+TYPE_JOINT_STATE = 'sensor_msgs/msg/JointState'
+TYPE_WRENCH = 'geometry_msgs/msg/WrenchStamped'
+TYPE_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
+TYPE_ARRAY = 'std_msgs/msg/Float64MultiArray'
+TYPE_CLOCK = 'rosgraph_msgs/msg/Clock'
+TYPE_DIAGNOSTICS = 'diagnostic_msgs/msg/DiagnosticArray'
 
 STATE_NAMES: tuple[str, ...] = ('V', 'beta', 'yaw_rate',
                                 'w_front_left', 'w_front_right', 'w_rear_left', 'w_rear_right')
 INPUT_NAMES: tuple[str, ...] = tuple(f'T_{w}' for w in WHEELS)
 
+#: Node names of the executables (a wheel controller is ``wheel_controller_<wheel>``).
+SIMULATOR_NODE = 'vehicle_sim'
+CENTRALIZED_NODE = 'centralized_controller'
+WHEEL_NODE_PREFIX = 'wheel_controller'
+RECORDER_NODE = 'bag_recorder'
+
 
 def torque_cmd_topic(wheel: str) -> str:
-    """``wheel/<name>/torque_cmd`` (std_msgs/Float64, N m)."""
+    """``wheel/<name>/torque_cmd`` (geometry_msgs/WrenchStamped, N m)."""
     check_wheel(wheel)
     return f'wheel/{wheel}/torque_cmd'
 
 
 def plan_topic(wheel: str) -> str:
-    """``wheel/<name>/plan`` (std_msgs/Float64MultiArray, planned input sequence)."""
+    """``wheel/<name>/plan`` (trajectory_msgs/JointTrajectory, planned input sequence)."""
     check_wheel(wheel)
     return f'wheel/{wheel}/plan'
+
+
+def wheel_frame(wheel: str) -> str:
+    """The frame of a wheel's torque command, ``<wheel>_wheel`` (y = the axle)."""
+    check_wheel(wheel)
+    return f'{wheel}_wheel'
+
+
+def wheel_node_name(wheel: str) -> str:
+    """``wheel_controller_<wheel>``, the default node name of a wheel's controller."""
+    return f'{WHEEL_NODE_PREFIX}_{check_wheel(wheel)}'
+
+
+#: topic -> ROS type of every topic of the contract, in recording order.
+TOPIC_TYPES: dict[str, str] = {
+    TOPIC_VELOCITY: TYPE_TWIST,
+    TOPIC_SIDESLIP: TYPE_VECTOR3,
+    TOPIC_YAW_RATE: TYPE_TWIST,
+    TOPIC_WHEEL_STATES: TYPE_JOINT_STATE,
+    **{f'wheel/{w}/torque_cmd': TYPE_WRENCH for w in WHEELS},
+    **{f'wheel/{w}/plan': TYPE_TRAJECTORY for w in WHEELS},
+    **{t: TYPE_ARRAY for t in LINEAR_MODEL_TOPICS},
+    TOPIC_CLOCK: TYPE_CLOCK,
+    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS,
+}
 
 
 def check_wheel(wheel: str) -> str:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .interface import WHEELS
+from .interface import CENTRALIZED_NODE, WHEELS, wheel_node_name
 
 #: name -> (mode, iterations)
 DEFAULT_STRATEGIES: dict[str, tuple[str, int]] = {
@@ -44,6 +44,7 @@ class RunSpec:
     scenario: str = 'cornering'
     realtime: bool = False
     out_dir: Path = Path('runs')
+    tolerate_timeouts: bool = False
 
 
 def _ros_args(params: dict) -> list[str]:
@@ -58,22 +59,25 @@ def _ros_args(params: dict) -> list[str]:
 def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     """The child-process command lines of one run (python -m, so no install step needed)."""
     py = sys.executable
+    timing = 'realtime' if spec.realtime else 'lockstep'
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
                              *_ros_args({'output': str(bag_dir)})]}
     if spec.mode == 'centralized':
+        controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
-                                          '--ros-args']
+                                          *_ros_args({'timing': timing})]
     else:
+        controllers = [wheel_node_name(w) for w in WHEELS]
         for w in WHEELS:
             cmds[f'wheel_{w}'] = [py, '-m', 'dnc_mpc_ros.nodes.wheel_controller',
-                                  *_ros_args({'wheel': w, 'mode': spec.mode,
+                                  *_ros_args({'wheel': w, 'mode': spec.mode, 'timing': timing,
                                               'iterations': max(spec.iterations, 1)})]
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
-                           *_ros_args({'scenario': spec.scenario,
-                                       'mode': 'realtime' if spec.realtime else 'lockstep',
+                           *_ros_args({'scenario': spec.scenario, 'mode': timing,
+                                       'controllers': '[' + ','.join(controllers) + ']',
                                        # the bag must hold every sample from sample 0 on
                                        'wait_for_subscribers': 'bag_recorder',
-                                       'start_timeout': 60.0})]
+                                       'tolerate_timeouts': spec.tolerate_timeouts})]
     return cmds
 
 
@@ -101,8 +105,6 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
             logs[name] = open(run_dir / f'{name}.log', 'w', encoding='utf-8')
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name],
                                            stderr=subprocess.STDOUT, start_new_session=True)
-            if name == 'bag_recorder':
-                time.sleep(1.0)     # let the recorder subscribe before anything is published
         sim = procs['vehicle_sim']
         t0 = time.monotonic()
         while sim.poll() is None:
@@ -152,10 +154,14 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
-    series: dict[str, list] = {'vehicle/velocity': [], 'vehicle/sideslip': [],
-                               'vehicle/yaw_rate': []}
-    effort, speeds, stamps, solve_times, x_ss, u_ss = [], [], [], {}, None, None
+    # the value each state topic carries (interface: which field of which stamped type)
+    field_of = {'vehicle/velocity': lambda m: m.twist.linear.x,
+                'vehicle/sideslip': lambda m: m.vector.z,
+                'vehicle/yaw_rate': lambda m: m.twist.angular.z}
+    series: dict[str, list] = {t: [] for t in field_of}
+    effort, speeds, stamps, x_ss, u_ss = [], [], [], None, None
     Ts = None
+    last_status: dict[str, dict[str, str]] = {}
     msgs_between_nodes, bytes_between_nodes = 0, 0
     with Reader(bag_dir) as reader:
         for conn, _t, raw in reader.messages():
@@ -168,7 +174,7 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
                     bytes_between_nodes += len(raw)
                 continue
             if topic in series:
-                series[topic].append(ts.deserialize_cdr(raw, conn.msgtype).data)
+                series[topic].append(field_of[topic](ts.deserialize_cdr(raw, conn.msgtype)))
             elif topic == 'vehicle/wheel_states':
                 m = ts.deserialize_cdr(raw, conn.msgtype)
                 effort.append(list(m.effort))
@@ -182,13 +188,9 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
                 Ts = float(ts.deserialize_cdr(raw, conn.msgtype).data[0])
             elif topic == '/diagnostics':
                 m = ts.deserialize_cdr(raw, conn.msgtype)
-                for st in m.status:
-                    for kv in st.values:
-                        if 'solve' in kv.key and 'time' in kv.key:
-                            try:
-                                solve_times.setdefault(st.name, []).append(float(kv.value))
-                            except ValueError:
-                                pass
+                for st in m.status:   # the last status of each device holds the run's totals
+                    last_status[st.name] = {'message': st.message,
+                                            **{kv.key: kv.value for kv in st.values}}
     n = min(len(v) for v in series.values())
     if n == 0:
         raise RuntimeError(f'{bag_dir}: no vehicle samples recorded')
@@ -214,9 +216,11 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
         out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, tq[k + 1] - u_ss)
                                             for k in range(n - 1)))
     out['peak_torque_Nm'] = float(np.max(np.abs(tq))) if tq.size else float('nan')
-    out['solve_time_ms'] = {k: {'median': 1e3 * float(np.median(v)),
-                                'p99': 1e3 * float(np.percentile(v, 99))}
-                            for k, v in solve_times.items() if v}
+    out['solve_time_ms'] = {
+        name: {'median': float(st['solve_time_median_ms']), 'p99': float(st['solve_time_p99_ms'])}
+        for name, st in last_status.items() if 'solve_time_median_ms' in st
+        and st['solve_time_median_ms'] != 'nan'}
+    out['diagnostics'] = last_status
     out['inter_node_msgs_per_sample'] = msgs_between_nodes / n
     out['inter_node_bytes_per_sample'] = bytes_between_nodes / n
     return out

@@ -47,7 +47,7 @@ class RosHarness:
 
     ``rclpy.init(context=ctx)`` installs no signal handlers for a non-default context, so the
     harness leaves pytest's Ctrl-C alone. On exit every node added is destroyed (after its
-    optional ``on_shutdown()`` hook), then the executor and the context are shut down.
+    optional ``on_process_exit()`` hook), then the executor and the context are shut down.
     """
 
     context: Context
@@ -108,7 +108,7 @@ class RosHarness:
             self.executor.spin_once(timeout_sec=min(0.05, left))
 
     def remove(self, node: Node) -> None:
-        """Take one node out: its ``on_shutdown()`` hook, then destroy it."""
+        """Take one node out: its ``on_process_exit()`` hook, then destroy it."""
         self.executor.remove_node(node)
         self.nodes.remove(node)
         _finish_node(node)
@@ -127,9 +127,9 @@ class RosHarness:
 
 
 def _finish_node(node: Node) -> None:
-    """Call the optional ``on_shutdown()`` hook, then destroy the node."""
+    """Call the optional ``on_process_exit()`` hook, then destroy the node."""
     try:
-        hook = getattr(node, 'on_shutdown', None)
+        hook = getattr(node, 'on_process_exit', None)
         if callable(hook):
             hook()
     finally:

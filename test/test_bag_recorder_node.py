@@ -19,11 +19,12 @@ from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from geometry_msgs.msg import TwistStamped
+from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.bag_recorder import TOPIC_TYPES, BagRecorderNode
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg
+from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, plan_msg
 from dnc_mpc_ros.recording import read_bag, summarize_bag
 from ros_helpers import NodeProcess, RosHarness, wait_for_subscribers
 
@@ -41,6 +42,12 @@ def _clock(ns: int) -> Clock:
     return Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000))
 
 
+def _twist(v: float) -> TwistStamped:
+    msg = TwistStamped()
+    msg.twist.linear.x = float(v)
+    return msg
+
+
 def _recorder(ros: RosHarness, output: Path, **params) -> BagRecorderNode:
     overrides = [Parameter('output', value=str(output))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -55,9 +62,9 @@ def _samples(k: int) -> dict[str, object]:
     diag = DiagnosticArray(status=[DiagnosticStatus(name='wheel_controller', message='ok')])
     diag.header.stamp = js.header.stamp
     return {
-        ifc.TOPIC_VELOCITY: Float64(data=20.0 + k),  # floats: an int here serializes as junk
+        ifc.TOPIC_VELOCITY: _twist(20.0 + k),  # floats: an int here serializes as junk
         ifc.TOPIC_WHEEL_STATES: js,
-        ifc.plan_topic('front_left'): array_to_msg([0.1 * k, 0.2 * k], labels=('step',)),
+        ifc.plan_topic('front_left'): plan_msg('front_left', ns, 0, [0.1 * k, 0.2 * k], TS_NS),
         ifc.TOPIC_DIAGNOSTICS: diag,
     }
 
@@ -96,7 +103,7 @@ def test_in_process_recording(tmp_path: Path) -> None:
         assert recorder.errors == 0
         hashes = {t: probe.get_publishers_info_by_topic(t)[0].topic_type_hash
                   for t in [*published, ifc.TOPIC_CLOCK]}
-        ros.remove(recorder)  # on_shutdown: flush and close
+        ros.remove(recorder)  # on_process_exit: flush and close
         assert recorder.bag.closed
 
     summary = summarize_bag(bag_dir)
@@ -132,7 +139,7 @@ def test_stamps_hold_when_clock_goes_back_and_bad_bytes_do_not_crash(tmp_path: P
     bag_dir = tmp_path / 'bag'
     with RosHarness() as ros:
         recorder = _recorder(ros, bag_dir, topics=[ifc.TOPIC_VELOCITY, ifc.TOPIC_CLOCK])
-        velocity = serialize_message(Float64(data=1.5))
+        velocity = serialize_message(_twist(1.5))
         # Callbacks driven directly: the same code paths as a subscription, no DDS timing.
         recorder._on_clock(serialize_message(_clock(3 * TS_NS)))
         recorder._record('/vehicle/velocity', velocity)
@@ -155,7 +162,7 @@ def test_clock_followed_even_when_not_recorded(tmp_path: Path) -> None:
     with RosHarness() as ros:
         recorder = _recorder(ros, bag_dir, topics=['/vehicle/yaw_rate'])
         recorder._on_clock(serialize_message(_clock(7)))
-        recorder._record('/vehicle/yaw_rate', serialize_message(Float64(data=0.1)))
+        recorder._record('/vehicle/yaw_rate', serialize_message(_twist(0.1)))
         ros.remove(recorder)
     assert [(m.topic, m.stamp_ns) for m in read_bag(bag_dir)] == [('/vehicle/yaw_rate', 7)]
 
@@ -196,11 +203,11 @@ def _record_five_samples(ros: RosHarness, recorder: NodeProcess, stop_signal: in
     recorder.wait_for_output('recording 19 topics')
     probe = ros.node('probe')
     clock_pub = probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10)
-    velocity_pub = probe.create_publisher(Float64, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+    velocity_pub = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
     wait_for_subscribers(ros, [clock_pub, velocity_pub])  # DDS discovery
     for k in range(1, N_SAMPLES + 1):
         clock_pub.publish(_clock(k * TS_NS))
-        velocity_pub.publish(Float64(data=float(k)))
+        velocity_pub.publish(_twist(float(k)))
     # Reliable: acked means queued in the recorder; its shutdown drain takes it into the bag.
     # FastDDS acks fast right after matching, else only on its 3 s heartbeat: so publish at
     # once after matching (as here), and the wait is usually 0.1 s, sometimes 3 s.
@@ -228,7 +235,7 @@ def test_recorder_process_closes_bag_on_signal(tmp_path: Path, stop_signal: int)
     assert summary['/clock']['last_ns'] == N_SAMPLES * TS_NS
     assert all(entry['monotone'] for entry in summary.values())
     messages = read_bag(bag_dir)
-    assert [m.msg.data for m in messages if m.topic == '/vehicle/velocity'] == [
+    assert [m.msg.twist.linear.x for m in messages if m.topic == '/vehicle/velocity'] == [
         float(k) for k in range(1, N_SAMPLES + 1)]
     # Across topics DDS keeps no order (a velocity may overtake its tick, e.g. while discovery
     # settles), so each stamp is *a* tick seen so far; exact stamping is tested in process.
@@ -266,7 +273,7 @@ class Hung(Node):
         while True:
             time.sleep(0.01)
 
-    def on_shutdown(self):
+    def on_process_exit(self):
         print('hook ran', flush=True)
 
 raise SystemExit(spin_node(Hung))

@@ -16,22 +16,34 @@ import sys
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.parameter import Parameter
 from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, wait_for_subscribers
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.core.solvers import CentralizedMPC, CooperativeMPC, DnCMPC
 from dnc_mpc_ros.nodes.centralized_controller import CentralizedControllerNode
 from dnc_mpc_ros.nodes.controller_core import (
     PlanBuffer,
+    Plausibility,
+    Sample,
     SampleGate,
-    WheelStates,
-    parse_plan_labels,
-    plan_labels,
+    WheelControllerCore,
 )
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, labels_of
+from dnc_mpc_ros.nodes.messages import (
+    LATCHED_QOS,
+    SAMPLE_QOS,
+    StateMessages,
+    array_to_msg,
+    command_of,
+    plan_msg,
+    plan_of,
+    time_msg,
+)
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle.closed_loop import linear_model_from_vehicle
 from dnc_mpc_ros.vehicle.controller import VehicleController, load_controller_config
@@ -78,27 +90,34 @@ class Bus:
         self.lm_pubs = {t: n.create_publisher(Float64MultiArray, t, LATCHED_QOS)
                         for t in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
                                   ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}
-        self.pub_v = n.create_publisher(Float64, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
-        self.pub_beta = n.create_publisher(Float64, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
-        self.pub_r = n.create_publisher(Float64, ifc.TOPIC_YAW_RATE, SAMPLE_QOS)
+        self.pub_v = n.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+        self.pub_beta = n.create_publisher(Vector3Stamped, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
+        self.pub_r = n.create_publisher(TwistStamped, ifc.TOPIC_YAW_RATE, SAMPLE_QOS)
         self.pub_ws = n.create_publisher(JointState, ifc.TOPIC_WHEEL_STATES, SAMPLE_QOS)
+        self.pub_clock = n.create_publisher(Clock, ifc.TOPIC_CLOCK, SAMPLE_QOS)
         self.sample_pubs = [self.pub_v, self.pub_beta, self.pub_r, self.pub_ws]
         self.cmds: dict[str, list[float]] = {w: [] for w in ifc.WHEELS}
+        self.cmd_stamps: dict[str, list[int]] = {w: [] for w in ifc.WHEELS}
         self.cmd_subs = [n.create_subscription(
-            Float64, ifc.torque_cmd_topic(w), lambda m, w=w: self.cmds[w].append(m.data),
+            WrenchStamped, ifc.torque_cmd_topic(w), lambda m, w=w: self._on_cmd(w, m),
             SAMPLE_QOS) for w in ifc.WHEELS]
         self.plans: dict[str, list[tuple[tuple[int, int], np.ndarray]]] = {
             w: [] for w in ifc.WHEELS}
         self.plan_subs = [n.create_subscription(
-            Float64MultiArray, ifc.plan_topic(w), lambda m, w=w: self._on_plan(w, m),
+            JointTrajectory, ifc.plan_topic(w), lambda m, w=w: self._on_plan(w, m),
             SAMPLE_QOS) for w in ifc.WHEELS]
         self.diag: dict[str, dict[str, str]] = {}
         self.diag_log: list[tuple[str, str]] = []
         n.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, self._on_diag, 100)
 
-    def _on_plan(self, wheel: str, msg: Float64MultiArray) -> None:
-        key = parse_plan_labels(labels_of(msg))
-        self.plans[wheel].append((key, np.asarray(msg.data).reshape(-1, 1)))
+    def _on_cmd(self, wheel: str, msg: WrenchStamped) -> None:
+        stamp, value = command_of(msg)
+        self.cmds[wheel].append(value)
+        self.cmd_stamps[wheel].append(stamp)
+
+    def _on_plan(self, wheel: str, msg: JointTrajectory) -> None:
+        stamp, r, torques = plan_of(msg, wheel, 8)
+        self.plans[wheel].append(((stamp, r), torques))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -115,7 +134,7 @@ class Bus:
 
     def connect(self, nodes, plans: bool = False) -> None:
         """Wait until every node is ready and every topic between bus and nodes matched."""
-        self.ros.spin_until(lambda: all(nd.ready for nd in nodes), 10.0, 'nodes ready')
+        self.ros.spin_until(lambda: all(nd.ready for nd in nodes), 10.0, "nodes active")
         wait_for_subscribers(self.ros, self.sample_pubs, count=len(nodes))
         wheels = [w for nd in nodes for w in
                   (ifc.WHEELS if isinstance(nd, CentralizedControllerNode) else (nd.wheel,))]
@@ -129,19 +148,17 @@ class Bus:
                                             for nd in nodes), 10.0, 'peer plans matched')
 
     def publish(self, x: np.ndarray, effort: np.ndarray, stamp_ns: int,
-                topics=('v', 'beta', 'r', 'ws'), names=ifc.WHEELS) -> None:
-        """Publish (some of) one sample's messages, in the simulator's order."""
-        if 'v' in topics:
-            self.pub_v.publish(Float64(data=float(x[0])))
-        if 'beta' in topics:
-            self.pub_beta.publish(Float64(data=float(x[1])))
-        if 'r' in topics:
-            self.pub_r.publish(Float64(data=float(x[2])))
-        if 'ws' in topics:
-            js = JointState(name=list(names), velocity=[float(v) for v in x[3:]],
-                            effort=[float(e) for e in effort])
-            js.header.stamp.sec, js.header.stamp.nanosec = divmod(int(stamp_ns), 10**9)
-            self.pub_ws.publish(js)
+                topics=('v', 'beta', 'r', 'ws'), names=ifc.WHEELS, clock: bool = True) -> None:
+        """Publish (some of) one sample's messages, in the simulator's order (clock first)."""
+        m = StateMessages()
+        m.fill(stamp_ns, x[0], x[1], x[2], x[3:], effort)
+        m.wheel_states.name = list(names)
+        if clock:
+            self.pub_clock.publish(Clock(clock=time_msg(stamp_ns)))
+        for key, pub, msg in (('v', self.pub_v, m.velocity), ('beta', self.pub_beta, m.sideslip),
+                              ('r', self.pub_r, m.yaw_rate), ('ws', self.pub_ws, m.wheel_states)):
+            if key in topics:
+                pub.publish(msg)
 
     def n_cmds(self, wheels=ifc.WHEELS) -> list[int]:
         return [len(self.cmds[w]) for w in wheels]
@@ -210,62 +227,129 @@ def run_lockstep(bus, ctrl, ref, n_samples: int, wheels=ifc.WHEELS) -> tuple[flo
 
 
 def record_times(kind: str, nodes) -> None:
-    SOLVE_TIMES.setdefault(kind, []).extend(t for nd in nodes for t in nd.solve_times)
+    SOLVE_TIMES.setdefault(kind, []).extend(t for nd in nodes for t in nd.solve_stats.values)
 
 
 # ====================================================================== core, no rclpy
-def _ws(stamp=0, names=ifc.WHEELS, v=(1.0, 2.0, 3.0, 4.0), e=(0.0, 0.0, 0.0, 0.0)):
-    return WheelStates(names=tuple(names), velocity=tuple(v), effort=tuple(e), stamp_ns=stamp)
+WS = ((34.0, 37.0, 35.0, 39.0), (-200.0, -230.0, 340.0, 350.0))   # (speeds, efforts)
+GOOD = {ifc.TOPIC_VELOCITY: 11.0, ifc.TOPIC_SIDESLIP: 0.01, ifc.TOPIC_YAW_RATE: 0.7,
+        ifc.TOPIC_WHEEL_STATES: WS}
 
 
-def test_gate_releases_one_consistent_set_and_drops_stale_partials():
-    g = SampleGate()
-    assert not g.offer(ifc.TOPIC_VELOCITY, 1.0)
-    assert not g.offer(ifc.TOPIC_SIDESLIP, 0.1)
-    assert not g.offer(ifc.TOPIC_VELOCITY, 2.0)      # second V: the partial set is stale
-    assert g.dropped_partial == 1 and g.missing == (ifc.TOPIC_SIDESLIP, ifc.TOPIC_YAW_RATE,
-                                                    ifc.TOPIC_WHEEL_STATES)
-    assert not g.offer(ifc.TOPIC_SIDESLIP, 0.2)
-    assert not g.offer(ifc.TOPIC_YAW_RATE, 0.3)
-    assert g.offer(ifc.TOPIC_WHEEL_STATES, _ws(stamp=7))
-    s = g.take()
-    assert s.ok and (s.V, s.beta, s.yaw_rate, s.stamp_ns, s.index) == (2.0, 0.2, 0.3, 7, 0)
-    assert not g.ready and g.samples == 1
-    with pytest.raises(RuntimeError, match='missing'):
-        g.take()
+def _offer_all(g, stamp, values=GOOD, order=ifc.STATE_TOPICS):
+    out = [g.offer(t, stamp, values[t]) for t in order]
+    return [o for o in out if o is not None]
+
+
+def test_gate_pairs_by_stamp_exactly_in_any_order():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(2 * TS_NS)
+    # two samples interleaved across topics (out-of-order arrival)
+    assert g.offer(ifc.TOPIC_VELOCITY, 2 * TS_NS, 12.0) is None
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None
+    assert g.offer(ifc.TOPIC_SIDESLIP, TS_NS, 0.01) is None
+    assert g.offer(ifc.TOPIC_WHEEL_STATES, 2 * TS_NS, WS) is None
+    assert g.offer(ifc.TOPIC_SIDESLIP, 2 * TS_NS, 0.02) is None
+    assert g.offer(ifc.TOPIC_YAW_RATE, TS_NS, 0.7) is None
+    s1 = g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, WS)
+    assert s1.ok and (s1.stamp_ns, s1.V, s1.beta, s1.yaw_rate) == (TS_NS, 11.0, 0.01, 0.7)
+    s2 = g.offer(ifc.TOPIC_YAW_RATE, 2 * TS_NS, 0.8)
+    assert (s2.stamp_ns, s2.V, s2.beta, s2.yaw_rate, s2.index) == (2 * TS_NS, 12.0, 0.02, 0.8, 1)
+    assert s2.wheel_speeds == WS[0] and s2.efforts == WS[1]
+    assert g.counters() == {'samples': 2, 'stale': 0, 'duplicates': 0, 'future': 0,
+                            'incomplete': 0, 'rejected_inputs': 0}
+
+
+def test_gate_ignores_duplicates_replays_future_and_floods():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(TS_NS)
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 99.0) is None          # duplicate: first wins
+    assert g.duplicates == 1
+    (s,) = _offer_all(g, TS_NS, order=ifc.STATE_TOPICS[1:])
+    assert s.V == 11.0
+    assert _offer_all(g, TS_NS) == [] and g.stale == 4               # the whole set replayed
+    assert _offer_all(g, 0) == [] and g.stale == 8                   # an older one
+    assert _offer_all(g, 50 * TS_NS) == [] and g.future == 4         # from the future
+    for k in range(200):                 # a sensor flood: V at 50 Hz with its own stamps
+        g.offer(ifc.TOPIC_VELOCITY, TS_NS + (k + 1) * TS_NS // 5, 11.0)
+    g.observe_clock(2 * TS_NS)
+    (s,) = _offer_all(g, 2 * TS_NS)
+    assert s.stamp_ns == 2 * TS_NS and s.V == 11.0
+    assert len(g._pending) <= 8          # bounded, and nothing older survives a release
+    assert all(t > 2 * TS_NS for t in g._pending)
+    assert g.samples == 2
+
+
+def test_gate_drops_a_set_whose_member_was_lost_and_resets_on_a_new_run():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(2 * TS_NS)
+    for t in ifc.STATE_TOPICS[1:]:          # sample 1: V lost
+        g.offer(t, TS_NS, GOOD[t])
+    (s,) = _offer_all(g, 2 * TS_NS)
+    assert s.stamp_ns == 2 * TS_NS and g.incomplete == 1
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None and g.stale == 1   # too late
+    assert g.observe_clock(0)               # sim time went back: a new run
+    (s,) = _offer_all(g, 0)
+    assert s.stamp_ns == 0
 
 
 @pytest.mark.parametrize('topic, value, why', [
-    (ifc.TOPIC_VELOCITY, math.nan, 'vehicle/velocity: non-finite'),
-    (ifc.TOPIC_YAW_RATE, math.inf, 'vehicle/yaw_rate: non-finite'),
-    (ifc.TOPIC_WHEEL_STATES, _ws(names=reversed(ifc.WHEELS)), 'wheel_states: names'),
-    (ifc.TOPIC_WHEEL_STATES, _ws(v=(1.0, 2.0, 3.0)), 'velocity needs 4'),
-    (ifc.TOPIC_WHEEL_STATES, _ws(e=(0.0, math.nan, 0.0, 0.0)), 'non-finite effort'),
+    (ifc.TOPIC_VELOCITY, 1e300, 'vehicle/velocity: twist.linear.x (V, m/s) = 1e+300 outside'),
+    (ifc.TOPIC_VELOCITY, -3.0, 'outside the plausible range [0, 100]'),
+    (ifc.TOPIC_SIDESLIP, 2.0, 'vehicle/sideslip: vector.z (beta, rad) = 2 outside'),
+    (ifc.TOPIC_YAW_RATE, -50.0, 'vehicle/yaw_rate: twist.angular.z'),
+    (ifc.TOPIC_WHEEL_STATES, ((1.0, 2.0, 3e4, 4.0), WS[1]), 'velocity[2] = 30000 rad/s'),
+    (ifc.TOPIC_WHEEL_STATES, (WS[0], (0.0, 0.0, 0.0, 900.0)), 'effort[3] = 900 N m beyond'),
 ])
-def test_gate_rejects_bad_inputs_naming_the_topic(topic, value, why):
-    g = SampleGate()
-    good = {ifc.TOPIC_VELOCITY: 11.0, ifc.TOPIC_SIDESLIP: 0.01, ifc.TOPIC_YAW_RATE: 0.7,
-            ifc.TOPIC_WHEEL_STATES: _ws()}
-    good[topic] = value
-    for t, v in good.items():
-        g.offer(t, v)
-    s = g.take()
+def test_gate_rejects_implausible_inputs_naming_the_field(ctrl, topic, value, why):
+    g = SampleGate(sample_time_ns=TS_NS, plausibility=Plausibility(ctrl.config))
+    values = dict(GOOD)
+    values[topic] = value
+    (s,) = _offer_all(g, 0, values)
     assert not s.ok and g.rejected_inputs == 1
     assert why in s.rejected[0] and why in g.last_reject
 
 
-def test_plan_labels_and_buffer():
-    assert parse_plan_labels(plan_labels(12_300_000_000, 2)) == (12_300_000_000, 2)
-    with pytest.raises(ValueError, match='plan'):
-        parse_plan_labels(['rows', 'cols'])
+def test_parsers_reject_malformed_messages_naming_the_field():
+    from dnc_mpc_ros.nodes.messages import InputRejected, velocity_of, wheel_states_of
+    m = StateMessages()
+    m.fill(TS_NS, math.nan, 0.0, 0.0, WS[0], WS[1])
+    with pytest.raises(InputRejected, match='vehicle/velocity: twist.linear.x is not finite'):
+        velocity_of(m.velocity)
+    m.fill(TS_NS, 11.0, 0.0, 0.0, WS[0], WS[1])
+    assert velocity_of(m.velocity) == (TS_NS, 11.0)
+    for names, v, e, why in ((list(reversed(ifc.WHEELS)), WS[0], WS[1], 'name must be'),
+                             (list(ifc.WHEELS), WS[0][:3], WS[1], 'velocity needs 4'),
+                             (list(ifc.WHEELS), WS[0], (0.0, math.nan, 0.0, 0.0),
+                              r'effort\[1\] is not finite')):
+        js = JointState(name=names, velocity=list(v), effort=list(e))
+        with pytest.raises(InputRejected, match=why):
+            wheel_states_of(js)
+
+
+def test_plan_messages_round_trip_and_buffer():
+    msg = plan_msg('front_right', 12_300_000_000, 2, np.arange(8.0), TS_NS)
+    stamp, r, torques = plan_of(msg, 'front_right', 8)
+    assert (stamp, r) == (12_300_000_000, 2) and torques.tolist() == list(range(8))
+    assert msg.points[3].time_from_start.nanosec == 300_000_000
+    from dnc_mpc_ros.nodes.messages import InputRejected
+    with pytest.raises(InputRejected, match="joint_names must be \\['front_left'\\]"):
+        plan_of(msg, 'front_left', 8)
+    with pytest.raises(InputRejected, match='needs 9 points'):
+        plan_of(msg, 'front_right', 9)
+    msg.header.frame_id = 'map'
+    with pytest.raises(InputRejected, match="header.frame_id must be 'iterate:<r>'"):
+        plan_of(msg, 'front_right', 8)
     b = PlanBuffer(peers=(1, 2, 3))
-    b.add(1, 100, 0, np.zeros((8, 1)))
+    assert b.add(1, 100, 0, np.zeros((8, 1)))
+    assert not b.add(1, 100, 0, np.ones((8, 1))) and b.duplicates == 1   # first wins
     b.add(2, 100, 0, np.zeros((8, 1)))
     assert b.complete(100, 0) is None and b.missing(100, 0) == (3,)
     b.add(3, 200, 0, np.ones((8, 1)))      # a faster peer's next sample is kept
     b.add(3, 100, 0, np.ones((8, 1)))
-    assert set(b.complete(100, 0)) == {1, 2, 3}
-    b.begin(200, previous_ns=100)          # older samples pruned
+    assert set(b.complete(100, 0)) == {1, 2, 3} and not b.complete(100, 0)[1].any()
+    b.begin(200)                           # older samples pruned
     assert b.complete(100, 0) is None and b.missing(200, 0) == (1, 2)
 
 
@@ -302,37 +386,68 @@ def test_topics_types_and_latched_model_before_start(ros, bus, ctrl):
     bus.connect([node], plans=False)
     assert node.get_name() == 'wheel_controller_front_left' and node.ctrl is ctrl
     name = node.get_name()
-    expected_pubs = {'/wheel/front_left/torque_cmd': 'std_msgs/msg/Float64',
-                     '/wheel/front_left/plan': 'std_msgs/msg/Float64MultiArray',
+    expected_pubs = {'/wheel/front_left/torque_cmd': 'geometry_msgs/msg/WrenchStamped',
+                     '/wheel/front_left/plan': 'trajectory_msgs/msg/JointTrajectory',
                      '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
-    expected = {'/vehicle/velocity': 'std_msgs/msg/Float64',
-                '/vehicle/sideslip': 'std_msgs/msg/Float64',
-                '/vehicle/yaw_rate': 'std_msgs/msg/Float64',
+    expected = {'/vehicle/velocity': 'geometry_msgs/msg/TwistStamped',
+                '/vehicle/sideslip': 'geometry_msgs/msg/Vector3Stamped',
+                '/vehicle/yaw_rate': 'geometry_msgs/msg/TwistStamped',
                 '/vehicle/wheel_states': 'sensor_msgs/msg/JointState',
-                **{f'/wheel/{w}/plan': 'std_msgs/msg/Float64MultiArray'
+                '/clock': 'rosgraph_msgs/msg/Clock',
+                **{f'/wheel/{w}/plan': 'trajectory_msgs/msg/JointTrajectory'
                    for w in ifc.WHEELS if w != 'front_left'},
                 **{'/' + t: 'std_msgs/msg/Float64MultiArray' for t in bus.lm_pubs}}
     graph = {}
 
     def graph_complete() -> bool:   # the graph cache fills asynchronously (discovery)
-        graph['pubs'] = dict(node.get_publisher_names_and_types_by_node(name, '/'))
-        graph['subs'] = dict(node.get_subscriber_names_and_types_by_node(name, '/'))
-        return set(expected_pubs) <= set(graph['pubs']) and set(expected) <= set(graph['subs'])
-    ros.spin_until(graph_complete, 10.0, 'node graph complete')
+        graph['pubs'] = {t: sorted({i.topic_type for i in node.get_publishers_info_by_topic(t)
+                                    if i.node_name == name}) for t in expected_pubs}
+        graph['subs'] = {t: sorted({i.topic_type for i in node.get_subscriptions_info_by_topic(t)
+                                    if i.node_name == name})
+                         for t in [*expected, '/wheel/front_left/plan']}
+        return all(graph['pubs'][t] for t in expected_pubs) and all(graph['subs'][t]
+                                                                      for t in expected)
+    try:
+        ros.spin_until(graph_complete, 20.0, "node graph complete")
+    except TimeoutError:
+        raise AssertionError(graph) from None
     pubs, subs = graph['pubs'], graph['subs']
     for topic, typ in expected_pubs.items():
         assert pubs[topic] == [typ], topic
     for topic, typ in expected.items():
         assert subs[topic] == [typ], topic
-    assert '/wheel/front_left/plan' not in subs
+    assert subs['/wheel/front_left/plan'] == []
+    from lifecycle_msgs.srv import GetState
+    client = bus.node.create_client(GetState, f'{name}/get_state')
+    assert client.wait_for_service(timeout_sec=5.0)
+    fut = client.call_async(GetState.Request())
+    ros.spin_until(fut.done, 5.0, 'lifecycle state')
+    assert fut.result().current_state.label == 'active'
 
 
-def test_node_waits_for_a_late_linear_model(ros, ctrl):
+def test_node_waits_unconfigured_for_a_late_linear_model(ros, ctrl):
     node = wheel_node(ros, ctrl, 'rear_right')
     ros.spin_for(0.3)
-    assert not node.ready
+    assert not node.ready and node._state_machine.current_state[1] == 'unconfigured'
     Bus(ros, ctrl).publish_linear_model()
-    ros.spin_until(lambda: node.ready, 5.0, 'ready after the model arrived')
+    ros.spin_until(lambda: node.ready, 5.0, 'active after the model arrived')
+    assert node._state_machine.current_state[1] == 'active'
+
+
+def test_an_implausible_linear_model_is_rejected_and_the_node_waits(ros, ctrl):
+    node = wheel_node(ros, ctrl, 'rear_right')
+    bus = Bus(ros, ctrl)
+    lm = ctrl.lm
+    bus.lm_pubs[ifc.TOPIC_LM_A].publish(array_to_msg(lm.A_d * 3.0, ('state', 'state')))
+    for topic, arr, labels in ((ifc.TOPIC_LM_B, lm.B_d, ('state', 'input')),
+                               (ifc.TOPIC_LM_X_SS, lm.x_ss, ('state',)),
+                               (ifc.TOPIC_LM_U_SS, lm.u_ss, ('input',)),
+                               (ifc.TOPIC_LM_TS, [lm.Ts], ('seconds',))):
+        bus.lm_pubs[topic].publish(array_to_msg(arr, labels))
+    ros.spin_until(lambda: node.rejected_models == 1, 5.0, 'model rejected')
+    assert not node.ready
+    bus.publish_linear_model()               # the real one, later
+    ros.spin_until(lambda: node.ready, 5.0, 'active with the plausible model')
 
 
 @pytest.mark.parametrize('attribution', ['value_optimal', 'kalman'])
@@ -343,81 +458,118 @@ def test_four_dnc_nodes_equal_dnc_mpc_one_command_per_sample(ros, bus, ctrl, att
                                len(DEVIATIONS))
     ros.spin_for(0.3)                       # nothing else comes
     assert bus.n_cmds() == [len(DEVIATIONS)] * 4
+    assert all(st == [(k + 1) * TS_NS for k in range(len(DEVIATIONS))]
+               for st in bus.cmd_stamps.values())        # each command names its sample
     assert worst <= 1e-9
     assert all(abs(c) <= LIMIT for c in bus.all_commands())
-    statuses = {m for name, m in bus.diag_log if name.startswith('wheel_controller/')}
-    assert statuses == {'solved', 'solved (unconstrained optimum feasible)'}  # both paths
+    assert {nd.last_result.status for nd in nodes} <= {
+        'solved', 'solved (unconstrained optimum feasible)'}
+    for nd in nodes:
+        nd.publish_diagnostics(force=True)
+    ros.spin_until(lambda: bus.diag.get('wheel_controller/front_left', {}).get(
+        'commands_sent') == str(len(DEVIATIONS)), 5.0, 'diagnostics')
     diag = bus.diag['wheel_controller/front_left']
-    assert diag['mode'] == 'dnc' and diag['sample'] == str(len(DEVIATIONS) - 1)
-    assert float(diag['solve_time']) >= 0 and diag['fallbacks'] == '0'
+    assert diag['mode'] == 'dnc' and diag['fallbacks'] == '0' and diag['state'] == 'active'
+    assert float(diag['solve_time_median_ms']) >= 0 and diag['plant_lost'] == 'false'
     record_times('dnc (per wheel node)', nodes)
 
 
-def test_samples_are_never_mixed(ros, bus, ctrl):
-    # a wide spread, so the test's deliberate 0.2 s pauses stay inside one sample
-    node = wheel_node(ros, ctrl, 'front_right', sample_spread=5.0)
+def test_diagnostics_are_rate_limited_not_per_sample(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'front_left', diagnostics_period=5.0)
     bus.connect([node])
+    ros.spin_for(0.2)
+    before = len(bus.diag_log)
+    effort = np.array(ctrl.lm.u_ss)
+    for k in range(8):
+        bus.step(measured(ctrl, k), effort, (k + 1) * TS_NS, ['front_left'])
+    ros.spin_for(0.2)
+    assert len(bus.diag_log) - before <= 1     # 8 samples, at most one status (level change)
+    assert node.publish_diagnostics(force=True) is None
+    ros.spin_until(lambda: len(bus.diag_log) > before, 5.0, 'forced status')
+    name, _ = bus.diag_log[-1]
+    assert name == 'wheel_controller/front_left'
+
+
+def test_samples_are_paired_by_stamp_under_duplicates_replays_and_floods(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'front_right')
+    bus.connect([node])
+    ref = reference(ctrl, DnCMPC(ctrl.design))
     xa, xb = measured(ctrl, 1), measured(ctrl, 2)
     effort = np.array(ctrl.lm.u_ss)
-    bus.publish(xa, effort, TS_NS, topics=('v', 'beta', 'r'))   # wheel_states delayed
-    ros.spin_until(lambda: node.gate.missing == (ifc.TOPIC_WHEEL_STATES,), 5.0, '3 of 4 in')
-    ros.spin_for(0.2)
+    bus.publish(xa, effort, TS_NS, topics=('v', 'beta', 'r'))     # wheel_states delayed
+    bus.publish(xb, effort, 2 * TS_NS, topics=('v', 'beta'))      # the next sample begins
+    bus.publish(xb * 0 + 5.0, effort, TS_NS, topics=('v',), clock=False)   # duplicate V of a
+    ros.spin_until(lambda: node.gate.duplicates == 1, 5.0, 'duplicate counted')
     assert bus.n_cmds(['front_right']) == [0]
-    bus.publish(xb, effort, 2 * TS_NS, topics=('v',))           # the next sample's V
-    ros.spin_until(lambda: node.gate.dropped_partial == 1, 5.0, 'partial set dropped')
-    ros.spin_for(0.2)
-    assert bus.n_cmds(['front_right']) == [0]
-    bus.publish(xb, effort, 2 * TS_NS, topics=('beta', 'r', 'ws'))
-    ros.spin_until(lambda: bus.n_cmds(['front_right']) == [1], 5.0, 'the consistent command')
-    expected = reference(ctrl, DnCMPC(ctrl.design))(xb, effort)[1]
-    assert bus.cmds['front_right'][0] == pytest.approx(expected, abs=1e-9)
-    ros.spin_for(0.2)
-    assert bus.n_cmds(['front_right']) == [1]
-    assert bus.diag['wheel_controller/front_right']['dropped_partial'] == '1'
+    bus.publish(xa, effort, TS_NS, topics=('ws',), clock=False)    # a completes: xa exactly
+    ros.spin_until(lambda: bus.n_cmds(['front_right']) == [1], 5.0, 'command of a')
+    assert bus.cmds['front_right'][0] == pytest.approx(ref(xa, effort)[1], abs=1e-9)
+    bus.publish(xa, effort, TS_NS, clock=False)                    # a replayed whole
+    ros.spin_until(lambda: node.gate.stale == 4, 5.0, 'replay ignored')
+    for _ in range(8):                                            # a flood of future stamps
+        bus.publish(xb, effort, 60 * TS_NS, topics=('v',), clock=False)
+    bus.publish(xb, effort, 2 * TS_NS, topics=('r', 'ws'), clock=False)   # b completes
+    ros.spin_until(lambda: bus.n_cmds(['front_right']) == [2], 5.0, 'command of b')
+    ros.spin_for(0.3)
+    assert bus.n_cmds(['front_right']) == [2]
+    assert bus.cmd_stamps['front_right'] == [TS_NS, 2 * TS_NS]
+    assert bus.cmds['front_right'][1] == pytest.approx(ref(xb, effort)[1], abs=1e-9)
+    assert node.gate.stale == 4 and node.gate.future == 8 and node.gate.duplicates == 1
 
 
 def test_a_lost_message_never_pairs_with_the_next_sample(ros, bus, ctrl):
-    node = wheel_node(ros, ctrl, 'rear_right')          # default spread, 0.05 s
+    node = wheel_node(ros, ctrl, 'rear_right')
     bus.connect([node])
     xa, xb = measured(ctrl, 1), measured(ctrl, 2)
     effort = np.array(ctrl.lm.u_ss)
     bus.publish(xa, effort, TS_NS, topics=('beta', 'r', 'ws'))  # sample a's V is lost
-    ros.spin_until(lambda: node.gate.missing == (ifc.TOPIC_VELOCITY,), 5.0, '3 of 4 in')
-    ros.spin_for(0.3)                                  # the next sample comes later
-    bus.publish(xb, effort, 2 * TS_NS)                 # V, beta, r, ws of sample b
+    bus.publish(xb, effort, 2 * TS_NS)                          # V, beta, r, ws of sample b
     ros.spin_until(lambda: bus.n_cmds(['rear_right']) == [1], 5.0, 'one command')
     expected = reference(ctrl, DnCMPC(ctrl.design))(xb, effort)[3]
     assert bus.cmds['rear_right'][0] == pytest.approx(expected, abs=1e-9)
-    assert node.gate.dropped_partial == 1
+    assert node.gate.incomplete == 1 and bus.cmd_stamps['rear_right'] == [2 * TS_NS]
 
 
-def test_bad_inputs_hold_the_last_safe_command(ros, bus, ctrl):
+def _sample(x, effort, stamp_ns, index=0) -> Sample:
+    return Sample(index=index, stamp_ns=stamp_ns, V=x[0], beta=x[1], yaw_rate=x[2],
+                  wheel_speeds=tuple(x[3:]), efforts=tuple(effort))
+
+
+def test_a_rejected_member_costs_its_own_sample_only(ros, bus, ctrl):
     node = wheel_node(ros, ctrl, 'rear_left')
     bus.connect([node])
-    ref = reference(ctrl, DnCMPC(ctrl.design))
+    core = WheelControllerCore(ctrl, 'rear_left', 'dnc')     # the in-process reference
     effort = np.array(ctrl.lm.u_ss)
     x0 = measured(ctrl, 0)
     (c0,) = bus.step(x0, effort, TS_NS, ['rear_left'])
-    assert c0 == pytest.approx(ref(x0, effort)[2], abs=1e-9)
+    assert c0 == pytest.approx(core.step(_sample(x0, effort, TS_NS)).commands[0], abs=1e-9)
     bad = [(np.r_[math.nan, x0[1:]], effort, ifc.WHEELS),             # NaN velocity
+           (np.r_[1e300, x0[1:]], effort, ifc.WHEELS),                # absurd velocity
            (np.r_[x0[:2], math.inf, x0[3:]], effort, ifc.WHEELS),     # inf yaw rate
+           (np.r_[x0[:1], 3.0, x0[2:]], effort, ifc.WHEELS),          # sideslip 172 deg
            (np.r_[x0[:4], -math.inf, x0[5:]], effort, ifc.WHEELS),    # inf wheel speed
            (x0, np.r_[effort[:3], math.nan], ifc.WHEELS),             # NaN effort
            (x0, effort, tuple(reversed(ifc.WHEELS)))]                 # wrong joint order
     for i, (x, e, names) in enumerate(bad):
+        stamp = (i + 2) * TS_NS
         before = bus.n_cmds(['rear_left'])[0]
-        bus.publish(x, e, (i + 2) * TS_NS, names=names)
-        ros.spin_until(lambda b=before: bus.n_cmds(['rear_left'])[0] == b + 1, 5.0, 'held')
-        assert bus.cmds['rear_left'][-1] == c0
-        ros.spin_until(lambda i=i: bus.diag.get('wheel_controller/rear_left', {})
-                       .get('rejected_inputs') == str(i + 1), 5.0, 'rejections counted')
-        diag = bus.diag['wheel_controller/rear_left']
-        assert diag['message'].startswith('holding last safe command') and diag['held'] == 'True'
-    assert 'vehicle/wheel_states: names' in node.last_result.status
+        bus.publish(x, e, stamp, names=names)
+        ros.spin_until(lambda b=before: bus.n_cmds(['rear_left'])[0] == b + 1, 5.0, 'answered')
+        expected = core.hold(Sample(index=0, stamp_ns=stamp, rejected=('x',))).commands[0]
+        assert bus.cmds['rear_left'][-1] == pytest.approx(expected, abs=1e-9)
+        assert bus.cmd_stamps['rear_left'][-1] == stamp           # that sample, answered
+        assert node.gate.rejected_inputs == i + 1
+        assert node.last_result.held
+        assert node.last_result.status.startswith('shifted previous plan: rejected input')
+    assert 'vehicle/wheel_states: name must be' in node.last_result.status
     x2 = measured(ctrl, 2)                   # a valid sample solves again
-    (c2,) = bus.step(x2, effort, 10 * TS_NS, ['rear_left'])
-    assert c2 == pytest.approx(ref(x2, effort)[2], abs=1e-9)
+    (c2,) = bus.step(x2, effort, 20 * TS_NS, ['rear_left'])
+    assert c2 == pytest.approx(core.step(_sample(x2, effort, 20 * TS_NS)).commands[0],
+                               abs=1e-9)
     assert all(math.isfinite(c) and abs(c) <= LIMIT for c in bus.all_commands())
+    node.publish_diagnostics(force=True)
+    ros.spin_until(lambda: bus.diag.get('wheel_controller/rear_left', {})
+                   .get('rejected_inputs') == str(len(bad)), 5.0, 'rejections reported')
 
 
 def test_commands_stay_within_the_torque_limit(ros, bus, ctrl):
@@ -431,6 +583,19 @@ def test_commands_stay_within_the_torque_limit(ros, bus, ctrl):
     assert len(cmds) == 12 and all(math.isfinite(c) and abs(c) <= LIMIT for c in cmds)
 
 
+def test_plant_loss_is_reported_and_the_node_resumes(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'front_left', plant_timeout=0.3)
+    bus.connect([node])
+    effort = np.array(ctrl.lm.u_ss)
+    bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
+    ros.spin_until(lambda: node.plant_lost, 3.0, 'plant lost')
+    ros.spin_until(lambda: bus.diag.get('wheel_controller/front_left', {}).get(
+        'plant_lost') == 'true', 3.0, 'loss reported')
+    assert bus.diag['wheel_controller/front_left']['message'].startswith('plant lost')
+    bus.step(measured(ctrl, 1), effort, 2 * TS_NS, ['front_left'])
+    assert not node.plant_lost and node.plant_losses == 1
+
+
 # ====================================================================== iterative modes
 def test_missing_peers_degrade_to_the_dnc_command(ros, bus, ctrl):
     node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=3, peer_timeout=0.3)
@@ -441,12 +606,24 @@ def test_missing_peers_degrade_to_the_dnc_command(ros, bus, ctrl):
     assert t >= 0.3 - 0.05
     expected = reference(ctrl, DnCMPC(ctrl.design))(x, effort)[0]
     assert bus.cmds['front_left'][0] == pytest.approx(expected, abs=1e-9)
-    ros.spin_until(lambda: bus.diag.get('wheel_controller/front_left', {})
-                   .get('degraded_samples') == '1', 5.0, 'degraded sample reported')
-    diag = bus.diag['wheel_controller/front_left']
-    assert diag['iterations'] == '0' and 'degraded' in diag['message']
-    assert 'front_right' in diag['message']
+    assert node.core.degraded_samples == 1 and node.last_result.iterations == 0
+    assert 'degraded' in node.last_result.status and 'front_right' in node.last_result.status
     assert [key for key, _ in bus.plans['front_left']] == [(TS_NS, 0)]   # initial plan out
+
+
+def test_realtime_deadline_applies_the_best_plan_so_far(ros, bus, ctrl):
+    """No peer answers: at the deadline the D&C plan (round 0) goes out, stamped."""
+    node = wheel_node(ros, ctrl, 'front_left', mode='dnc_iter', iterations=5,
+                      timing='realtime', deadline_fraction=0.5)
+    bus.connect([node])
+    x, effort = measured(ctrl, 1), np.array(ctrl.lm.u_ss)
+    bus.publish(x, effort, TS_NS)
+    t = ros.spin_until(lambda: bus.n_cmds(['front_left']) == [1], 5.0, 'command at deadline')
+    assert 0.05 - 0.02 <= t <= 0.5           # Ts = 0.1 s, deadline 0.05 s (generous)
+    expected = reference(ctrl, DnCMPC(ctrl.design))(x, effort)[0]
+    assert bus.cmds['front_left'][0] == pytest.approx(expected, abs=1e-9)
+    assert node.last_result.cut and node.core.cut_samples == 1
+    assert 'deadline' in node.last_result.status
 
 
 @pytest.mark.parametrize('mode, init', [('dnc_iter', 'dnc'), ('coop', 'shifted')])
@@ -464,7 +641,6 @@ def test_four_iterative_nodes_equal_cooperative_mpc(ros, bus, ctrl, mode, init):
         assert nd.last_result.iterations == 2
     keys = [key for key, _ in bus.plans['rear_right']]
     assert keys == [((k + 1) * TS_NS, r) for k in range(len(DEVIATIONS)) for r in range(2)]
-    assert bus.diag['wheel_controller/rear_right']['iterations'] == '2'
     record_times(f'{mode}2 (per wheel node, all rounds)', nodes)
 
 
@@ -477,11 +653,12 @@ def test_centralized_node_equals_centralized_mpc(ros, bus, ctrl):
     ros.spin_for(0.2)
     assert worst <= 1e-9 and bus.n_cmds() == [len(DEVIATIONS)] * 4
     assert all(abs(c) <= LIMIT for c in bus.all_commands())
-    diag = bus.diag['centralized_controller']
-    assert diag['mode'] == 'centralized' and diag['rejected_inputs'] == '0'
     bus.publish(np.r_[math.nan, measured(ctrl, 0)[1:]], np.array(ctrl.lm.u_ss), 99 * TS_NS)
-    ros.spin_until(lambda: bus.n_cmds() == [len(DEVIATIONS) + 1] * 4, 5.0, 'held commands')
-    assert [bus.cmds[w][-1] for w in ifc.WHEELS] == [bus.cmds[w][-2] for w in ifc.WHEELS]
+    ros.spin_until(lambda: bus.n_cmds() == [len(DEVIATIONS) + 1] * 4, 5.0, 'safe commands')
+    assert node.last_result.held and 'shifted previous plan' in node.last_result.status
+    assert all(bus.cmd_stamps[w][-1] == 99 * TS_NS for w in ifc.WHEELS)
+    assert all(math.isfinite(bus.cmds[w][-1]) and abs(bus.cmds[w][-1]) <= LIMIT
+               for w in ifc.WHEELS)
     record_times('centralized', [node])
 
 
@@ -506,28 +683,24 @@ def test_executable_gives_up_after_linear_model_timeout(tmp_path):
                             ros_args=['-p', 'linear_model_timeout:=1.0']) as proc:
         proc.wait_exit(20.0)
     assert proc.returncode == 3, proc.stderr
-    assert 'no linear model after 1 s: missing vehicle/linear_model/a_d' in proc.stderr
+    assert 'no usable linear model after 1 s: missing vehicle/linear_model/a_d' in proc.stderr
 
 
-def test_a_held_sample_forgets_the_plan_so_no_fallback_is_mis_shifted(ctrl):
-    from dnc_mpc_ros.nodes.controller_core import Sample, WheelControllerCore
+def test_a_held_sample_coasts_on_the_shifted_plan(ctrl):
     core = WheelControllerCore(ctrl, 'front_left', 'coop', 2)
     x = measured(ctrl, 1)
-    good = Sample(index=0, V=x[0], beta=x[1], yaw_rate=x[2], wheel_speeds=tuple(x[3:]),
-                  efforts=tuple(ctrl.lm.u_ss), stamp_ns=TS_NS)
-    core.begin_sample(good)
+    core.begin_sample(_sample(x, ctrl.lm.u_ss, TS_NS))
     core.round([np.zeros((8, 1))] * 4)
     core.round([np.zeros((8, 1))] * 4)
-    core.finish()
-    assert core.node.has_previous_plan()
+    applied = core.finish().info['plan']
     held = core.hold(Sample(index=1, stamp_ns=2 * TS_NS, rejected=('vehicle/velocity: NaN',)))
-    assert held.held and not core.node.has_previous_plan()
-
-    now = [0.0]
-    gate = SampleGate(max_spread_s=0.05, clock=lambda: now[0])
-    gate.offer(ifc.TOPIC_SIDESLIP, 0.01)       # sample a: V lost
-    gate.offer(ifc.TOPIC_YAW_RATE, 0.7)
-    now[0] = 1.0                               # the next sample, a command timeout later
-    assert not gate.offer(ifc.TOPIC_VELOCITY, 11.0)
-    assert gate.dropped_partial == 1 and gate.missing == (ifc.TOPIC_SIDESLIP, ifc.TOPIC_YAW_RATE,
-                                                          ifc.TOPIC_WHEEL_STATES)
+    # the shifted plan's first input is the previous plan's second
+    assert held.held and held.commands[0] == pytest.approx(
+        np.clip(core.u_ss_j + applied[1, 0], -LIMIT, LIMIT), abs=1e-12)
+    assert core.node.has_previous_plan()      # remembered, with the predicted state
+    again = core.hold(Sample(index=2, stamp_ns=3 * TS_NS, rejected=('x',)))
+    assert again.commands[0] == pytest.approx(
+        np.clip(core.u_ss_j + applied[2, 0], -LIMIT, LIMIT), abs=1e-12)
+    fresh = WheelControllerCore(ctrl, 'front_left', 'dnc')   # nothing to shift: last command
+    out = fresh.hold(Sample(index=0, stamp_ns=0, rejected=('x',)))
+    assert out.commands[0] == fresh.last_command and not fresh.node.has_previous_plan()

@@ -32,9 +32,10 @@ def test_lockstep_run_matches_in_process_and_bag_reads_back(tmp_path, reference,
 
     # the bag: topics, types, counts, monotone sim-time stamps
     summary = summarize_bag(res['bag'])
-    expect = {'/vehicle/velocity': 'std_msgs/msg/Float64',
+    expect = {'/vehicle/velocity': 'geometry_msgs/msg/TwistStamped',
+              '/vehicle/sideslip': 'geometry_msgs/msg/Vector3Stamped',
               '/vehicle/wheel_states': 'sensor_msgs/msg/JointState',
-              '/wheel/front_left/torque_cmd': 'std_msgs/msg/Float64',
+              '/wheel/front_left/torque_cmd': 'geometry_msgs/msg/WrenchStamped',
               '/vehicle/linear_model/a_d': 'std_msgs/msg/Float64MultiArray',
               '/clock': 'rosgraph_msgs/msg/Clock',
               '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}

@@ -19,12 +19,19 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
+from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, labels_of, msg_to_array
+from dnc_mpc_ros.nodes.messages import (
+    LATCHED_QOS,
+    SAMPLE_QOS,
+    command_msg,
+    labels_of,
+    msg_to_array,
+)
 from ros_helpers import REPO_ROOT, NodeProcess, RosHarness
 from vehicle_sim.scenario import load_scenario, scenario_from_mapping
 from vehicle_sim.sim_core import (
@@ -190,20 +197,23 @@ class Probe:
         self.msgs: dict[str, list] = {}
         self.arrivals: list[float] = []        # monotonic s of each wheel_states message
         self.auto_command: list[float] | None = None   # answer every sample at once with this
-        for topic, mtype in ((ifc.TOPIC_CLOCK, Clock), (ifc.TOPIC_VELOCITY, Float64),
-                             (ifc.TOPIC_SIDESLIP, Float64), (ifc.TOPIC_YAW_RATE, Float64),
-                             (ifc.TOPIC_WHEEL_STATES, JointState),
-                             (ifc.TOPIC_DIAGNOSTICS, DiagnosticArray)):
+        for topic, mtype in ((ifc.TOPIC_CLOCK, Clock), (ifc.TOPIC_VELOCITY, TwistStamped),
+                             (ifc.TOPIC_SIDESLIP, Vector3Stamped),
+                             (ifc.TOPIC_YAW_RATE, TwistStamped),
+                             (ifc.TOPIC_WHEEL_STATES, JointState)):
             self.msgs[topic] = []
             self.node.create_subscription(mtype, topic, self._recorder(topic), SAMPLE_QOS)
         self.subs = list(self.node.subscriptions)
+        self.diags: list[DiagnosticArray] = []
+        self.node.create_subscription(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, self.diags.append,
+                                      SAMPLE_QOS)
         self.cmd_pubs: dict = {}
         if command_publishers:
             self.create_command_publishers()
 
     def create_command_publishers(self) -> None:
         """The four torque-command publishers (a lock-step simulator waits for them)."""
-        self.cmd_pubs = {w: self.node.create_publisher(Float64, ifc.torque_cmd_topic(w),
+        self.cmd_pubs = {w: self.node.create_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
                                                        SAMPLE_QOS) for w in ifc.WHEELS}
 
     def subscriptions_matched(self) -> bool:
@@ -232,9 +242,12 @@ class Probe:
         return self.ros.spin_until(lambda: self.n_samples >= n, timeout,
                                    what=f'{n} samples on every topic')
 
-    def command(self, torques: dict[str, float]) -> None:
+    def command(self, torques: dict[str, float], stamp_ns: int | None = None) -> None:
+        """Publish commands stamped for ``stamp_ns`` (default: the latest sample)."""
+        if stamp_ns is None:
+            stamp_ns = _stamp_ns(self.wheel_states[-1].header.stamp)
         for wheel, value in torques.items():
-            self.cmd_pubs[wheel].publish(Float64(data=float(value)))
+            self.cmd_pubs[wheel].publish(command_msg(wheel, stamp_ns, float(value)))
 
     def step(self, torques: list[float], timeout: float = 5.0) -> JointState:
         """Answer the current sample with ``torques`` (WHEELS order); return the next state."""
@@ -243,8 +256,12 @@ class Probe:
         self.wait_samples(n + 1, timeout)
         return self.wheel_states[n]
 
-    def diag(self, index: int = -1) -> tuple[DiagnosticStatus, dict[str, str]]:
-        (status,) = self.msgs[ifc.TOPIC_DIAGNOSTICS][index].status
+    def diag(self, node) -> tuple[DiagnosticStatus, dict[str, str]]:
+        """Ask ``node`` for a status now and return it."""
+        n = len(self.diags)
+        node.publish_diagnostics(force=True)
+        self.ros.spin_until(lambda: len(self.diags) > n, 5.0, what='a diagnostics status')
+        (status,) = self.diags[-1].status
         return status, {kv.key: kv.value for kv in status.values}
 
 
@@ -263,6 +280,7 @@ def rig():
     with RosHarness() as ros:
         probe = Probe(ros)
         overrides = [Parameter('start_delay', value=0.2),
+                     Parameter('wait_for_controllers', value=False),
                      Parameter('command_timeout', value=LONG_TIMEOUT),
                      Parameter('exit_on_done', value=False)]
         node = ros.add(VehicleSimNode(context=ros.context, parameter_overrides=overrides))
@@ -277,10 +295,13 @@ class TestNodeInProcess:
         probe, core = rig.probe, rig.node.core
         lm = core.linear_model()
         x0 = load_scenario('cornering').initial_state(lm.x_ss)
-        assert probe.msgs[ifc.TOPIC_VELOCITY][0].data == pytest.approx(10.0, abs=1e-9)  # 11 - 1
-        beta0 = probe.msgs[ifc.TOPIC_SIDESLIP][0].data
+        v0 = probe.msgs[ifc.TOPIC_VELOCITY][0]
+        assert v0.twist.linear.x == pytest.approx(10.0, abs=1e-9)  # m/s, 11 - 1
+        assert v0.header.frame_id == 'velocity_frame' and _stamp_ns(v0.header.stamp) == 0
+        beta0 = probe.msgs[ifc.TOPIC_SIDESLIP][0].vector.z
         assert beta0 == pytest.approx(x0[1]) and beta0 < 0.1   # rad (0.717 + 2 deg = 0.047 rad)
-        assert probe.msgs[ifc.TOPIC_YAW_RATE][0].data == pytest.approx(x0[2])
+        r0 = probe.msgs[ifc.TOPIC_YAW_RATE][0]
+        assert r0.twist.angular.z == pytest.approx(x0[2]) and r0.header.frame_id == 'base_link'
         js = probe.wheel_states[0]
         assert list(js.name) == ['front_left', 'front_right', 'rear_left', 'rear_right']
         np.testing.assert_allclose(js.velocity, x0[3:])
@@ -331,26 +352,43 @@ class TestNodeInProcess:
         probe.command({RR: 4.0})
         probe.wait_samples(n + 1, timeout=2.0)
         np.testing.assert_allclose(probe.wheel_states[n].effort, [1.0, 2.0, 3.0, 4.0])
-        status, values = probe.diag(n)
-        assert status.level == DiagnosticStatus.OK and values['sample'] == str(n)
+        assert rig.node.core.last_events.timed_out == ()
+
+    def test_a_command_for_another_sample_is_never_applied(self, rig):
+        probe, node = rig.probe, rig.node
+        n = probe.n_samples
+        stamp = _stamp_ns(probe.wheel_states[-1].header.stamp)
+        before = dict(node.wrong_stamp)
+        probe.command(dict.fromkeys(ifc.WHEELS, 123.0), stamp_ns=stamp - TS_NS)   # late
+        probe.command(dict.fromkeys(ifc.WHEELS, 124.0), stamp_ns=stamp + TS_NS)   # future
+        rig.ros.spin_for(0.3)
+        assert probe.n_samples == n
+        assert all(node.wrong_stamp[w] == before[w] + 2 for w in ifc.WHEELS)
+        js = probe.step([5.0, 6.0, 7.0, 8.0])
+        np.testing.assert_allclose(js.effort, [5.0, 6.0, 7.0, 8.0])
+
+    def test_safety_parameters_are_read_only(self, rig):
+        (result,) = rig.node.set_parameters([Parameter('command_timeout', value=0.001)])
+        assert not result.successful and 'read-only' in result.reason
+        assert rig.node.command_timeout == LONG_TIMEOUT
 
 
     def test_timeout_holds_and_counts(self, rig):
         probe, node = rig.probe, rig.node
         probe.step([10.0, 20.0, 30.0, 40.0])
-        _, before = probe.diag()
+        _, before = probe.diag(node)
         n = probe.n_samples
-        node.set_parameters([Parameter('command_timeout', value=0.3)])
+        node.command_timeout = 0.3      # read-only for ROS users; the test sets it directly
         try:
             t0 = time.monotonic()
             probe.command({FL: 11.0, FR: 21.0, RL: 31.0})      # rear_right stays silent
             probe.wait_samples(n + 1, timeout=3.0)
             waited = time.monotonic() - t0
         finally:
-            node.set_parameters([Parameter('command_timeout', value=LONG_TIMEOUT)])
+            node.command_timeout = LONG_TIMEOUT
         assert 0.25 <= waited < 2.0
         np.testing.assert_allclose(probe.wheel_states[n].effort, [11.0, 21.0, 31.0, 40.0])
-        status, values = probe.diag(n)
+        status, values = probe.diag(node)
         assert status.level == DiagnosticStatus.WARN and 'rear_right' in status.message
         assert int(values['timeouts.rear_right']) == int(before['timeouts.rear_right']) + 1
         assert values['timeouts.front_left'] == before['timeouts.front_left']
@@ -360,35 +398,33 @@ class TestNodeInProcess:
     def test_rejects_nan_and_clamps(self, rig):
         probe = rig.probe
         probe.step([-100.0, -120.0, 250.0, 260.0])
-        _, before = probe.diag()
+        _, before = probe.diag(rig.node)
         js = probe.step([math.nan, -121.0, 251.0, 261.0])     # NaN answers: no timeout wait
         np.testing.assert_allclose(js.effort, [-100.0, -121.0, 251.0, 261.0])  # fl held
-        status, values = probe.diag()
+        status, values = probe.diag(rig.node)
         assert status.level == DiagnosticStatus.WARN and 'front_left' in status.message
         assert int(values['rejected.front_left']) == int(before['rejected.front_left']) + 1
         assert values['timeouts.front_left'] == before['timeouts.front_left']
 
         js = probe.step([1e4, -1e4, 252.0, 262.0])
         np.testing.assert_allclose(js.effort, [400.0, -400.0, 252.0, 262.0])
-        status, values = probe.diag()
+        status, values = probe.diag(rig.node)
         assert status.level == DiagnosticStatus.OK and 'clamped' in status.message
         for w in (FL, FR):
             assert int(values[f'clamped.{w}']) == int(before[f'clamped.{w}']) + 1
 
 
-    def test_diagnostics_once_per_sample(self, rig):
+    def test_diagnostics_are_a_rate_limited_summary(self, rig):
         probe = rig.probe
-        for i, msg in enumerate(probe.msgs[ifc.TOPIC_DIAGNOSTICS]):
-            (status,) = msg.status
-            values = {kv.key: kv.value for kv in status.values}
-            assert status.name == 'vehicle_sim'
-            assert values['sample'] == str(i) and values['mode'] == 'lockstep'
-            assert float(values['sim_time']) == pytest.approx(i * TS)
-            assert _stamp_ns(msg.header.stamp) == i * TS_NS
-            for kind in ('timeouts', 'rejected', 'clamped'):
-                assert all(f'{kind}.{w}' in values for w in ifc.WHEELS)
-        assert len(probe.msgs[ifc.TOPIC_DIAGNOSTICS]) == len(probe.wheel_states)
-
+        assert len(probe.diags) < len(probe.wheel_states)   # not one per sample
+        status, values = probe.diag(rig.node)
+        assert status.name == 'vehicle_sim' and status.hardware_id == 'vehicle_sim'
+        assert values['mode'] == 'lockstep' and values['state'] == 'running'
+        assert int(values['sample']) == rig.node.core.k
+        assert float(values['sim_time']) == pytest.approx(rig.node.core.sim_time)
+        assert values['done'] == 'false'
+        for kind in ('timeouts', 'rejected', 'clamped', 'wrong_stamp', 'latency_median_ms'):
+            assert all(f'{kind}.{w}' in values for w in ifc.WHEELS)
 
     def test_lockstep_sample_wall_time(self, rig):
         """With instant answers a sample costs milliseconds: far faster than real time."""
@@ -419,7 +455,7 @@ class TestNodeInProcess:
             probe.auto_command = None
         assert node.core.k == 60 and probe.n_samples == 61     # x(0) .. x(N), N = 6 s / 0.1 s
         assert _stamp_ns(probe.wheel_states[-1].header.stamp) == 60 * TS_NS
-        _, values = probe.diag()
+        _, values = probe.diag(node)
         assert values['done'] == 'true' and values['sample'] == '60'
         probe.command(dict.fromkeys(ifc.WHEELS, 0.0))          # nothing happens after the end
         rig.ros.spin_for(0.3)
@@ -455,7 +491,7 @@ def test_node_plant_failure_ends_the_run_with_an_error_status(tmp_path, monkeypa
 def _listen(ros: RosHarness) -> dict[str, list]:
     got: dict[str, list] = {ifc.TOPIC_VELOCITY: [], ifc.TOPIC_CLOCK: []}
     probe = ros.node('child_probe')
-    probe.create_subscription(Float64, ifc.TOPIC_VELOCITY,
+    probe.create_subscription(TwistStamped, ifc.TOPIC_VELOCITY,
                               lambda m: got[ifc.TOPIC_VELOCITY].append((time.monotonic(), m)),
                               SAMPLE_QOS)
     probe.create_subscription(Clock, ifc.TOPIC_CLOCK,
@@ -466,7 +502,8 @@ def _listen(ros: RosHarness) -> dict[str, list]:
 
 def test_executable_realtime_with_params_file_stops_cleanly_on_sigint(tmp_path):
     ros_args = ['--params-file', str(PARAMS_FILE), '-p', 'scenario:=cornering',
-                '-p', 'mode:=realtime', '-p', 'start_delay:=0.3']
+                '-p', 'mode:=realtime', '-p', 'start_delay:=0.3',
+                '-p', 'wait_for_controllers:=false']
     with RosHarness() as ros, NodeProcess.module('vehicle_sim.node', tmp_path,
                                                  ros_args=ros_args) as proc:
         got = _listen(ros)
@@ -477,7 +514,7 @@ def test_executable_realtime_with_params_file_stops_cleanly_on_sigint(tmp_path):
     assert code == 0 and not proc.killed
     assert 'Traceback' not in proc.stderr, proc.stderr
     assert 'mode realtime' in proc.stderr + proc.stdout
-    V = [m.data for _, m in got[ifc.TOPIC_VELOCITY]]
+    V = [m.twist.linear.x for _, m in got[ifc.TOPIC_VELOCITY]]
     assert all(9.0 < v < 11.5 for v in V)                   # m/s, near 11 - 1 (the offset)
     clocks = [_stamp_ns(m.clock) for _, m in got[ifc.TOPIC_CLOCK]]
     assert np.all(np.diff(clocks) == TS_NS)                 # no sample lost or repeated
@@ -488,20 +525,16 @@ def test_executable_realtime_with_params_file_stops_cleanly_on_sigint(tmp_path):
 
 
 def test_executable_lockstep_with_a_controller_exits_by_itself_when_done(tmp_path):
-    """A lock-step run across processes: the child waits for our four command publishers,
-    we answer every sample at once, and it exits (code 0) after its 0.5 s scenario."""
+    """A lock-step run across processes: we answer every sample at once, and it exits (code
+    0) after its 0.5 s scenario."""
     scenario = tmp_path / 'short.yaml'
     scenario.write_text('name: short\nduration: 0.5\ninitial_offset: {V: -1.0}\n')
     ros_args = ['--params-file', str(PARAMS_FILE), '-p', f'scenario:={scenario}',
-                '-p', 'start_delay:=0.5']
+                '-p', 'start_delay:=1.5', '-p', 'wait_for_controllers:=false']
     with RosHarness() as ros:
-        probe = Probe(ros, command_publishers=False)
+        probe = Probe(ros)
         probe.auto_command = [-210.0, -237.0, 346.0, 351.0]   # about u_ss, N m
         with NodeProcess.module('vehicle_sim.node', tmp_path, ros_args=ros_args) as proc:
-            # a careful controller: announce the command topics (which start the lock-step
-            # simulator) only once it hears the simulator, so that no sample is missed
-            ros.spin_until(probe.subscriptions_matched, 20.0, what='the simulator topics')
-            probe.create_command_publishers()
             ros.spin_until(lambda: proc.poll() is not None, 20.0,
                            what='the simulator exiting after its scenario')
             ros.spin_for(0.2)
@@ -509,10 +542,26 @@ def test_executable_lockstep_with_a_controller_exits_by_itself_when_done(tmp_pat
     assert 'Traceback' not in proc.stderr, proc.stderr
     log = proc.stderr + proc.stdout
     assert 'run done at sample 5' in log
-    assert "timeouts {'front_left': 0, 'front_right': 0, 'rear_left': 0, 'rear_right': 0}" in log
+    assert 'commands timed out or late 0 (front_left 0, front_right 0, rear_left 0, ' \
+           'rear_right 0)' in log and 'exit code 0' in log
     assert [_stamp_ns(js.header.stamp) for js in probe.wheel_states] == [
         k * TS_NS for k in range(6)]                       # x(0) .. x(5), the last one too
     np.testing.assert_allclose(probe.wheel_states[-1].effort, probe.auto_command)
     per_sample = np.diff(probe.arrivals)
     print(f'\ncross-process lock-step wall time per sample: median '
           f'{1e3 * statistics.median(per_sample):.2f} ms')
+
+
+def test_executable_without_its_controllers_exits_non_zero_naming_them(tmp_path):
+    """Never open loop: no controller comes, so the simulator does not start at all."""
+    ros_args = ['--params-file', str(PARAMS_FILE), '-p', 'start_timeout:=2.0']
+    with RosHarness() as ros, NodeProcess.module('vehicle_sim.node', tmp_path,
+                                                 ros_args=ros_args) as proc:
+        got = _listen(ros)
+        proc.wait_exit(30.0)
+    assert proc.returncode == 4, proc.stderr
+    assert got[ifc.TOPIC_VELOCITY] == []                  # not one sample went out
+    lines = [ln for ln in proc.stderr.splitlines() if 'not starting' in ln]
+    assert len(lines) == 1 and 'wheel_controller_front_left (unknown)' in lines[0]
+    assert 'wheel_controller_rear_right (unknown)' in lines[0]
+    assert 'Traceback' not in proc.stderr

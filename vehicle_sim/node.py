@@ -1,42 +1,47 @@
-"""``vehicle_sim``: the simulator node, the plant side of the ROS interface (DESIGN.md section 5).
+"""``vehicle_sim``: the simulator node, the plant side of the ROS interface.
 
 A thin shell around :class:`vehicle_sim.sim_core.SimulatorCore`: callbacks convert messages
 and call the core; the core integrates the CasADi two-track model and keeps the counters.
 
-Per sample k it publishes (SAMPLE_QOS) ``/clock`` (t_k = k Ts), ``vehicle/velocity`` (m/s),
-``vehicle/sideslip`` (rad), ``vehicle/yaw_rate`` (rad/s), ``vehicle/wheel_states``
+Per sample k it publishes ``/clock`` (t_k = k Ts) and, all stamped t_k: ``vehicle/velocity``
+(geometry_msgs/TwistStamped, ``twist.linear.x`` = V, m/s), ``vehicle/sideslip``
+(geometry_msgs/Vector3Stamped, ``vector.z`` = beta, rad), ``vehicle/yaw_rate``
+(geometry_msgs/TwistStamped, ``twist.angular.z``, rad/s) and ``vehicle/wheel_states``
 (JointState: names front_left, front_right, rear_left, rear_right; velocity = wheel speeds,
-rad/s; effort = the torques applied over sample k-1 -> k, N m; stamp = t_k) and
-``/diagnostics`` (one DiagnosticStatus ``vehicle_sim``). It subscribes
-``wheel/<name>/torque_cmd`` (std_msgs/Float64, N m). At start-up it publishes the latched
-(transient local) linear model ``vehicle/linear_model/{a_d, b_d, x_ss, u_ss, sample_time}``.
-The operating point is fixed for a run (the paper's cornering point), so that is the only
-time; :meth:`VehicleSimNode.publish_linear_model` is the one place to call again should it
-ever change.
+rad/s; effort = the torques applied over sample k-1 -> k, N m). It subscribes
+``wheel/<name>/torque_cmd`` (geometry_msgs/WrenchStamped, ``wrench.torque.y``, N m) and applies
+a command to sample k only if it is stamped t_k: anything else is counted and ignored. At
+start-up it publishes the latched (transient local) linear model
+``vehicle/linear_model/{a_d, b_d, x_ss, u_ss, sample_time}``.
 
 Modes (parameter ``mode``):
 
 * ``lockstep`` (default): publish sample k, wait until every wheel has sent its command
-  for k (a command received after publishing sample k counts for k), integrate, publish
-  k+1. The step runs in the callback of the last command, so nothing waits on a timer. A
-  wheel still silent ``command_timeout`` s (wall time) after the sample went out keeps its
-  previous torque (counted, warned) and the sample advances anyway.
-* ``realtime``: a wall timer at 1/Ts integrates with the latest commands; a wheel that sent
-  nothing during a tick keeps its previous torque (counted as a timeout).
+  for k, integrate, publish k+1. The step runs in the callback of the last command. A wheel
+  still silent ``command_timeout`` s (wall time) after the sample went out keeps its previous
+  torque (a timeout: counted, warned) and the sample advances anyway.
+* ``realtime``: a wall timer at 1/Ts integrates with the commands stamped for the sample; a
+  wheel whose command is not in by the tick keeps its previous torque (a late command:
+  counted). The time from each sample to each command is kept: its margin to the next tick is
+  reported (median and worst per wheel).
 
-Start: sample 0 goes out ``start_delay`` s after the node is ready to start. In lock-step
-with ``wait_for_controllers`` that is when every ``wheel/<name>/torque_cmd`` topic has a
-publisher (or ``start_timeout`` s after start-up, with a warning naming the missing ones);
-otherwise at once. Commands received before sample 0 are ignored.
+Start (never open loop): sample 0 goes out only when every node of ``controllers`` is
+*active* (their lifecycle state, asked with ``<node>/get_state``) and subscribed to the state
+topics, and every node of ``wait_for_subscribers`` (e.g. ``bag_recorder``) is subscribed to
+every per-sample topic, then ``start_delay`` s later. When ``start_timeout`` passes first the
+node logs one line naming what is missing and exits with :data:`EXIT_START_TIMEOUT`.
+``wait_for_controllers:=false`` starts after ``start_delay`` without waiting (for tests that
+play the controllers themselves).
 
-End: after the scenario's duration (sample N = duration / Ts is published, N integrations)
-the node waits (at most :data:`FINAL_ACK_TIMEOUT_S`) until the last sample is acknowledged,
-then, with ``exit_on_done``, shuts its context down, which ends
-:func:`~dnc_mpc_ros.nodes.ros_main.spin_node` cleanly (exit code 0). A plant failure is
-logged and ends the run the same way, with exit code 1. Ctrl-C / SIGTERM: spin_node.
+End: after the scenario's duration the node waits (at most :data:`FINAL_ACK_TIMEOUT_S`)
+until the last sample is acknowledged and, with ``exit_on_done``, ends: exit code 0, or
+:data:`EXIT_TIMEOUTS` when any command timed out or was late (the last log line gives the
+counts) unless ``tolerate_timeouts``; a plant failure ends the run with exit code 1.
 
-All timers run on the steady (wall) clock, never on ``/clock``: the simulator is the
-source of simulation time, so ``use_sim_time`` must not slow its own timers.
+``/diagnostics``: one status ``vehicle_sim`` about once a second (and at once when the level
+changes, and at the end), with the counters per wheel and the command latency summaries.
+All timers run on the steady (wall) clock, never on ``/clock``: the simulator is the source
+of simulation time.
 
 Run: ``python -m vehicle_sim.node --ros-args --params-file config/vehicle_sim.yaml``.
 """
@@ -46,8 +51,9 @@ import sys
 import time
 from collections.abc import Sequence
 
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
+from lifecycle_msgs.srv import GetState
 from rcl_interfaces.msg import (
     FloatingPointRange,
     ParameterDescriptor,
@@ -60,10 +66,24 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg
+from dnc_mpc_ros.nodes.diagnostics import (
+    ERROR,
+    OK,
+    WARN,
+    DiagnosticsThrottle,
+    TimingStats,
+    status_msg,
+)
+from dnc_mpc_ros.nodes.messages import (
+    LATCHED_QOS,
+    SAMPLE_QOS,
+    StateMessages,
+    array_to_msg,
+    command_of,
+)
 from dnc_mpc_ros.nodes.ros_main import EXIT_OK, spin_node
 
 from .parameters import load_vehicle_parameters
@@ -75,18 +95,23 @@ from .sim_core import (
     DEFAULT_RELTOL,
     SampleOutputs,
     SimulatorCore,
-    StepEvents,
 )
 from .steady_state import SteadyStateError
 
-NODE_NAME = 'vehicle_sim'
+NODE_NAME = ifc.SIMULATOR_NODE
 MODES = ('lockstep', 'realtime')
 NS_PER_S = 1_000_000_000
 
 #: exit code of :func:`main` after a plant failure
 EXIT_SIM_FAILED = 1
-#: period of the start-up check (controllers present, start delay over), s (wall time)
+#: exit code when ``start_timeout`` passed before every expected node was ready
+EXIT_START_TIMEOUT = 4
+#: exit code of a run in which a command timed out or was late (unless tolerated)
+EXIT_TIMEOUTS = 5
+#: period of the start-up check (controllers active, subscribers in, start delay over), s
 START_POLL_S = 0.02
+#: period of the lifecycle-state queries during start-up, s
+STATE_QUERY_S = 0.2
 #: period of the lock-step command-timeout check, s (wall time): the timeout's resolution
 TIMEOUT_POLL_S = 0.01
 #: longest wait (all topics together) for subscribers to acknowledge the last sample before
@@ -107,6 +132,7 @@ def _descriptor(description: str, ptype: int, *, read_only: bool = True,
 _S = ParameterType.PARAMETER_STRING
 _D = ParameterType.PARAMETER_DOUBLE
 _B = ParameterType.PARAMETER_BOOL
+_SA = ParameterType.PARAMETER_STRING_ARRAY
 
 #: name -> (default, descriptor); the defaults are also in config/vehicle_sim.yaml
 PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
@@ -119,7 +145,7 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'sample_time': (0.1, _descriptor('sample time Ts, s', _D, low=1e-4, high=10.0)),
     'command_timeout': (1.0, _descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
-        _D, read_only=False, low=1e-3, high=3600.0)),
+        _D, low=1e-3, high=3600.0)),
     'torque_limit': (400.0, _descriptor(
         'commands are clamped to +-torque_limit, N m', _D, low=1.0, high=1e5)),
     'integrator': ('cvodes', _descriptor(
@@ -128,25 +154,27 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         'integrator absolute tolerance (units of x)', _D, low=1e-16, high=1e-2)),
     'reltol': (DEFAULT_RELTOL, _descriptor(
         'integrator relative tolerance', _D, low=1e-16, high=1e-2)),
-    'start_delay': (1.0, _descriptor(
-        'wall time between ready-to-start and sample 0 (subscribers connect), s',
-        _D, low=0.0, high=3600.0)),
-    'start_timeout': (10.0, _descriptor(
-        'lock-step: longest wait for the controllers before starting anyway, s',
-        _D, low=0.0, high=3600.0)),
+    'controllers': ([ifc.wheel_node_name(w) for w in ifc.WHEELS], _descriptor(
+        'node names that must be active (lifecycle) and subscribed before sample 0', _SA)),
     'wait_for_controllers': (True, _descriptor(
-        'lock-step: hold sample 0 until every wheel/<name>/torque_cmd has a publisher', _B)),
+        'hold sample 0 until every node of controllers is active; false: start after '
+        'start_delay (open loop until commands come: for tests that play the controllers)',
+        _B)),
     'wait_for_subscribers': ('', _descriptor(
         'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
-        'per-sample topic before sample 0 (within start_timeout)', _S)),
+        'per-sample topic before sample 0', _S)),
+    'start_timeout': (60.0, _descriptor(
+        'longest wait for the controllers and subscribers; then exit with code 4, naming '
+        'what is missing, s', _D, low=0.0, high=3600.0)),
+    'start_delay': (0.0, _descriptor(
+        'wall time between everything ready and sample 0, s', _D, low=0.0, high=3600.0)),
+    'tolerate_timeouts': (False, _descriptor(
+        'end with exit code 0 even when commands timed out or were late (else code 5)', _B)),
+    'diagnostics_period': (1.0, _descriptor('wall s between /diagnostics statuses', _D,
+                                            low=0.01, high=60.0)),
     'exit_on_done': (True, _descriptor(
         'shut down when the scenario is over (else keep spinning, publishing nothing)', _B)),
 }
-
-
-def time_msg(ns: int) -> Time:
-    """builtin_interfaces/Time of ``ns`` integer nanoseconds."""
-    return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
 
 
 class VehicleSimNode(Node):
@@ -165,6 +193,7 @@ class VehicleSimNode(Node):
     mode: str
     state: str            # 'waiting' (before sample 0) | 'running' | 'done'
     failed: bool          # the plant failed; the run ended early
+    exit_code: int
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -176,47 +205,61 @@ class VehicleSimNode(Node):
         self.command_timeout = float(p['command_timeout'])
         self.start_delay = float(p['start_delay'])
         self.start_timeout = float(p['start_timeout'])
-        self.wait_for_controllers = bool(p['wait_for_controllers']) and self.mode == 'lockstep'
+        self.wait_for_controllers = bool(p['wait_for_controllers'])
+        self.controllers = [str(n) for n in p['controllers']]
+        self.tolerate_timeouts = bool(p['tolerate_timeouts'])
         self.exit_on_done = bool(p['exit_on_done'])
         self.wait_for_subscribers = [n.strip() for n in str(p['wait_for_subscribers']).split(',')
                                      if n.strip()]
         self.core = _build_core(p)
         self.state = 'waiting'
         self.failed = False
+        self.exit_code = EXIT_OK
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         pub = self.create_publisher
         self._pub_clock = pub(ClockMsg, ifc.TOPIC_CLOCK, SAMPLE_QOS)
-        self._pub_v = pub(Float64, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
-        self._pub_beta = pub(Float64, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
-        self._pub_r = pub(Float64, ifc.TOPIC_YAW_RATE, SAMPLE_QOS)
+        self._pub_v = pub(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+        self._pub_beta = pub(Vector3Stamped, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
+        self._pub_r = pub(TwistStamped, ifc.TOPIC_YAW_RATE, SAMPLE_QOS)
         self._pub_wheels = pub(JointState, ifc.TOPIC_WHEEL_STATES, SAMPLE_QOS)
         self._pub_diag = pub(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, SAMPLE_QOS)
         self._sample_pubs = (self._pub_clock, self._pub_v, self._pub_beta, self._pub_r,
                              self._pub_wheels, self._pub_diag)
+        self._msgs = StateMessages()
+        self._clock_msg = ClockMsg()
         self._lm_pubs = {topic: pub(Float64MultiArray, topic, LATCHED_QOS)
-                         for topic in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
-                                       ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}
+                         for topic in ifc.LINEAR_MODEL_TOPICS}
         self._cmd_subs = {
             wheel: self.create_subscription(
-                Float64, ifc.torque_cmd_topic(wheel),
+                WrenchStamped, ifc.torque_cmd_topic(wheel),
                 lambda msg, wheel=wheel: self._on_command(wheel, msg), SAMPLE_QOS)
             for wheel in ifc.WHEELS}
+        self._state_clients = {name: self.create_client(GetState, f'{name}/get_state')
+                               for name in self.controllers} if self.wait_for_controllers else {}
+        self._controller_state: dict[str, str] = dict.fromkeys(self._state_clients, 'unknown')
+        self._state_futures: dict[str, object] = {}
+        self._last_query = -STATE_QUERY_S
 
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._created_at = time.monotonic()
-        self._ready_at: float | None = None      # monotonic s: controllers seen (or not needed)
+        self._ready_at: float | None = None      # monotonic s: everything ready
         self._published_at = 0.0                 # monotonic s: when the current sample went out
         self._integration_s = 0.0                # wall time of the last plant step, s
+        self.latency = {w: TimingStats() for w in ifc.WHEELS}   # sample out -> command in, s
+        self.wrong_stamp = dict.fromkeys(ifc.WHEELS, 0)        # commands for another sample
+        self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
         self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll,
                                               clock=self._wall)
+        self._diag_timer = self.create_timer(self._diag_throttle.period_s,
+                                             self.publish_diagnostics, clock=self._wall)
         self._run_timer = None
         self.publish_linear_model()
         self.get_logger().info(
             f"scenario '{self.core.scenario.name}' ({self.core.scenario.duration:g} s, "
             f'{self.core.n_samples} samples of {self.core.Ts:g} s), mode {self.mode}; '
-            + ('waiting for the wheel controllers' if self.wait_for_controllers
-               else f'first sample in {self.start_delay:g} s'))
+            + (f'waiting for {", ".join(self.controllers)} to be active'
+               if self.wait_for_controllers else f'first sample in {self.start_delay:g} s'))
 
     # ------------------------------------------------------------------ publishing
     def publish_linear_model(self) -> None:
@@ -228,99 +271,160 @@ class VehicleSimNode(Node):
         self._lm_pubs[ifc.TOPIC_LM_U_SS].publish(array_to_msg(lm.u_ss, ('input',)))
         self._lm_pubs[ifc.TOPIC_LM_TS].publish(array_to_msg([lm.Ts], ('seconds',)))
 
-    def _publish_sample(self, out: SampleOutputs, events: StepEvents) -> None:
-        stamp = time_msg(out.sim_time_ns)
-        self._pub_clock.publish(ClockMsg(clock=stamp))
-        self._pub_v.publish(Float64(data=out.V))
-        self._pub_beta.publish(Float64(data=out.beta))
-        self._pub_r.publish(Float64(data=out.yaw_rate))
-        js = JointState(name=list(ifc.WHEELS), velocity=out.wheel_speeds.tolist(),
-                        effort=out.applied_torques.tolist())
-        js.header.stamp = stamp
-        self._pub_wheels.publish(js)
-        self._pub_diag.publish(self._diagnostics(out, events, stamp))
+    def _publish_sample(self, out: SampleOutputs) -> None:
+        m = self._msgs
+        m.fill(out.sim_time_ns, out.V, out.beta, out.yaw_rate, out.wheel_speeds,
+               out.applied_torques)
+        self._clock_msg.clock = m.velocity.header.stamp
         self._published_at = time.monotonic()
+        self._pub_clock.publish(self._clock_msg)
+        self._pub_v.publish(m.velocity)
+        self._pub_beta.publish(m.sideslip)
+        self._pub_r.publish(m.yaw_rate)
+        self._pub_wheels.publish(m.wheel_states)
 
-    def _diagnostics(self, out: SampleOutputs, events: StepEvents, stamp: Time
-                     ) -> DiagnosticArray:
-        problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
-                    (('timed out', events.timed_out), ('rejected non-finite', events.rejected))
-                    if wheels]
-        clamped = f'clamped: {", ".join(events.clamped)}' if events.clamped else ''
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
-            name=NODE_NAME, hardware_id=NODE_NAME,
-            message='; '.join(problems + ([clamped] if clamped else [])) or 'ok')
-        values = {'sample': str(out.k), 'sim_time': f'{out.sim_time:.6f}', 'mode': self.mode,
-                  'done': str(self.core.done).lower(),
-                  'integration_time_ms': f'{1e3 * self._integration_s:.3f}'}
+    # ------------------------------------------------------------------ diagnostics
+    def late_commands(self) -> dict[str, int]:
+        """Per wheel: samples integrated without that wheel's command (timed out or late)."""
+        return dict(self.core.timeouts)
+
+    def level(self) -> bytes:
+        if self.failed or self.exit_code == EXIT_START_TIMEOUT:
+            return ERROR
+        ev = self.core.last_events
+        return WARN if (ev.timed_out or ev.rejected or self.state == 'waiting') else OK
+
+    def publish_diagnostics(self, force: bool = False, message: str | None = None) -> None:
+        """The status of the simulator (rate-limited unless ``force``)."""
+        level = self.level()
+        now = time.monotonic()
+        if not force and not self._diag_throttle.due(level, now):
+            return
+        self._diag_throttle.sent(level, now)
+        ev = self.core.last_events
+        if message is None:
+            problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
+                        (('timed out', ev.timed_out), ('rejected non-finite', ev.rejected),
+                         ('clamped', ev.clamped)) if wheels]
+            message = ('; '.join(problems) or 'ok') if self.state != 'waiting' else \
+                'waiting for: ' + ', '.join(self._missing()) if self._missing() else 'starting'
+        values = {'state': self.state, 'sample': self.core.k, 'sim_time': self.core.sim_time,
+                  'mode': self.mode, 'done': self.core.done,
+                  'integration_time_ms': 1e3 * self._integration_s}
         for kind, per_wheel in self.core.counters().items():
             for wheel, n in per_wheel.items():
-                values[f'{kind}.{wheel}'] = str(n)
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = stamp
-        return msg
-
-    def _failure_diagnostics(self, reason: str) -> DiagnosticArray:
-        status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name=NODE_NAME,
-                                  hardware_id=NODE_NAME, message=f'plant failed: {reason}',
-                                  values=[KeyValue(key='sample', value=str(self.core.k)),
-                                          KeyValue(key='mode', value=self.mode)])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = time_msg(self.core.outputs().sim_time_ns)
-        return msg
+                values[f'{kind}.{wheel}'] = n
+        for wheel in ifc.WHEELS:
+            values[f'wrong_stamp.{wheel}'] = self.wrong_stamp[wheel]
+            stats = self.latency[wheel]
+            values.update({f'{k}.{wheel}': v for k, v in stats.summary_ms('latency').items()})
+            if self.mode == 'realtime':
+                values.update({f'{k}.{wheel}': v
+                               for k, v in stats.margin_ms(self.core.Ts).items()})
+        self._pub_diag.publish(status_msg(NODE_NAME, NODE_NAME, level, message, values,
+                                          self.core.outputs().sim_time_ns))
 
     # ------------------------------------------------------------------ callbacks
-    def _on_command(self, wheel: str, msg: Float64) -> None:
+    def _on_command(self, wheel: str, msg: WrenchStamped) -> None:
         if self.state != 'running':
             return
-        result = self.core.accept_command(wheel, msg.data, self.core.k)
+        stamp_ns, value = command_of(msg)
+        k = self.core.k
+        if stamp_ns != self.core.outputs().sim_time_ns:
+            # a command for another sample (late, replayed or from the future) is never
+            # applied to this one
+            self.wrong_stamp[wheel] += 1
+            self.get_logger().warn(
+                f'{wheel}: command stamped {stamp_ns * 1e-9:.3f} s ignored at sample {k} '
+                f'(t = {self.core.sim_time:.3f} s)', throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        first = wheel in self.core.missing_commands()
+        result = self.core.accept_command(wheel, value, k)
+        if first:
+            self.latency[wheel].add(time.monotonic() - self._published_at)
         if result == CMD_REJECTED:
-            self.get_logger().warn(f'{wheel}: non-finite torque command {msg.data!r} rejected; '
+            self.get_logger().warn(f'{wheel}: non-finite torque command {value!r} rejected; '
                                    'holding the previous one',
                                    throttle_duration_sec=WARN_THROTTLE_S)
         elif result == CMD_CLAMPED:
-            self.get_logger().warn(f'{wheel}: torque command {msg.data:g} N m clamped to '
+            self.get_logger().warn(f'{wheel}: torque command {value:g} N m clamped to '
                                    f'+-{self.core.torque_limit:g} N m',
                                    throttle_duration_sec=WARN_THROTTLE_S)
         if self.mode == 'lockstep' and self.core.all_commands_in():
             self._step()
 
     def _missing_subscribers(self) -> list[str]:
-        """Nodes of ``wait_for_subscribers`` not yet subscribed to every per-sample topic."""
-        if not self.wait_for_subscribers:
+        """Nodes that must subscribe but have not yet: the recorder on every per-sample topic,
+        the controllers on the state topics."""
+        need: dict[str, tuple[str, ...]] = {}
+        for name in self.wait_for_subscribers:
+            need[name] = (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK)
+        for name in self._state_clients:
+            need.setdefault(name, ifc.STATE_TOPICS)
+        if not need:
             return []
-        missing = set()
-        for topic in (ifc.TOPIC_VELOCITY, ifc.TOPIC_SIDESLIP, ifc.TOPIC_YAW_RATE,
-                      ifc.TOPIC_WHEEL_STATES, ifc.TOPIC_CLOCK):
-            names = {i.node_name for i in self.get_subscriptions_info_by_topic(topic)}
-            missing.update(n for n in self.wait_for_subscribers if n not in names)
-        return sorted(missing)
+        subscribed = {t: {i.node_name for i in self.get_subscriptions_info_by_topic(t)}
+                      for t in (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK)}
+        return sorted(n for n, topics in need.items()
+                      if any(n not in subscribed[t] for t in topics))
+
+    def _query_controllers(self, now: float) -> None:
+        """Ask every expected controller for its lifecycle state (one request in flight)."""
+        for name, fut in list(self._state_futures.items()):
+            if fut.done():
+                res = fut.result()
+                self._controller_state[name] = res.current_state.label if res else 'unknown'
+                del self._state_futures[name]
+        if now - self._last_query < STATE_QUERY_S:
+            return
+        self._last_query = now
+        for name, client in self._state_clients.items():
+            if name in self._state_futures or self._controller_state[name] == 'active':
+                continue
+            if client.service_is_ready():
+                self._state_futures[name] = client.call_async(GetState.Request())
+
+    def _missing(self) -> list[str]:
+        missing = [f'{n} ({s})' for n, s in self._controller_state.items() if s != 'active']
+        missing += [f'{n} (not subscribed)' for n in self._missing_subscribers()
+                    if self._controller_state.get(n, 'active') == 'active']
+        return missing
 
     def _on_start_poll(self) -> None:
         now = time.monotonic()
         if self._ready_at is None:
-            missing = [w for w, s in self._cmd_subs.items() if s.get_publisher_count() == 0] \
-                if self.wait_for_controllers else []
-            missing += self._missing_subscribers()
+            self._query_controllers(now)
+            missing = self._missing()
             if not missing:
                 self._ready_at = now
             elif now - self._created_at >= self.start_timeout:
-                self.get_logger().warn(f'still missing {", ".join(missing)} (torque command '
-                                       'publishers or subscribers) after '
-                                       f'{self.start_timeout:g} s; starting anyway')
-                self._ready_at = now
+                why = (f'not starting: after {self.start_timeout:g} s still missing '
+                       f'{", ".join(missing)}')
+                self.get_logger().error(why)
+                self._start_timer.cancel()
+                self.exit_code = EXIT_START_TIMEOUT
+                self.state = 'done'
+                self.publish_diagnostics(force=True, message=why)
+                self.context.try_shutdown()
+                return
+            else:
+                self.publish_diagnostics()
         if self._ready_at is None or now - self._ready_at < self.start_delay:
             return
         self._start_timer.cancel()
+        for client in self._state_clients.values():
+            self.destroy_client(client)
+        self._state_clients = {}
         self.state = 'running'
         if self.mode == 'lockstep':
             self._run_timer = self.create_timer(TIMEOUT_POLL_S, self._on_timeout_poll,
                                                 clock=self._wall)
         else:
             self._run_timer = self.create_timer(self.core.Ts, self._step, clock=self._wall)
-        self._publish_sample(self.core.outputs(), StepEvents())
+        self.get_logger().info(f'starting: sample 0 ({time.monotonic() - self._created_at:.1f} '
+                               's after start-up)')
+        self._publish_sample(self.core.outputs())
+        self.publish_diagnostics(force=True)
 
     def _on_timeout_poll(self) -> None:
         if self.state != 'running' or time.monotonic() - self._published_at < self.command_timeout:
@@ -333,8 +437,10 @@ class VehicleSimNode(Node):
 
     def _on_set_parameters(self, params: Sequence[Parameter]) -> SetParametersResult:
         for param in params:
-            if param.name == 'command_timeout':
-                self.command_timeout = float(param.value)
+            if param.name in PARAMETERS and PARAMETERS[param.name][1].read_only:
+                return SetParametersResult(successful=False,
+                                           reason=f'{param.name} is read-only: it is read once '
+                                                  'at start-up')
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ the run
@@ -348,16 +454,18 @@ class VehicleSimNode(Node):
         except PlantError as exc:
             self.get_logger().error(f'sample {self.core.k}: plant failed, ending the run: {exc}')
             self.failed = True
-            self._pub_diag.publish(self._failure_diagnostics(str(exc)))
+            self.publish_diagnostics(force=True, message=f'plant failed: {exc}')
             self._finish()
             return
         self._integration_s = time.perf_counter() - t0
         events = self.core.last_events
         if self.mode == 'realtime' and events.timed_out:
             self.get_logger().warn(f'sample {out.k - 1}: no command from '
-                                   f'{", ".join(events.timed_out)} during the tick; holding the '
+                                   f'{", ".join(events.timed_out)} by the tick; holding the '
                                    'previous torque', throttle_duration_sec=WARN_THROTTLE_S)
-        self._publish_sample(out, events)
+        self._publish_sample(out)
+        if self._diag_throttle.due(self.level(), time.monotonic()):
+            self.publish_diagnostics()
         if self.core.done:
             self._finish()
 
@@ -366,10 +474,23 @@ class VehicleSimNode(Node):
         if self._run_timer is not None:
             self._run_timer.cancel()
         c = self.core.counters()
+        late = sum(c['timeouts'].values())
+        if self.failed:
+            self.exit_code = EXIT_SIM_FAILED
+        elif late and not self.tolerate_timeouts:
+            self.exit_code = EXIT_TIMEOUTS
+        self.publish_diagnostics(force=True)
+        worst = {w: s.margin_ms(self.core.Ts)['deadline_margin_min_ms']
+                 for w, s in self.latency.items()}
+        margin = (', worst margin to the tick (ms) ' + ', '.join(
+            f'{w} {m:.1f}' for w, m in worst.items())) if self.mode == 'realtime' else ''
         self.get_logger().info(
             f'run {"failed" if self.failed else "done"} at sample {self.core.k} '
-            f'(t = {self.core.sim_time:g} s); timeouts {c["timeouts"]}, '
-            f'rejected {c["rejected"]}, clamped {c["clamped"]}')
+            f'(t = {self.core.sim_time:g} s); commands timed out or late {late} '
+            f'({", ".join(f"{w} {n}" for w, n in c["timeouts"].items())}), wrong stamp '
+            f'{sum(self.wrong_stamp.values())}, rejected {sum(c["rejected"].values())}, '
+            f'clamped {sum(c["clamped"].values())}{margin}; exit code {self.exit_code}'
+            + (' (timeouts tolerated)' if late and self.tolerate_timeouts else ''))
         if self.exit_on_done:
             deadline = time.monotonic() + FINAL_ACK_TIMEOUT_S   # one budget for all topics
             for p in self._sample_pubs:
@@ -412,8 +533,8 @@ def main(args: list[str] | None = None) -> int:
 
     build.__name__ = NODE_NAME  # for spin_node's one-line configuration errors
     code = spin_node(build, args)
-    if code == EXIT_OK and built and built[-1].failed:
-        return EXIT_SIM_FAILED
+    if code == EXIT_OK and built:
+        return built[-1].exit_code
     return code
 
 

@@ -8,6 +8,8 @@ LP (:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -54,23 +56,70 @@ def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: 
     return h.hexdigest()[:32]
 
 
+def cache_path(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
+               objective: str = 'closest', cache_dir: Path | None = None) -> Path:
+    """Where the design of this problem is stored."""
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    return cache_dir / f'design_{design_key(problem, QL, RL, method, objective)}.json'
+
+
+@contextlib.contextmanager
+def _design_lock(path: Path):
+    """An exclusive lock per design (``<path>.lock``, ``flock``): the first process designs,
+    the others wait and then load its stored design instead of repeating the SDP."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path.with_suffix('.lock'), 'a+')  # noqa: SIM115
+    except OSError:
+        yield   # a read-only cache: design without the lock
+        return
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
 def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
                  objective: str = 'closest', cache_dir: Path | None = None) -> DnCDesign:
-    """:meth:`DnCDesign.build`, reusing a verified cached design when there is one."""
-    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = cache_dir / f'design_{design_key(problem, QL, RL, method, objective)}.json'
+    """:meth:`DnCDesign.build`, reusing a verified stored design when there is one.
+
+    Processes designing the same problem at once take turns (a file lock): the first solves
+    and stores, the others load and re-certify what it stored.
+    """
+    path = cache_path(problem, QL, RL, method, objective, cache_dir)
     reform = Reformulation.of(problem)
-    if path.is_file():
-        try:
-            data = json.loads(path.read_text())
-            terminal = design_from_P(problem, reform, [np.asarray(k) for k in data['K']],
-                                     [np.asarray(p) for p in data['P']],
-                                     method=data['method'] + ' (cached, re-certified)')
-            sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']))
-                    for s in data['terminal_sets']]
-            return DnCDesign.from_terminal(problem, reform, terminal, sets)
-        except (DesignError, KeyError, ValueError, TypeError):
-            pass  # stale or corrupt: recompute below and overwrite
+    design = load_stored(problem, reform, path)     # the common case: no lock needed
+    if design is not None:
+        return design
+    with _design_lock(path):
+        # another process may have stored it while this one waited for the lock
+        return load_stored(problem, reform, path) or _design_and_store(
+            problem, reform, QL, RL, method, objective, path)
+
+
+def load_stored(problem: DistributedProblem, reform: Reformulation,
+                path: Path) -> DnCDesign | None:
+    """The stored design at ``path``, re-certified (``P_i`` in numpy, the polytopes by LP);
+    None when there is none or it fails (stale or corrupt)."""
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        terminal = design_from_P(problem, reform, [np.asarray(k) for k in data['K']],
+                                 [np.asarray(p) for p in data['P']],
+                                 method=data['method'] + ' (cached, re-certified)')
+        sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']))
+                for s in data['terminal_sets']]
+        return DnCDesign.from_terminal(problem, reform, terminal, sets)
+    except (DesignError, KeyError, ValueError, TypeError):
+        return None
+
+
+def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
+                      RL: Sequence, method: str, objective: str, path: Path) -> DnCDesign:
+    cache_dir = path.parent
     terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
     design = DnCDesign.from_terminal(problem, reform, terminal)
     try:

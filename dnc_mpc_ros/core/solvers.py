@@ -357,6 +357,18 @@ class _PlanMemory:
             return qp.shifted_plan(self.xbar0[qp.j], self.U[qp.j]), 'fallback: shifted plan'
         return qp.terminal_controller_plan(xbar_j0), 'fallback: terminal controller'
 
+    def coast(self, qp: LocalQP) -> np.ndarray | None:
+        """A sample without a usable measurement: the shifted previous plan of node ``qp.j``
+        (feasible for the nominal model), remembered with its predicted state ``xbar_j(1)``
+        so that the next shift stays aligned; None without a previous plan."""
+        j = qp.j
+        if self.U[j] is None:
+            return None
+        X = qp.pred.trajectory(self.xbar0[j], self.U[j])
+        U = qp.shifted_plan(self.xbar0[j], self.U[j])
+        self.remember(j, X[1], U)
+        return U
+
     def reset(self) -> None:
         self.__init__(len(self.U))
 
@@ -410,6 +422,13 @@ class CentralizedMPC:
     def reset(self) -> None:
         self.memory.reset()
 
+    def coast(self) -> list[np.ndarray] | None:
+        """A sample without a usable measurement: every node's shifted previous plan (see
+        :meth:`_PlanMemory.coast`); None without previous plans."""
+        if any(U is None for U in self.memory.U):
+            return None
+        return [self.memory.coast(qp) for qp in self._fallback_qps]
+
     def step(self, xbar0: np.ndarray) -> StepResult:
         parts = self.design.reform.split(xbar0)
         sol = self.qp.solve(parts)
@@ -462,6 +481,11 @@ class CooperativeNode:
     def shifted_plan(self) -> np.ndarray:
         """The shifted previous plan with the ``K_j`` tail (standard cooperative warm start)."""
         return self.qp.shifted_plan(self.memory.xbar0[self.j], self.memory.U[self.j])
+
+    def coast(self) -> np.ndarray | None:
+        """A sample without a usable measurement: the shifted previous plan, remembered for
+        the next sample (see :meth:`_PlanMemory.coast`); None without a previous plan."""
+        return self.memory.coast(self.qp)
 
     def state_term(self, parts: Sequence[np.ndarray]) -> np.ndarray:
         """The coupling vector's part fixed within a sample: compute once, pass to

@@ -3,7 +3,7 @@
 Subscriptions are ``raw=True``: the serialized CDR bytes go straight into the bag, never
 deserialized and reserialized. Each message is stamped with the latest simulation time seen on
 ``/clock`` (integer nanoseconds; 0 before the first ``/clock``), kept non-decreasing. The bag is
-flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_shutdown`, after a short
+flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_process_exit`, after a short
 drain of what is already queued. Topic names in the bag are fully qualified (``/vehicle/...``).
 
 Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
@@ -44,23 +44,11 @@ from dnc_mpc_ros.recording import BagWriter, message_class
 NODE_NAME = 'bag_recorder'
 NS_PER_S = 1_000_000_000
 
-_FLOAT64 = 'std_msgs/msg/Float64'
-_ARRAY = 'std_msgs/msg/Float64MultiArray'
-LATCHED_TOPICS: tuple[str, ...] = (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
-                                   ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)
+LATCHED_TOPICS: tuple[str, ...] = ifc.LINEAR_MODEL_TOPICS
 
-#: The fixed topic -> type map of the contract (DESIGN.md section 5), in recording order.
-TOPIC_TYPES: dict[str, str] = {
-    ifc.TOPIC_VELOCITY: _FLOAT64,
-    ifc.TOPIC_SIDESLIP: _FLOAT64,
-    ifc.TOPIC_YAW_RATE: _FLOAT64,
-    ifc.TOPIC_WHEEL_STATES: 'sensor_msgs/msg/JointState',
-    **{ifc.torque_cmd_topic(w): _FLOAT64 for w in ifc.WHEELS},
-    **{ifc.plan_topic(w): _ARRAY for w in ifc.WHEELS},
-    **{t: _ARRAY for t in LATCHED_TOPICS},
-    ifc.TOPIC_CLOCK: 'rosgraph_msgs/msg/Clock',
-    ifc.TOPIC_DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
-}
+#: The fixed topic -> type map of the contract (:mod:`dnc_mpc_ros.interface`), in recording
+#: order.
+TOPIC_TYPES: dict[str, str] = dict(ifc.TOPIC_TYPES)
 
 #: Per-sample topics: reliable volatile like ``SAMPLE_QOS``, with a deeper queue so a busy
 #: recorder does not drop samples (depth does not affect QoS matching).
@@ -209,7 +197,7 @@ class BagRecorderNode(Node):
             self.get_logger().error(f'{topic}: message not recorded: {exc}',
                                     throttle_duration_sec=5.0)
 
-    def on_shutdown(self) -> None:
+    def on_process_exit(self) -> None:
         """Flush and close the bag (idempotent); called by ``spin_node`` on SIGINT/SIGTERM."""
         if getattr(self, 'bag', None) is None or self.bag.closed:
             return
@@ -219,8 +207,8 @@ class BagRecorderNode(Node):
                                f'{self.bag_path}')
 
     def destroy_node(self) -> None:
-        """Close the bag before the node goes, even when ``on_shutdown`` was not called."""
-        self.on_shutdown()
+        """Close the bag before the node goes, even when ``on_process_exit`` was not called."""
+        self.on_process_exit()
         super().destroy_node()
 
 

@@ -1,25 +1,25 @@
 """``centralized_controller``: all four wheel torques from one centralized MPC ``(centralized)``.
 
-The same inputs, start-up (latched linear model), sample gate, validation and diagnostics as
-:mod:`~dnc_mpc_ros.nodes.wheel_controller`; per complete sample it solves one
-:class:`~dnc_mpc_ros.core.solvers.CentralizedMPC` and publishes the four
-``wheel/<name>/torque_cmd`` (std_msgs/Float64, N m). Diagnostics status name
-``centralized_controller``.
+The same managed start-up (linear model, stored design), stamp-paired inputs, validation,
+plant-loss detection and diagnostics as :mod:`~dnc_mpc_ros.nodes.wheel_controller`; per
+complete sample it solves one :class:`~dnc_mpc_ros.core.solvers.CentralizedMPC` and publishes
+the four ``wheel/<name>/torque_cmd`` (geometry_msgs/WrenchStamped, stamped with the sample).
+Diagnostics status name ``centralized_controller``.
 
 Run: ``python -m dnc_mpc_ros.nodes.centralized_controller --ros-args
 --params-file config/controller.yaml``.
 """
 from __future__ import annotations
 
-from std_msgs.msg import Float64
+from geometry_msgs.msg import WrenchStamped
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, CommandResult
-from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
+from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, command_msg
 from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase, _main_with
 from dnc_mpc_ros.vehicle.controller import VehicleController
 
-NODE_NAME = 'centralized_controller'
+NODE_NAME = ifc.CENTRALIZED_NODE
 
 
 class CentralizedControllerNode(ControllerNodeBase):
@@ -28,7 +28,7 @@ class CentralizedControllerNode(ControllerNodeBase):
     Args:
         node_name: default ``centralized_controller``.
         controller: an already designed controller (see ``ControllerNodeBase``).
-        **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+        **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 
     diag_name = NODE_NAME
@@ -36,36 +36,35 @@ class CentralizedControllerNode(ControllerNodeBase):
     def __init__(self, node_name: str = NODE_NAME, controller: VehicleController | None = None,
                  **kwargs) -> None:
         super().__init__(node_name, controller=controller, **kwargs)
-        try:
-            self.controller_config()  # refuse bad controller parameters now
-        except BaseException:
-            self.destroy_node()   # a refused node must not linger in the graph
-            raise
         self.core: CentralizedControllerCore | None = None
 
     def describe(self) -> str:
-        return f'{self.get_name()}: centralized MPC for {", ".join(ifc.WHEELS)}'
+        return f'{self.get_name()}: centralized MPC for {", ".join(ifc.WHEELS)}, {self.timing}'
 
     def _start(self, ctrl: VehicleController) -> None:
-        self.core = CentralizedControllerCore(
-            ctrl, attribution=self.controller_config().attribution)
-        self._pub_cmd = [self.create_publisher(Float64, ifc.torque_cmd_topic(w), SAMPLE_QOS)
-                         for w in ifc.WHEELS]
+        self.core = CentralizedControllerCore(ctrl, attribution=self.config.attribution)
+        self._pub_cmd = [self.create_lifecycle_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
+                                                         SAMPLE_QOS) for w in ifc.WHEELS]
         self._subscribe_inputs()
 
-    def on_sample(self) -> None:
-        self._publish(self.core.step(self.gate.take()))
+    def new_run(self) -> None:
+        self.core.mpc.reset()
+        self.core.estimator.reset()
 
-    def _publish(self, result: CommandResult) -> None:
-        for pub, cmd in zip(self._pub_cmd, result.commands):
-            pub.publish(Float64(data=float(cmd)))
-        self._record(result)
-        values = {'mode': 'centralized', **self.common_values(result),
-                  **{f'command_{w}': f'{c:.9g}' for w, c in zip(ifc.WHEELS, result.commands)},
-                  'iterations': 0, 'fallbacks': self.core.fallbacks,
+    def on_sample(self, sample: Sample, arrived: float) -> None:
+        result = self.core.step(sample)
+        for w, pub, cmd in zip(ifc.WHEELS, self._pub_cmd, result.commands):
+            pub.publish(command_msg(w, result.stamp_ns, float(cmd)))
+        self._record(result, arrived)
+
+    def status_values(self) -> dict:
+        values = {'mode': 'centralized', 'iterations': 0, 'fallbacks': self.core.fallbacks,
                   'held_samples': self.core.held_samples}
-        self.publish_diagnostics(self.result_level(result), result.status, values,
-                                 result.stamp_ns)
+        r = self.last_result
+        if r is not None:
+            values.update({f'last_command_{w}': float(c) for w, c in zip(ifc.WHEELS,
+                                                                         r.commands)})
+        return values
 
 
 def main(args: list[str] | None = None) -> int:

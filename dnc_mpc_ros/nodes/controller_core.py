@@ -1,28 +1,25 @@
-"""The controller nodes' per-sample logic, without rclpy (unit-testable, DESIGN.md section 5).
+"""The controller nodes' per-sample logic, without rclpy (unit-testable).
 
-- :class:`SampleGate`: collects one message per input topic (``vehicle/velocity``,
-  ``vehicle/sideslip``, ``vehicle/yaw_rate``, ``vehicle/wheel_states``) and releases a set only
-  when every topic holds exactly one fresh message, so a solve never mixes samples. A topic
-  that receives a second message while others are still missing means the partial set is
-  stale: it is dropped (``dropped_partial``) and only the newest message kept. Invalid
-  messages (non-finite values, wrong JointState names, order or lengths) are counted
-  (``rejected_inputs``) and occupy their slot, so the set stays aligned; a set with a
-  rejected member makes the node hold its last safe command for that sample.
-- :class:`WheelControllerCore`: node ``j``'s side of one sample: attribution, plan (D&C
-  ``(local)``, or cooperative rounds run across message exchanges), command
+- :class:`SampleGate`: pairs the four state topics (``vehicle/velocity``, ``vehicle/sideslip``,
+  ``vehicle/yaw_rate``, ``vehicle/wheel_states``) **by stamp**, exactly: a set is released when
+  every topic holds a message of one stamp. A message whose stamp was already answered (a
+  duplicate or a replay), one repeating a topic of a pending stamp, one from the future (ahead
+  of the simulation clock) is ignored and counted; a pending set older than the one released
+  can never complete (a member was lost) and is dropped and counted. Messages that fail the
+  structural or the plausibility check (:class:`Plausibility`) occupy their slot as rejected,
+  so the set still completes and the node answers that sample with a safe command.
+- :class:`WheelControllerCore`: node ``j``'s side of one sample: attribution, the plan (D&C
+  ``(local)``, or cooperative rounds across message exchanges), the command
   ``clip(u_ss_j + U_j(0), +-limit)``. The per-round API (:meth:`~WheelControllerCore.begin_sample`,
   :meth:`~WheelControllerCore.round`, :meth:`~WheelControllerCore.finish`,
-  :meth:`~WheelControllerCore.degrade`) is the one :class:`~dnc_mpc_ros.core.solvers.CooperativeMPC`
-  runs in one process, so the numbers are identical.
-- :class:`PlanBuffer`: the peers' plans of each (sample, round), for the lock-step rounds.
+  :meth:`~WheelControllerCore.degrade`) is the one
+  :class:`~dnc_mpc_ros.core.solvers.CooperativeMPC` runs in one process, so the numbers are
+  identical. :meth:`~WheelControllerCore.finish` may be called after any round (a deadline):
+  the latest iterate is applied (anytime D&C: every iterate is feasible, because ``xbar_j`` is
+  driven by ``u_j`` alone).
+- :class:`PlanBuffer`: the peers' plans of each (sample stamp, round).
 - :class:`CentralizedControllerCore`: one :class:`~dnc_mpc_ros.core.solvers.CentralizedMPC`
   for all four torques.
-
-Plan message layout (``wheel/<name>/plan``, Float64MultiArray, see :func:`plan_labels`): a
-2-D array ``(N, m_j)`` of deviation torques ``U_j`` (N m, relative to ``u_ss_j``), row-major;
-dimension 0 labelled ``sample:<t_ns>`` (the sample's JointState stamp, sim time in integer
-nanoseconds: the tag that matches plans across nodes) and dimension 1 labelled ``round:<r>``
-(``r`` = iterations already applied: 0 is the initial plan, ``iterations`` the final one).
 """
 from __future__ import annotations
 
@@ -35,6 +32,7 @@ import numpy as np
 
 from ..core.solvers import CentralizedMPC, CooperativeNode
 from ..interface import (
+    STATE_TOPICS,
     TOPIC_SIDESLIP,
     TOPIC_VELOCITY,
     TOPIC_WHEEL_STATES,
@@ -42,48 +40,42 @@ from ..interface import (
     WHEELS,
     check_wheel,
 )
-from ..vehicle.controller import SplitAttribution, VehicleController
+from ..vehicle.controller import ControllerConfig, SplitAttribution, VehicleController
+from .messages import InputRejected
 
 #: The input topics of a sample, in the order the simulator publishes them.
-INPUT_TOPICS: tuple[str, ...] = (TOPIC_VELOCITY, TOPIC_SIDESLIP, TOPIC_YAW_RATE,
-                                 TOPIC_WHEEL_STATES)
+INPUT_TOPICS: tuple[str, ...] = STATE_TOPICS
 MODES: tuple[str, ...] = ('dnc', 'dnc_iter', 'coop')
 ITERATIVE_MODES: tuple[str, ...] = ('dnc_iter', 'coop')
+#: a state set this many sample times ahead of the simulation clock is "from the future"
+FUTURE_SAMPLES = 3
+#: pending (incomplete) stamps kept at most; older ones are dropped and counted
+MAX_PENDING = 8
 
-
-class InputRejected(ValueError):
-    """A message that cannot be used; the text names the topic."""
+__all__ = ['InputRejected', 'SampleGate', 'Sample', 'Plausibility', 'PlanBuffer',
+           'WheelControllerCore', 'CentralizedControllerCore', 'CommandResult', 'MODES',
+           'ITERATIVE_MODES', 'INPUT_TOPICS']
 
 
 # ====================================================================== inputs
 @dataclass(frozen=True)
-class WheelStates:
-    """``vehicle/wheel_states`` without rclpy: names, speeds (rad/s), applied torques (N m),
-    stamp (sim time, integer ns)."""
-
-    names: tuple[str, ...]
-    velocity: tuple[float, ...]
-    effort: tuple[float, ...]
-    stamp_ns: int
-
-
-@dataclass(frozen=True)
 class Sample:
-    """One consistent set of the four input topics.
+    """One consistent set of the four input topics, all of stamp ``stamp_ns``.
 
     Attributes:
         index: count of complete sets released by the gate (0-based).
+        stamp_ns: the sample's stamp (sim time, integer ns).
         rejected: reasons of the rejected members (empty when every message was valid); the
             numeric fields are then meaningless.
     """
 
     index: int
+    stamp_ns: int
     V: float = math.nan
     beta: float = math.nan
     yaw_rate: float = math.nan
     wheel_speeds: tuple[float, ...] = ()
     efforts: tuple[float, ...] = ()
-    stamp_ns: int = 0
     rejected: tuple[str, ...] = ()
 
     @property
@@ -101,147 +93,191 @@ class Sample:
         return np.array(self.efforts, dtype=float)
 
 
-def validate_scalar(topic: str, value: float) -> float:
-    """``value`` as float if finite, else :class:`InputRejected` naming ``topic``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InputRejected(f'{topic}: not a number ({value!r})') from exc
-    if not math.isfinite(v):
-        raise InputRejected(f'{topic}: non-finite value {v}')
-    return v
+class Plausibility:
+    """The physical ranges of the inputs (``plausible_*`` in ``config/controller.yaml``).
 
+    :meth:`check` raises :class:`InputRejected` naming the topic and the field for a value
+    outside its range; it is applied to every state message before it enters a set.
+    """
 
-def validate_wheel_states(ws: WheelStates, topic: str = TOPIC_WHEEL_STATES) -> WheelStates:
-    """Names exactly :data:`WHEELS` in order, 4 finite speeds and 4 finite efforts."""
-    if tuple(ws.names) != WHEELS:
-        raise InputRejected(f'{topic}: names must be {list(WHEELS)} in this order, got '
-                            f'{list(ws.names)}')
-    for field_name in ('velocity', 'effort'):
-        vals = getattr(ws, field_name)
-        if len(vals) != len(WHEELS):
-            raise InputRejected(f'{topic}: {field_name} needs {len(WHEELS)} entries, got '
-                                f'{len(vals)}')
-        if not all(math.isfinite(float(v)) for v in vals):
-            raise InputRejected(f'{topic}: non-finite {field_name} {list(vals)}')
-    return ws
+    def __init__(self, cfg: ControllerConfig):
+        self.ranges = {
+            TOPIC_VELOCITY: ('twist.linear.x (V, m/s)', cfg.plausible_speed),
+            TOPIC_SIDESLIP: ('vector.z (beta, rad)', cfg.plausible_sideslip),
+            TOPIC_YAW_RATE: ('twist.angular.z (yaw rate, rad/s)', cfg.plausible_yaw_rate),
+        }
+        self.wheel_speed = tuple(cfg.plausible_wheel_speed)
+        # the simulator clamps to the limit; anything beyond it was not applied by a motor
+        self.effort_limit = float(cfg.torque_limit) * (1.0 + 1e-9)
+
+    def check(self, topic: str, value) -> None:
+        if topic == TOPIC_WHEEL_STATES:
+            speeds, efforts = value
+            lo, hi = self.wheel_speed
+            for i, w in enumerate(speeds):
+                if not lo <= w <= hi:
+                    raise InputRejected(f'{topic}: velocity[{i}] = {w:g} rad/s outside the '
+                                        f'plausible range [{lo:g}, {hi:g}]')
+            for i, e in enumerate(efforts):
+                if abs(e) > self.effort_limit:
+                    raise InputRejected(f'{topic}: effort[{i}] = {e:g} N m beyond the torque '
+                                        f'limit {self.effort_limit:g}')
+            return
+        name, (lo, hi) = self.ranges[topic]
+        if not lo <= value <= hi:
+            raise InputRejected(f'{topic}: {name} = {value:g} outside the plausible range '
+                                f'[{lo:g}, {hi:g}]')
 
 
 class SampleGate:
-    """One fresh message per input topic, then one complete :class:`Sample`.
+    """The four state topics paired by stamp, one complete :class:`Sample` per stamp.
 
-    Invariant: the stored messages are all from the same sample. The Float64 topics carry no
-    stamp, so two rules keep samples apart: a repeated topic before completion starts a new
-    set, and a partial set older than ``max_spread_s`` (wall time since its first message)
-    is dropped before anything new is stored. The simulator publishes one sample's messages
-    together (microseconds apart, in any order across topics) and the next sample no sooner
-    than ``Ts`` (real time) or ``command_timeout`` (lock-step, when a command is missing)
-    later, so a message lost on one topic can no longer pair with the next sample's.
+    Invariant: a released sample holds exactly one message of each topic, all of one stamp,
+    and stamps are released in increasing order, each at most once.
+
+    Args:
+        topics: the topics of a set.
+        sample_time_ns: Ts in ns (for the future check).
+        plausibility: applied to every value (None: structure only).
     """
 
-    def __init__(self, topics: Sequence[str] = INPUT_TOPICS, max_spread_s: float = 0.05,
-                 clock=time.monotonic):
-        if not max_spread_s > 0:
-            raise ValueError(f'max_spread_s must be > 0, got {max_spread_s}')
+    def __init__(self, topics: Sequence[str] = INPUT_TOPICS, sample_time_ns: int = 100_000_000,
+                 plausibility: Plausibility | None = None):
+        if sample_time_ns <= 0:
+            raise ValueError(f'sample_time_ns must be > 0, got {sample_time_ns}')
         self.topics = tuple(topics)
-        self.max_spread_s = float(max_spread_s)
-        self._clock = clock
-        self._first_at = 0.0
-        self._slots: dict[str, tuple[object, str | None]] = {}
-        self.samples = 0           # complete sets released
-        self.dropped_partial = 0   # stale partial sets dropped
-        self.rejected_inputs = 0   # invalid messages
+        self.sample_time_ns = int(sample_time_ns)
+        self.plausibility = plausibility
+        self._pending: dict[int, dict[str, tuple[object, str | None]]] = {}
+        self.clock_ns = 0                 # latest simulation time seen on /clock
+        self.last_released: int | None = None
+        self.samples = 0                  # complete sets released
+        self.stale = 0                    # stamp already answered (duplicate set, replay)
+        self.duplicates = 0               # a topic repeated for a pending stamp
+        self.future = 0                   # stamp ahead of the simulation clock
+        self.incomplete = 0               # pending sets dropped: a member never came
+        self.rejected_inputs = 0          # messages failing the structural/plausibility check
         self.last_reject: str = ''
+        self.last_ignored: str = ''
 
     @property
-    def ready(self) -> bool:
-        return len(self._slots) == len(self.topics)
+    def ignored(self) -> int:
+        """Messages ignored (stale, duplicate, future)."""
+        return self.stale + self.duplicates + self.future
 
-    @property
-    def missing(self) -> tuple[str, ...]:
-        return tuple(t for t in self.topics if t not in self._slots)
+    def reset(self) -> None:
+        """Forget everything about the current run (the simulation clock went back)."""
+        self._pending.clear()
+        self.clock_ns = 0
+        self.last_released = None
 
-    def offer(self, topic: str, value) -> bool:
-        """Store ``value`` (a float, or :class:`WheelStates` for wheel_states); True when the
-        set is complete. An invalid value is counted and stored as rejected."""
+    def observe_clock(self, ns: int) -> bool:
+        """The latest ``/clock``; True when it went backwards (a new run: the gate resets)."""
+        ns = int(ns)
+        went_back = ns < self.clock_ns
+        if went_back:
+            self.reset()
+        self.clock_ns = ns
+        return went_back
+
+    def offer(self, topic: str, stamp_ns: int, value=None, reason: str | None = None
+              ) -> Sample | None:
+        """Store one message; return the :class:`Sample` when its set is complete.
+
+        Args:
+            topic: one of :attr:`topics`.
+            stamp_ns: the message's header stamp, ns.
+            value: a float, or ``(speeds, efforts)`` for ``vehicle/wheel_states``.
+            reason: why the message was already rejected by its parser (``value`` unused).
+        """
         if topic not in self.topics:
             raise KeyError(f'SampleGate: unknown topic {topic!r}')
-        reason = None
-        try:
-            value = (validate_wheel_states(value, topic) if isinstance(value, WheelStates)
-                     else validate_scalar(topic, value))
-        except InputRejected as exc:
-            reason = str(exc)
+        stamp_ns = int(stamp_ns)
+        if self.last_released is not None and stamp_ns <= self.last_released:
+            self.stale += 1
+            self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s already answered '
+                                 f'(latest {self.last_released * 1e-9:.3f} s)')
+            return None
+        horizon = max(self.clock_ns, self.last_released or 0) \
+            + FUTURE_SAMPLES * self.sample_time_ns
+        if stamp_ns > horizon:
+            self.future += 1
+            self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s is ahead of the '
+                                 f'simulation clock ({self.clock_ns * 1e-9:.3f} s)')
+            return None
+        slots = self._pending.get(stamp_ns)
+        if slots is None:
+            if len(self._pending) >= MAX_PENDING:
+                del self._pending[min(self._pending)]
+                self.incomplete += 1
+            slots = self._pending[stamp_ns] = {}
+        elif topic in slots:
+            self.duplicates += 1
+            self.last_ignored = f'{topic}: a second message for stamp {stamp_ns * 1e-9:.3f} s'
+            return None
+        if reason is None and self.plausibility is not None:
+            try:
+                self.plausibility.check(topic, value)
+            except InputRejected as exc:
+                reason = str(exc)
+        if reason is not None:
             self.rejected_inputs += 1
             self.last_reject = reason
-        now = self._clock()
-        if self._slots and now - self._first_at > self.max_spread_s:
-            # an old partial set (a message was lost): never complete it with a newer sample
-            self.dropped_partial += 1
-            self._slots.clear()
-        if topic in self._slots:
-            # a second message on this topic before the set completed: the set is stale
-            self.dropped_partial += 1
-            self._slots.clear()
-        if not self._slots:
-            self._first_at = now
-        self._slots[topic] = (value, reason)
-        return self.ready
+        slots[topic] = (value, reason)
+        if len(slots) < len(self.topics):
+            return None
+        return self._release(stamp_ns)
 
-    def take(self) -> Sample:
-        """The complete set (and clear); raises RuntimeError if not :attr:`ready`."""
-        if not self.ready:
-            raise RuntimeError(f'SampleGate.take: still missing {", ".join(self.missing)}')
-        slots, self._slots = self._slots, {}
+    def _release(self, stamp_ns: int) -> Sample:
+        slots = self._pending.pop(stamp_ns)
+        for old in [s for s in self._pending if s < stamp_ns]:
+            del self._pending[old]       # can never complete now: a member was lost
+            self.incomplete += 1
+        self.last_released = stamp_ns
         index = self.samples
         self.samples += 1
         rejected = tuple(r for _, r in slots.values() if r is not None)
         if rejected:
-            return Sample(index=index, rejected=rejected)
-        ws: WheelStates = slots[TOPIC_WHEEL_STATES][0]
-        return Sample(index=index, V=slots[TOPIC_VELOCITY][0], beta=slots[TOPIC_SIDESLIP][0],
-                      yaw_rate=slots[TOPIC_YAW_RATE][0],
-                      wheel_speeds=tuple(float(v) for v in ws.velocity),
-                      efforts=tuple(float(e) for e in ws.effort), stamp_ns=int(ws.stamp_ns))
+            return Sample(index=index, stamp_ns=stamp_ns, rejected=rejected)
+        speeds, efforts = slots[TOPIC_WHEEL_STATES][0]
+        return Sample(index=index, stamp_ns=stamp_ns, V=slots[TOPIC_VELOCITY][0],
+                      beta=slots[TOPIC_SIDESLIP][0], yaw_rate=slots[TOPIC_YAW_RATE][0],
+                      wheel_speeds=tuple(speeds), efforts=tuple(efforts))
+
+    def counters(self) -> dict[str, int]:
+        return {'samples': self.samples, 'stale': self.stale, 'duplicates': self.duplicates,
+                'future': self.future, 'incomplete': self.incomplete,
+                'rejected_inputs': self.rejected_inputs}
 
 
 # ====================================================================== plans on the wire
-def plan_labels(stamp_ns: int, round_index: int) -> tuple[str, str]:
-    """Dimension labels of a plan message: ``('sample:<t_ns>', 'round:<r>')``."""
-    return f'sample:{int(stamp_ns)}', f'round:{int(round_index)}'
-
-
-def parse_plan_labels(labels: Sequence[str], topic: str = 'plan') -> tuple[int, int]:
-    """``(t_ns, r)`` from :func:`plan_labels`; ValueError naming ``topic`` otherwise."""
-    if len(labels) != 2 or not labels[0].startswith('sample:') \
-            or not labels[1].startswith('round:'):
-        raise ValueError(f"{topic}: expected labels ('sample:<t_ns>', 'round:<r>'), got "
-                         f'{list(labels)}')
-    try:
-        return int(labels[0][len('sample:'):]), int(labels[1][len('round:'):])
-    except ValueError as exc:
-        raise ValueError(f'{topic}: bad plan labels {list(labels)}') from exc
-
-
 class PlanBuffer:
-    """The peers' plans by (sample tag, round): a round is complete when all peers' arrived.
+    """The peers' plans by (sample stamp, round): a round is complete when all peers' arrived.
 
     Plans of older samples are pruned when a sample begins; plans of samples not begun yet are
-    kept (a faster peer may send its round-0 plan before this node's inputs are complete).
+    kept (a faster peer may send its round-0 plan before this node's inputs are complete). A
+    second plan of one peer for one (stamp, round) is ignored and counted.
     """
 
     def __init__(self, peers: Sequence[int], max_tags: int = 4):
         self.peers = tuple(peers)
         self.max_tags = max_tags
+        self.duplicates = 0
         self._plans: dict[tuple[int, int], dict[int, np.ndarray]] = {}
 
-    def add(self, peer: int, stamp_ns: int, round_index: int, U: np.ndarray) -> None:
+    def add(self, peer: int, stamp_ns: int, round_index: int, U: np.ndarray) -> bool:
+        """Store a plan; False (counted) for a duplicate."""
         if peer not in self.peers:
             raise KeyError(f'PlanBuffer: {peer} is not a peer')
-        self._plans.setdefault((int(stamp_ns), int(round_index)), {})[peer] = np.asarray(U)
+        got = self._plans.setdefault((int(stamp_ns), int(round_index)), {})
+        if peer in got:
+            self.duplicates += 1
+            return False
+        got[peer] = np.asarray(U)
         tags = sorted({t for t, _ in self._plans})
         for t in tags[:-self.max_tags]:      # bound the memory if tags never match
             self.discard(lambda tag, t=t: tag == t)
+        return True
 
     def complete(self, stamp_ns: int, round_index: int) -> dict[int, np.ndarray] | None:
         got = self._plans.get((int(stamp_ns), int(round_index)), {})
@@ -251,12 +287,12 @@ class PlanBuffer:
         got = self._plans.get((int(stamp_ns), int(round_index)), {})
         return tuple(p for p in self.peers if p not in got)
 
-    def begin(self, stamp_ns: int, previous_ns: int | None) -> None:
-        """A new sample: drop older tags (everything, if sim time went backwards)."""
-        if previous_ns is not None and stamp_ns <= previous_ns:
-            self._plans.clear()
-        else:
-            self.discard(lambda tag: tag < stamp_ns)
+    def begin(self, stamp_ns: int) -> None:
+        """A new sample: drop the plans of older samples."""
+        self.discard(lambda tag: tag < stamp_ns)
+
+    def clear(self) -> None:
+        self._plans.clear()
 
     def discard(self, pred) -> None:
         for key in [k for k in self._plans if pred(k[0])]:
@@ -270,12 +306,13 @@ class CommandResult:
 
     Attributes:
         commands: torques to publish, N m (one for a wheel node, four for the centralized).
-        status: the last solve's status, or why the command is held.
+        status: the last solve's status, or why the command is a safe one.
         solve_time: the node's solver wall time this sample, s (sum over its solves).
         iterations: cooperative iterations completed.
         fallback: the plan is a fallback (failed solve).
-        held: the last safe command was repeated (rejected input or non-finite result).
+        held: the sample had no usable measurement: the shifted plan, or the last command.
         degraded: an iterative sample fell back to the no-iteration D&C plan.
+        cut: an iterative sample stopped before its last round (deadline): the latest iterate.
     """
 
     commands: np.ndarray
@@ -285,6 +322,7 @@ class CommandResult:
     fallback: bool = False
     held: bool = False
     degraded: bool = False
+    cut: bool = False
     stamp_ns: int = 0
     index: int = -1
     info: dict = field(default_factory=dict)
@@ -295,13 +333,30 @@ def deviations(ctrl: VehicleController, sample: Sample) -> tuple[np.ndarray, np.
     return sample.x - ctrl.lm.x_ss, sample.u_applied - ctrl.lm.u_ss
 
 
+@dataclass
+class _Active:
+    """The per-sample state of a wheel node between :meth:`begin_sample` and :meth:`finish`."""
+
+    sample: Sample
+    parts: list                         # xbar_j of every node this node knows (None if not)
+    U: np.ndarray                       # the current plan U_j (N, m_j)
+    status: str
+    init: str                           # 'dnc' or 'shifted'
+    state_term: np.ndarray | None       # coupling vector terms fixed within the sample
+    rounds: int = 0
+    times: list = field(default_factory=list)
+    degraded: bool = False
+    cut: bool = False                   # stopped before its last round (deadline)
+    dnc: tuple | None = None            # (U, status, fell_back) of (local), once computed
+
+
 class WheelControllerCore:
     """Node ``j``'s per-sample logic (one wheel).
 
-    Per sample: :meth:`begin_sample` (attribution and initial plan) -> ``iterations`` times
-    :meth:`round` with the peers' plans (iterative modes) -> :meth:`finish` (command, commit).
-    :meth:`degrade` at any point replaces the plan with this sample's no-iteration D&C plan.
-    :meth:`hold` answers a rejected sample with the last safe command. For ``'dnc'``,
+    Per sample: :meth:`begin_sample` (attribution and initial plan) -> up to ``iterations``
+    times :meth:`round` with the peers' plans (iterative modes) -> :meth:`finish` (command,
+    commit). :meth:`degrade` at any point replaces the plan with this sample's no-iteration D&C
+    plan. :meth:`hold` answers a rejected sample with a safe command. For ``'dnc'``,
     :meth:`step` does it all.
 
     Args:
@@ -333,7 +388,8 @@ class WheelControllerCore:
         self.fallbacks = 0
         self.degraded_samples = 0
         self.held_samples = 0
-        self._active: dict | None = None
+        self.cut_samples = 0
+        self._active: _Active | None = None
 
     @property
     def peers(self) -> tuple[int, ...]:
@@ -346,22 +402,22 @@ class WheelControllerCore:
 
     @property
     def rounds_done(self) -> int:
-        return self._active['rounds'] if self._active else 0
+        return self._active.rounds if self._active else 0
 
     @property
     def rounds_left(self) -> int:
-        if not self._active or self._active['degraded']:
+        if not self._active or self._active.degraded:
             return 0
-        return self.iterations - self._active['rounds']
+        return self.iterations - self._active.rounds
 
     @property
     def plan(self) -> np.ndarray:
         """The current ``U_j`` of the active sample, ``(N, m_j)``."""
-        return self._active['U']
+        return self._active.U
 
     @property
     def stamp_ns(self) -> int:
-        return self._active['sample'].stamp_ns
+        return self._active.sample.stamp_ns
 
     def begin_sample(self, sample: Sample) -> np.ndarray:
         """Attribute the measured deviation and compute the initial plan ``U_j``."""
@@ -374,25 +430,24 @@ class WheelControllerCore:
             parts[self.j] = self.estimator.node(self.j, dx)
         else:
             parts = self.estimator.update(dx, du)
-        a = dict(sample=sample, parts=parts, rounds=0, times=[], fallback=False,
-                 degraded=False, dnc=None, status='', init='',
-                 # the coupling terms fixed within the sample: once, not once per round
-                 state_term=self.node.state_term(parts) if self.mode != 'dnc' else None)
+        # the coupling terms are fixed within the sample: once, not once per round
+        a = _Active(sample=sample, parts=parts, U=None, status='', init='',
+                    state_term=self.node.state_term(parts) if self.mode != 'dnc' else None)
         self._active = a
         if self.mode == 'coop' and self.node.has_previous_plan():
-            a['U'], a['status'], a['init'] = self.node.shifted_plan(), 'shifted plan', 'shifted'
+            a.U, a.status, a.init = self.node.shifted_plan(), 'shifted plan', 'shifted'
         else:
-            a['U'] = self._dnc_plan()
-            a['status'], a['init'] = a['dnc'][1], 'dnc'
-        return a['U']
+            a.U = self._dnc_plan()
+            a.status, a.init = a.dnc[1], 'dnc'
+        return a.U
 
     def _dnc_plan(self) -> np.ndarray:
         a = self._active
-        if a['dnc'] is None:
-            U, status, fb, t = self.node.dnc_plan(a['parts'][self.j])
-            a['dnc'] = (U, status, fb)
-            a['times'].append(t)
-        return a['dnc'][0]
+        if a.dnc is None:
+            U, status, fb, t = self.node.dnc_plan(a.parts[self.j])
+            a.dnc = (U, status, fb)
+            a.times.append(t)
+        return a.dnc[0]
 
     def round(self, U_all: Sequence[np.ndarray | None]) -> np.ndarray:
         """One cooperative iteration with the peers' current plans (``U_all[j]`` is ignored:
@@ -400,12 +455,11 @@ class WheelControllerCore:
         a = self._active
         if a is None or self.rounds_left <= 0:
             raise RuntimeError('round: no iteration pending')
-        U = [np.asarray(a['U'] if l == self.j else U_all[l], dtype=float)
-             for l in range(self.M)]
-        new, status, t = self.node.iterate(a['parts'], U, a['state_term'])
-        a['U'], a['status'] = new, status
-        a['times'].append(t)
-        a['rounds'] += 1
+        U = [np.asarray(a.U if l == self.j else U_all[l], dtype=float) for l in range(self.M)]
+        new, status, t = self.node.iterate(a.parts, U, a.state_term)
+        a.U, a.status = new, status
+        a.times.append(t)
+        a.rounds += 1
         return new
 
     def degrade(self, why: str = 'peer missing') -> np.ndarray:
@@ -413,35 +467,50 @@ class WheelControllerCore:
         a = self._active
         if a is None:
             raise RuntimeError('degrade: no active sample')
-        if not a['degraded']:
-            a['U'] = self._dnc_plan()
-            a['status'] = f"degraded to D&C ({why}): {a['dnc'][1]}"
-            a['degraded'] = True
-        return a['U']
+        if not a.degraded:
+            a.U = self._dnc_plan()
+            a.status = f'degraded to D&C ({why}): {a.dnc[1]}'
+            a.degraded = True
+        return a.U
+
+    def cut(self, why: str = 'deadline') -> np.ndarray:
+        """Stop iterating (a deadline): keep the latest iterate, or the D&C plan when no
+        iteration has improved a shifted warm start yet (``'coop'``)."""
+        a = self._active
+        if a is None:
+            raise RuntimeError('cut: no active sample')
+        if a.init == 'shifted' and a.rounds == 0:
+            return self.degrade(why)
+        if self.rounds_left > 0:
+            a.status = f'{why}: latest iterate after {a.rounds} of {self.iterations} ' \
+                       f'iterations ({a.status})'
+            a.cut = True
+        return a.U
 
     def finish(self) -> CommandResult:
         """The command ``clip(u_ss_j + U_j(0), +-limit)``; commit the plan for the next sample."""
         a, self._active = self._active, None
         if a is None:
             raise RuntimeError('finish: no active sample')
-        sample = a['sample']
-        U = np.asarray(a['U'], dtype=float)
-        solve_time = float(sum(a['times']))
-        fallback = bool(a['dnc'] is not None and a['dnc'][2] and
-                        (a['init'] == 'dnc' or a['degraded']))
+        cut = a.cut
+        sample = a.sample
+        U = np.asarray(a.U, dtype=float)
+        solve_time = float(sum(a.times))
+        fallback = bool(a.dnc is not None and a.dnc[2] and (a.init == 'dnc' or a.degraded))
         if not np.all(np.isfinite(U)):
-            res = self._held(sample, f"non-finite plan ({a['status']})")
+            res = self._held(sample, f'non-finite plan ({a.status})')
             res.solve_time = solve_time
             return res
         cmd = float(np.clip(self.u_ss_j + U[0, 0], -self.limit, self.limit))
-        self.node.commit(a['parts'][self.j], U)
+        self.node.commit(a.parts[self.j], U)
         self.last_command = cmd
         self.fallbacks += int(fallback)
-        self.degraded_samples += int(a['degraded'])
-        return CommandResult(commands=np.array([cmd]), status=a['status'],
-                             solve_time=solve_time, iterations=a['rounds'], fallback=fallback,
-                             degraded=a['degraded'], stamp_ns=sample.stamp_ns,
-                             index=sample.index, info={'init': a['init'], 'plan': U})
+        self.degraded_samples += int(a.degraded)
+        self.cut_samples += int(cut)
+        return CommandResult(commands=np.array([cmd]), status=a.status,
+                             solve_time=solve_time, iterations=a.rounds, fallback=fallback,
+                             degraded=a.degraded, cut=cut, stamp_ns=sample.stamp_ns,
+                             index=sample.index, info={'init': a.init, 'plan': U})
 
     def step(self, sample: Sample) -> CommandResult:
         """A whole sample without peers: ``(local)`` in ``'dnc'`` mode (or a rejected sample)."""
@@ -453,24 +522,31 @@ class WheelControllerCore:
         return self.finish()
 
     def hold(self, sample: Sample) -> CommandResult:
-        """A rejected sample: repeat the last safe command."""
+        """A rejected sample: the shifted previous plan (feasible for the nominal model), else
+        the last command."""
         return self._held(sample, 'rejected input: ' + '; '.join(sample.rejected))
 
     def abandon(self, why: str) -> CommandResult | None:
-        """Finish an active sample degraded (e.g. superseded by a newer one); None if idle."""
+        """Finish an active sample with the best plan it has (e.g. superseded); None if idle."""
         if self._active is None:
             return None
-        self.degrade(why)
+        self.cut(why)
         return self.finish()
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1
-        # The previous plan is now a sample older than its shift assumes: forget it, so a
-        # later fallback is the terminal-controller plan, never a mis-shifted one.
-        self.node.reset()
         self.estimator.reset()   # a skipped sample breaks the Kalman prediction chain
+        U = self.node.coast()
+        if U is not None and np.all(np.isfinite(U)):
+            cmd = float(np.clip(self.u_ss_j + U[0, 0], -self.limit, self.limit))
+            self.last_command = cmd
+            return CommandResult(commands=np.array([cmd]), held=True,
+                                 status=f'shifted previous plan: {why}',
+                                 stamp_ns=sample.stamp_ns, index=sample.index)
+        # no plan to shift: never a mis-shifted fallback later either
+        self.node.reset()
         return CommandResult(commands=np.array([self.last_command]),
-                             status=f'holding last safe command: {why}', held=True,
+                             status=f'holding last command: {why}', held=True,
                              stamp_ns=sample.stamp_ns, index=sample.index)
 
 
@@ -511,8 +587,14 @@ class CentralizedControllerCore:
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1
-        self.mpc.reset()         # no mis-shifted fallback after a skipped sample
         self.estimator.reset()
+        U = self.mpc.coast()
+        if U is not None and all(np.all(np.isfinite(u)) for u in U):
+            cmds = np.clip(self.u_ss + np.array([u[0, 0] for u in U]), -self.limit, self.limit)
+            self.last_commands = cmds
+            return CommandResult(commands=cmds, held=True, status=f'shifted previous plan: '
+                                 f'{why}', stamp_ns=sample.stamp_ns, index=sample.index)
+        self.mpc.reset()         # no mis-shifted fallback after a skipped sample
         return CommandResult(commands=self.last_commands.copy(),
-                             status=f'holding last safe command: {why}', held=True,
+                             status=f'holding last command: {why}', held=True,
                              stamp_ns=sample.stamp_ns, index=sample.index)

@@ -1,11 +1,26 @@
-"""Conversions between numpy arrays and ROS messages, and the QoS profiles of the contract."""
+"""Conversions between numbers and the contract's ROS messages, and the QoS profiles.
+
+Every per-sample message carries the sample's stamp (sim time, integer ns in the code). The
+parsers here check structure only (finite numbers, names, lengths) and raise
+:class:`InputRejected` naming the topic and field; physical plausibility is the controller
+core's job (:mod:`~dnc_mpc_ros.nodes.controller_core`).
+"""
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from dnc_mpc_ros import interface as ifc
+
+NS_PER_S = 1_000_000_000
 
 #: Latched topics (the linear model): late joiners receive the last message.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -15,8 +30,173 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 SAMPLE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: Subscriptions to ``/clock``: best effort, newest only (ROS's clock QoS); it matches reliable
+#: and best-effort clock publishers alike.
+CLOCK_SUB_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                           reliability=ReliabilityPolicy.BEST_EFFORT,
+                           durability=DurabilityPolicy.VOLATILE)
 
 
+class InputRejected(ValueError):
+    """A message that cannot be used; the text names the topic and the field."""
+
+
+# ====================================================================== stamps
+def stamp_to_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer ns."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def time_msg(ns: int) -> Time:
+    """builtin_interfaces/Time of ``ns`` integer nanoseconds."""
+    ns = int(ns)
+    return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
+
+
+def _finite(topic: str, field: str, value) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputRejected(f'{topic}: {field} is not finite ({v})')
+    return v
+
+
+# ====================================================================== the state topics
+class StateMessages:
+    """The simulator's per-sample messages, allocated once and refilled every sample."""
+
+    def __init__(self) -> None:
+        self.velocity = TwistStamped()
+        self.velocity.header.frame_id = ifc.FRAME_VELOCITY
+        self.sideslip = Vector3Stamped()
+        self.sideslip.header.frame_id = ifc.FRAME_BODY
+        self.yaw_rate = TwistStamped()
+        self.yaw_rate.header.frame_id = ifc.FRAME_BODY
+        self.wheel_states = JointState(name=list(ifc.WHEELS))
+
+    def fill(self, stamp_ns: int, V: float, beta: float, yaw_rate: float,
+             wheel_speeds: Sequence[float], efforts: Sequence[float]) -> None:
+        """Set every message to sample ``stamp_ns``."""
+        stamp = time_msg(stamp_ns)
+        self.velocity.header.stamp = stamp
+        self.velocity.twist.linear.x = float(V)
+        self.sideslip.header.stamp = stamp
+        self.sideslip.vector.z = float(beta)
+        self.yaw_rate.header.stamp = stamp
+        self.yaw_rate.twist.angular.z = float(yaw_rate)
+        self.wheel_states.header.stamp = stamp
+        self.wheel_states.velocity = [float(w) for w in wheel_speeds]
+        self.wheel_states.effort = [float(e) for e in efforts]
+
+
+def velocity_of(msg: TwistStamped) -> tuple[int, float]:
+    """``(stamp_ns, V)`` of ``vehicle/velocity``."""
+    return stamp_to_ns(msg.header.stamp), _finite(ifc.TOPIC_VELOCITY, 'twist.linear.x',
+                                                  msg.twist.linear.x)
+
+
+def sideslip_of(msg: Vector3Stamped) -> tuple[int, float]:
+    """``(stamp_ns, beta)`` of ``vehicle/sideslip``."""
+    return stamp_to_ns(msg.header.stamp), _finite(ifc.TOPIC_SIDESLIP, 'vector.z', msg.vector.z)
+
+
+def yaw_rate_of(msg: TwistStamped) -> tuple[int, float]:
+    """``(stamp_ns, yaw rate)`` of ``vehicle/yaw_rate``."""
+    return stamp_to_ns(msg.header.stamp), _finite(ifc.TOPIC_YAW_RATE, 'twist.angular.z',
+                                                  msg.twist.angular.z)
+
+
+def wheel_states_of(msg: JointState) -> tuple[int, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """``(stamp_ns, (speeds, efforts))`` of ``vehicle/wheel_states``: names exactly
+    :data:`~dnc_mpc_ros.interface.WHEELS` in order, four finite speeds and efforts."""
+    topic = ifc.TOPIC_WHEEL_STATES
+    if tuple(msg.name) != ifc.WHEELS:
+        raise InputRejected(f'{topic}: name must be {list(ifc.WHEELS)} in this order, got '
+                            f'{list(msg.name)}')
+    out = []
+    for field in ('velocity', 'effort'):
+        vals = getattr(msg, field)
+        if len(vals) != len(ifc.WHEELS):
+            raise InputRejected(f'{topic}: {field} needs {len(ifc.WHEELS)} entries, got '
+                                f'{len(vals)}')
+        out.append(tuple(_finite(topic, f'{field}[{i}]', v) for i, v in enumerate(vals)))
+    return stamp_to_ns(msg.header.stamp), (out[0], out[1])
+
+
+#: topic -> parser of the state topics
+STATE_PARSERS = {ifc.TOPIC_VELOCITY: velocity_of, ifc.TOPIC_SIDESLIP: sideslip_of,
+                 ifc.TOPIC_YAW_RATE: yaw_rate_of, ifc.TOPIC_WHEEL_STATES: wheel_states_of}
+#: topic -> message class of the state topics
+STATE_TYPES = {ifc.TOPIC_VELOCITY: TwistStamped, ifc.TOPIC_SIDESLIP: Vector3Stamped,
+               ifc.TOPIC_YAW_RATE: TwistStamped, ifc.TOPIC_WHEEL_STATES: JointState}
+
+
+# ====================================================================== commands
+def command_msg(wheel: str, stamp_ns: int, torque: float) -> WrenchStamped:
+    """``wheel/<w>/torque_cmd`` for sample ``stamp_ns``: ``wrench.torque.y`` = torque, N m."""
+    msg = WrenchStamped()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = ifc.wheel_frame(wheel)
+    msg.wrench.torque.y = float(torque)
+    return msg
+
+
+def command_of(msg: WrenchStamped, topic: str = 'torque_cmd') -> tuple[int, float]:
+    """``(stamp_ns, torque)`` of a torque command; the torque may be non-finite (the
+    simulator counts and rejects that itself)."""
+    return stamp_to_ns(msg.header.stamp), float(msg.wrench.torque.y)
+
+
+# ====================================================================== plans
+ITERATE_PREFIX = 'iterate:'
+
+
+def plan_msg(wheel: str, stamp_ns: int, round_index: int, torques: np.ndarray,
+             Ts_ns: int) -> JointTrajectory:
+    """``wheel/<w>/plan``: the planned absolute torques ``torques[i]`` (N m) at
+    ``t_k + i Ts``, for sample ``stamp_ns``, after ``round_index`` iterations (in
+    ``header.frame_id`` as ``iterate:<r>``: JointTrajectory has no field for it, and a
+    joint-space trajectory uses no frame)."""
+    msg = JointTrajectory()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = f'{ITERATE_PREFIX}{int(round_index)}'
+    msg.joint_names = [wheel]
+    points = []
+    for i, u in enumerate(np.asarray(torques, dtype=float).ravel()):
+        ns = i * int(Ts_ns)
+        points.append(JointTrajectoryPoint(effort=[float(u)], time_from_start=Duration(
+            sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)))
+    msg.points = points
+    return msg
+
+
+def plan_of(msg: JointTrajectory, wheel: str, N: int,
+            topic: str = 'plan') -> tuple[int, int, np.ndarray]:
+    """``(stamp_ns, round, torques (N,))`` of a plan; :class:`InputRejected` naming the field
+    when the joint, the round, the length or a value is wrong."""
+    if list(msg.joint_names) != [wheel]:
+        raise InputRejected(f'{topic}: joint_names must be [{wheel!r}], got '
+                            f'{list(msg.joint_names)}')
+    frame = msg.header.frame_id
+    if not frame.startswith(ITERATE_PREFIX):
+        raise InputRejected(f"{topic}: header.frame_id must be 'iterate:<r>', got {frame!r}")
+    try:
+        r = int(frame[len(ITERATE_PREFIX):])
+    except ValueError:
+        raise InputRejected(f'{topic}: bad iterate in header.frame_id {frame!r}') from None
+    if r < 0:
+        raise InputRejected(f'{topic}: negative iterate {r}')
+    if len(msg.points) != N:
+        raise InputRejected(f'{topic}: needs {N} points, got {len(msg.points)}')
+    out = np.empty(N)
+    for i, p in enumerate(msg.points):
+        if len(p.effort) != 1:
+            raise InputRejected(f'{topic}: points[{i}].effort needs 1 entry, got '
+                                f'{len(p.effort)}')
+        out[i] = _finite(topic, f'points[{i}].effort[0]', p.effort[0])
+    return stamp_to_ns(msg.header.stamp), r, out
+
+
+# ====================================================================== arrays
 def array_to_msg(array: np.ndarray, labels: Sequence[str] | None = None) -> Float64MultiArray:
     """Pack a 1-D or 2-D array, row-major, with labelled dimensions.
 

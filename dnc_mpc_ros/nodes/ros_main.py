@@ -2,7 +2,7 @@
 
 ``spin_node(factory, args)`` does ``rclpy.init``, constructs the node, spins it, and on Ctrl-C
 (SIGINT) or SIGTERM ends cleanly: no traceback, exit code 0, the node's optional
-``on_shutdown()`` hook runs (the recorder closes its bag there), the node is destroyed, then
+``on_process_exit()`` hook runs (the recorder closes its bag there), the node is destroyed, then
 ``rclpy.try_shutdown()``.
 
 Why not plain ``rclpy.spin`` (measured with the rclpy 7.1.6 wheels): rclpy's own C signal
@@ -110,7 +110,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
     After a stop request, a node with a ``shutdown_drain_s`` attribute (seconds) keeps being
     spun that long, so messages already queued in its subscriptions are still handled (the
     recorder uses it to get everything that was delivered into the bag); then its
-    ``on_shutdown()`` runs, with the context still valid.
+    ``on_process_exit()`` runs, with the context still valid.
 
     Args:
         node_factory: Builds the node after ``rclpy.init`` (usually the Node subclass itself);
@@ -154,7 +154,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
             if node is not None:
-                hook = getattr(node, 'on_shutdown', None)
+                hook = getattr(node, 'on_process_exit', None)
                 try:
                     if callable(hook):
                         hook()

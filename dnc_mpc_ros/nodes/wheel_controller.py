@@ -1,60 +1,91 @@
-"""``wheel_controller``: one wheel's node of the distributed vehicle MPC (DESIGN.md section 5).
+"""``wheel_controller``: one wheel's node of the distributed vehicle MPC, a managed
+(lifecycle) node.
 
-Start-up: waits for the latched ``vehicle/linear_model/{a_d,b_d,x_ss,u_ss,sample_time}``
-(published by vehicle_sim), designs the controller once, then creates its per-sample topics
-(so a lock-step simulator waiting for ``torque_cmd`` publishers starts only when it is ready).
+Start-up is explicit: the node waits, *unconfigured*, for the latched
+``vehicle/linear_model/{a_d,b_d,x_ss,u_ss,sample_time}`` from ``vehicle_sim``; *configure*
+checks the model's plausibility and loads the design (stored once per linear model by
+``dnc-mpc design`` or by the first node, re-certified here; designed and stored when there is
+none), *activate* starts commanding. With ``autostart`` (default) the node takes both
+transitions itself as soon as the model is in; without it a lifecycle manager (or ``ros2
+lifecycle set``) does. The simulator starts only when every expected controller is *active*.
 
-Per sample (:class:`~dnc_mpc_ros.nodes.controller_core.SampleGate`: one fresh message on each
-of ``vehicle/velocity``, ``vehicle/sideslip``, ``vehicle/yaw_rate``, ``vehicle/wheel_states``)
-it publishes exactly one ``wheel/<name>/torque_cmd`` (std_msgs/Float64, N m). Modes:
+Per sample (:class:`~dnc_mpc_ros.nodes.controller_core.SampleGate`: the four state topics
+paired by stamp) it publishes exactly one ``wheel/<name>/torque_cmd``
+(geometry_msgs/WrenchStamped, stamped with the sample's stamp). Modes:
 
 - ``dnc``: the no-iteration D&C plan ``(local)``, from this node's ``xbar_j`` alone;
-- ``dnc_iter`` / ``coop``: ``iterations`` lock-step cooperative rounds, initialized by the D&C
+- ``dnc_iter`` / ``coop``: up to ``iterations`` cooperative rounds, initialized by the D&C
   plan / the shifted previous plan. The node publishes its plan after every round on
-  ``wheel/<name>/plan`` (layout: :mod:`~dnc_mpc_ros.nodes.controller_core`, labels
-  ``sample:<t_ns>``, ``round:<r>``) and runs round ``r + 1`` once all three peers' plans of
-  round ``r`` arrived. A peer silent for ``peer_timeout`` s (wall time) degrades the sample
-  to the no-iteration D&C plan (counted, warning throttled).
+  ``wheel/<name>/plan`` (trajectory_msgs/JointTrajectory, ``header.frame_id`` =
+  ``iterate:<r>``) and runs round ``r + 1`` once all three peers' plans of round ``r`` are in.
 
-A rejected input (non-finite, malformed JointState) makes the node repeat its last safe
-command for that sample. ``/diagnostics`` carries status ``wheel_controller/<wheel>``.
+Timing (``timing``): in ``lockstep`` the simulator waits, so a sample may take its time; a
+peer silent for ``peer_timeout`` s degrades that sample to the no-iteration D&C plan. In
+``realtime`` the command must be out by ``deadline_fraction * Ts`` after the sample arrived:
+at that deadline the node applies the best plan it has (the latest iterate; the D&C plan if
+no iteration improved a shifted warm start) and never sends nothing (anytime D&C: each iterate
+is feasible, and the paper's switching argument keeps stability).
 
-Parameters: ``wheel`` (required), ``mode`` (dnc), ``iterations`` (5), ``peer_timeout`` (0.5 s),
-``linear_model_timeout`` (30 s), and every field of ``config/controller.yaml``.
-
-Run: ``python -m dnc_mpc_ros.nodes.wheel_controller --ros-args -p wheel:=front_left
---params-file config/controller.yaml``.
+A rejected input (non-finite, implausible, malformed) makes the node answer that sample with
+its shifted previous plan (else its last command). No state for ``plant_timeout`` s (wall)
+means the plant is lost: reported in ``/diagnostics`` (ERROR) and the log, until it returns.
+``/diagnostics`` carries one status ``wheel_controller/<wheel>`` about once a second (and at
+once when the level changes), with the counters and the solve-time and deadline-margin
+summaries.
 """
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
-from rclpy.time import Time
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.controller_core import (
+    ITERATIVE_MODES,
     MODES,
     CommandResult,
+    InputRejected,
     PlanBuffer,
+    Plausibility,
+    Sample,
     SampleGate,
     WheelControllerCore,
-    WheelStates,
-    parse_plan_labels,
-    plan_labels,
 )
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, msg_to_array
+from dnc_mpc_ros.nodes.diagnostics import (
+    ERROR,
+    OK,
+    WARN,
+    DiagnosticsThrottle,
+    TimingStats,
+    status_msg,
+)
+from dnc_mpc_ros.nodes.messages import (
+    CLOCK_SUB_QOS,
+    LATCHED_QOS,
+    SAMPLE_QOS,
+    STATE_PARSERS,
+    STATE_TYPES,
+    command_msg,
+    msg_to_array,
+    plan_msg,
+    plan_of,
+    stamp_to_ns,
+)
 from dnc_mpc_ros.nodes.ros_main import spin_node
 from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
 
-NODE_PREFIX = 'wheel_controller'
+NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
+TIMINGS = ('lockstep', 'realtime')
 #: Shapes of the latched linear-model topics (7 states, 4 inputs, Ts as a 1-vector).
 LINEAR_MODEL_SHAPES: dict[str, tuple[int, ...]] = {
     ifc.TOPIC_LM_A: (7, 7), ifc.TOPIC_LM_B: (7, 4), ifc.TOPIC_LM_X_SS: (7,),
@@ -62,7 +93,9 @@ LINEAR_MODEL_SHAPES: dict[str, tuple[int, ...]] = {
 WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lines
 WARN_THROTTLE_S = 2.0        # wall s between repeated warnings of one kind
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
-SOLVE_TIME_HISTORY = 10000   # samples of solve time kept for statistics
+PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
+_D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING,
+                  ParameterType.PARAMETER_BOOL, ParameterType.PARAMETER_INTEGER)
 
 
 def _steady_clock() -> Clock:
@@ -70,27 +103,48 @@ def _steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def stamp_to_ns(stamp) -> int:
-    """builtin_interfaces/Time -> integer ns."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+def descriptor(description: str, ptype: int, *, read_only: bool = True,
+               low: float | None = None, high: float | None = None) -> ParameterDescriptor:
+    """A parameter descriptor (read-only by default: these nodes read parameters once)."""
+    d = ParameterDescriptor(description=description, type=ptype, read_only=read_only)
+    if low is not None and high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    return d
 
 
-def wheel_states_from_msg(msg: JointState) -> WheelStates:
-    return WheelStates(names=tuple(msg.name), velocity=tuple(msg.velocity),
-                       effort=tuple(msg.effort), stamp_ns=stamp_to_ns(msg.header.stamp))
+#: The timing parameters every controller node has: name -> (default, descriptor).
+TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
+    'timing': ('lockstep', descriptor(
+        "'lockstep' (the simulator waits for the commands) or 'realtime' (a command must be "
+        'out by deadline_fraction * Ts after its sample arrived)', _S)),
+    'deadline_fraction': (0.5, descriptor(
+        'realtime: fraction of Ts after the arrival of a sample at which the best plan so far '
+        'is applied', _D, low=0.05, high=1.0)),
+    'linear_model_timeout': (60.0, descriptor(
+        'wall s to wait for the latched linear model before giving up (exit code 3)', _D,
+        low=0.1, high=3600.0)),
+    'plant_timeout': (2.0, descriptor(
+        'wall s without a state message, once running, after which the plant counts as lost',
+        _D, low=0.05, high=3600.0)),
+    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', _D,
+                                           low=0.01, high=60.0)),
+    'autostart': (True, descriptor(
+        'configure and activate by itself once the linear model is in (else wait for a '
+        'lifecycle manager)', _B)),
+}
 
 
-class ControllerNodeBase(Node):
-    """What the wheel and centralized nodes share: the controller parameters, the latched
-    linear model, the sample gate and the diagnostics.
+class ControllerNodeBase(LifecycleNode):
+    """What the wheel and centralized nodes share: parameters, the latched linear model and
+    the lifecycle, the stamp-paired state inputs, plant-loss detection and the diagnostics.
 
     Args:
         node_name: the ROS node name.
-        controller: an already designed controller (tests: the design takes ~10 s). It is used
-            once the linear model arrives, if that model equals ``controller.lm``; otherwise
-            the node designs anew (with a warning). The attribution (``xbar_j`` estimator) is
-            always this node's ``attribution`` parameter: it does not change the design.
-        **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+        controller: an already designed controller (tests). It is used once the linear model
+            arrives if that model equals ``controller.lm``; otherwise the node designs (or
+            loads the stored design) itself. The attribution is always this node's
+            ``attribution`` parameter: it does not change the design.
+        **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 
     diag_name: str = 'controller'
@@ -100,39 +154,57 @@ class ControllerNodeBase(Node):
         super().__init__(node_name, **kwargs)
         try:
             self._declare_config_parameters()
-            self.linear_model_timeout = float(
-                self.declare_parameter('linear_model_timeout', 30.0).value)
-            # wall time one sample's four messages may spread over; an older partial set is
-            # dropped (a message was lost), so it never pairs with the next sample's
-            sample_spread = float(self.declare_parameter('sample_spread', 0.05).value)
-            if not sample_spread > 0:
-                raise ValueError(f"parameter 'sample_spread' must be > 0 s; got {sample_spread}")
+            p = {name: self.declare_parameter(name, default, desc).value
+                 for name, (default, desc) in TIMING_PARAMETERS.items()}
+            if p['timing'] not in TIMINGS:
+                raise ValueError(f"parameter 'timing' must be one of {', '.join(TIMINGS)}; "
+                                 f"got {p['timing']!r}")
+            self.config = self.controller_config()  # refuse bad parameters now
         except BaseException:
             self.destroy_node()   # a refused node must not linger in the graph
             raise
+        self.timing = p['timing']
+        self.deadline_fraction = float(p['deadline_fraction'])
+        self.linear_model_timeout = float(p['linear_model_timeout'])
+        self.plant_timeout = float(p['plant_timeout'])
+        self.autostart = bool(p['autostart'])
         self.ctrl: VehicleController | None = None
         self.exit_code = 0
-        self.gate = SampleGate(max_spread_s=sample_spread)
-        self.solve_times: deque[float] = deque(maxlen=SOLVE_TIME_HISTORY)
+        self.commanding = False          # lifecycle state 'active'
+        self.gate: SampleGate | None = None
+        self.solve_stats = TimingStats()
+        self.latency_stats = TimingStats()   # sample arrival -> command out, s
         self.commands_sent = 0
+        self.rejected_models = 0
         self.last_result: CommandResult | None = None
+        self.plant_lost = False
+        self.plant_losses = 0
+        self._last_state_at: float | None = None
         self._given_controller = controller
         self._lm: dict[str, np.ndarray] = {}
+        self._problem = ''               # the current fault, for diagnostics
+        self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
         self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, 10)
         self._lm_subs = [self.create_subscription(
             Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
             LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES]
+        self._clock_sub = self.create_subscription(ClockMsg, ifc.TOPIC_CLOCK, self._on_clock,
+                                                   CLOCK_SUB_QOS)
         self._t_start = time.monotonic()
         self._last_wait_log = -WAIT_LOG_PERIOD_S
-        self._wait_timer = self.create_timer(0.5, self._check_linear_model,
-                                             clock=_steady_clock())
+        self._wall = _steady_clock()
+        self._wait_timer = self.create_timer(0.5, self._check_linear_model, clock=self._wall)
+        self._diag_timer = self.create_timer(self._diag_throttle.period_s, self._diagnostics_tick,
+                                             clock=self._wall)
+        self._plant_timer = self.create_timer(PLANT_CHECK_S, self._check_plant, clock=self._wall)
         self._log_waiting()
 
     # ------------------------------------------------------------------ parameters
     def _declare_config_parameters(self) -> None:
         for name, f in ControllerConfig.__dataclass_fields__.items():
             default = list(f.default) if isinstance(f.default, tuple) else f.default
-            self.declare_parameter(name, default)
+            self.declare_parameter(name, default, descriptor(
+                f'config/controller.yaml: {name} (read at configure)', _ptype(default)))
 
     def controller_config(self) -> ControllerConfig:
         """The ControllerConfig from this node's parameters (``--params-file`` works)."""
@@ -143,8 +215,8 @@ class ControllerNodeBase(Node):
     # ------------------------------------------------------------------ linear model
     @property
     def ready(self) -> bool:
-        """The controller is designed and the per-sample topics exist."""
-        return self.ctrl is not None
+        """Configured and active: the node commands."""
+        return self.commanding
 
     def _log_waiting(self) -> None:
         missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
@@ -154,37 +226,52 @@ class ControllerNodeBase(Node):
         self._last_wait_log = time.monotonic()
 
     def _check_linear_model(self) -> None:
-        if self.ready:
+        if self.ctrl is not None:
             self._wait_timer.cancel()
             return
         now = time.monotonic()
         if now - self._t_start > self.linear_model_timeout:
             missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
-            self._fail(f'no linear model after {self.linear_model_timeout:g} s: missing '
+            self._fail(f'no usable linear model after {self.linear_model_timeout:g} s: missing '
                        f'{", ".join(missing)}; is vehicle_sim running (same ROS_DOMAIN_ID)?')
         elif now - self._last_wait_log >= WAIT_LOG_PERIOD_S:
             self._log_waiting()
-            self.publish_diagnostics(DiagnosticStatus.WARN, 'waiting for the linear model',
-                                     {'missing': ' '.join(t for t in LINEAR_MODEL_SHAPES
-                                                          if t not in self._lm)})
 
     def _on_linear_model(self, topic: str, msg: Float64MultiArray) -> None:
-        if self.ready:
-            return  # designed once; a republished model is ignored
+        if self.ctrl is not None:
+            return  # configured once; a republished model is ignored
         try:
             self._lm[topic] = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
         except ValueError as exc:
+            self.rejected_models += 1
             self.get_logger().error(f'rejected linear model: {exc}')
             return
-        if len(self._lm) == len(LINEAR_MODEL_SHAPES):
-            self._build_controller()
+        if len(self._lm) == len(LINEAR_MODEL_SHAPES) and self.autostart:
+            self.trigger_configure()
+            if self.ctrl is not None:
+                self.trigger_activate()
 
-    def _build_controller(self) -> None:
-        lm = LinearModelData(A_d=self._lm[ifc.TOPIC_LM_A], B_d=self._lm[ifc.TOPIC_LM_B],
-                             x_ss=self._lm[ifc.TOPIC_LM_X_SS], u_ss=self._lm[ifc.TOPIC_LM_U_SS],
-                             Ts=float(self._lm[ifc.TOPIC_LM_TS][0]))
+    def linear_model(self) -> LinearModelData:
+        return LinearModelData(A_d=self._lm[ifc.TOPIC_LM_A], B_d=self._lm[ifc.TOPIC_LM_B],
+                               x_ss=self._lm[ifc.TOPIC_LM_X_SS], u_ss=self._lm[ifc.TOPIC_LM_U_SS],
+                               Ts=float(self._lm[ifc.TOPIC_LM_TS][0]))
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Check the model, load (or make) the design, build the core and the topics."""
+        if len(self._lm) < len(LINEAR_MODEL_SHAPES):
+            self.get_logger().error('configure: the linear model is not complete yet')
+            return TransitionCallbackReturn.FAILURE
+        lm = self.linear_model()
         try:
-            lm.validate()
+            lm.check_plausible(self.config)
+        except ValueError as exc:
+            self.rejected_models += 1
+            self._lm.clear()   # wait for a plausible one
+            self.get_logger().error(f'rejected linear model: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        t0 = time.monotonic()
+        try:
             given = self._given_controller
             if given is not None and _same_model(given.lm, lm):
                 ctrl = given
@@ -192,16 +279,32 @@ class ControllerNodeBase(Node):
                 if given is not None:
                     self.get_logger().warning('the linear model on the topics differs from the '
                                               'given controller: designing anew')
-                self.get_logger().info('linear model received; designing the controller '
-                                       '(about 10 s)')
-                ctrl = VehicleController(lm, self.controller_config())
+                self.get_logger().info('linear model received; loading the stored design '
+                                       '(or designing it, about 15 s, once per model)')
+                ctrl = VehicleController(lm, self.config)
+            self.Ts_ns = round(lm.Ts * 1e9)
+            self.gate = SampleGate(sample_time_ns=self.Ts_ns,
+                                   plausibility=Plausibility(self.config))
             self._start(ctrl)
         except Exception as exc:  # noqa: BLE001 - a bad model or design must not crash spin
             self._fail(f'cannot build the controller from vehicle/linear_model/*: {exc}')
-            return
+            return TransitionCallbackReturn.FAILURE
         self.ctrl = ctrl
         self._wait_timer.cancel()
-        self.get_logger().info(f'ready: {self.describe()}')
+        self.get_logger().info(f'configured in {time.monotonic() - t0:.1f} s '
+                               f'(design: {ctrl.design.terminal.method})')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.commanding = True
+        self.get_logger().info(f'active: {self.describe()}')
+        self.publish_diagnostics(force=True)
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.commanding = False
+        self.get_logger().info('inactive: not commanding')
+        return super().on_deactivate(state)
 
     def _fail(self, why: str) -> None:
         """A fatal start-up error: log it, publish it, and end this node's process (shuts its
@@ -209,7 +312,8 @@ class ControllerNodeBase(Node):
         self.get_logger().error(why)
         self.exit_code = EXIT_NO_MODEL
         self._wait_timer.cancel()
-        self.publish_diagnostics(DiagnosticStatus.ERROR, why, {})
+        self._problem = why
+        self.publish_diagnostics(force=True, level=ERROR)
         self.context.try_shutdown()
 
     # ------------------------------------------------------------------ subclass hooks
@@ -220,61 +324,152 @@ class ControllerNodeBase(Node):
     def describe(self) -> str:
         return self.get_name()
 
-    def on_sample(self) -> None:
-        """A complete set is in the gate."""
+    def on_sample(self, sample: Sample, arrived: float) -> None:
+        """A complete set came out of the gate (``arrived``: monotonic s of its last
+        message)."""
         raise NotImplementedError
+
+    def status_values(self) -> dict:
+        """The node-specific values of the diagnostics status."""
+        return {}
 
     # ------------------------------------------------------------------ inputs
     def _subscribe_inputs(self) -> None:
-        scalar = ((ifc.TOPIC_VELOCITY,), (ifc.TOPIC_SIDESLIP,), (ifc.TOPIC_YAW_RATE,))
         self._input_subs = [self.create_subscription(
-            Float64, t, lambda msg, t=t: self._offer(t, msg.data), SAMPLE_QOS)
-            for (t,) in scalar]
-        self._input_subs.append(self.create_subscription(
-            JointState, ifc.TOPIC_WHEEL_STATES,
-            lambda msg: self._offer(ifc.TOPIC_WHEEL_STATES, wheel_states_from_msg(msg)),
-            SAMPLE_QOS))
+            STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), SAMPLE_QOS)
+            for t in ifc.STATE_TOPICS]
 
-    def _offer(self, topic: str, value) -> None:
-        dropped, rejected = self.gate.dropped_partial, self.gate.rejected_inputs
-        complete = self.gate.offer(topic, value)
-        if self.gate.rejected_inputs > rejected:
-            self.get_logger().warning(f'rejected input: {self.gate.last_reject}',
+    def _on_clock(self, msg: ClockMsg) -> None:
+        if self.gate is not None and self.gate.observe_clock(stamp_to_ns(msg.clock)):
+            self.get_logger().warning('simulation time went backwards: a new run; forgetting '
+                                      'the plans of the previous one')
+            self.new_run()
+
+    def new_run(self) -> None:
+        """The simulator restarted: forget per-run state (subclasses add theirs)."""
+
+    def _on_state(self, topic: str, msg) -> None:
+        now = time.monotonic()
+        self._last_state_at = now
+        if self.plant_lost:
+            self.plant_lost = False
+            self._problem = ''
+            self.get_logger().info('plant is back: state messages arrive again')
+            self.publish_diagnostics(force=True)
+        if not self.commanding:
+            return
+        try:
+            stamp, value = STATE_PARSERS[topic](msg)
+            reason = None
+        except InputRejected as exc:
+            stamp, value, reason = stamp_to_ns(msg.header.stamp), None, str(exc)
+        gate = self.gate
+        ignored, rejected = gate.ignored, gate.rejected_inputs
+        sample = gate.offer(topic, stamp, value, reason)
+        if gate.rejected_inputs > rejected:
+            self.get_logger().warning(f'rejected input: {gate.last_reject}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
-        if self.gate.dropped_partial > dropped:
-            self.get_logger().warning(
-                f'dropped a partial sample: second message on {topic} before the set was '
-                f'complete', throttle_duration_sec=WARN_THROTTLE_S)
-        if complete:
-            self.on_sample()
+        elif gate.ignored > ignored:
+            self.get_logger().warning(f'ignored: {gate.last_ignored}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+        if sample is not None:
+            self.on_sample(sample, now)
 
-    def _record(self, result: CommandResult) -> None:
+    def _check_plant(self) -> None:
+        if (not self.commanding or self.plant_lost or self._last_state_at is None
+                or time.monotonic() - self._last_state_at <= self.plant_timeout):
+            return
+        self.plant_lost = True
+        self.plant_losses += 1
+        self._problem = f'plant lost: no state message for {self.plant_timeout:g} s'
+        self.get_logger().error(f'{self._problem}; is vehicle_sim running? Waiting for it')
+        self.publish_diagnostics(force=True)
+
+    def _record(self, result: CommandResult, arrived: float) -> None:
         self.last_result = result
         self.commands_sent += 1
+        self.latency_stats.add(time.monotonic() - arrived)
         if not result.held:
-            self.solve_times.append(result.solve_time)
+            self.solve_stats.add(result.solve_time)
+        if result.held:
+            self._problem = result.status
+        elif not self.plant_lost:
+            self._problem = ''
+        if self._diag_throttle.due(self.level(), time.monotonic()):
+            self.publish_diagnostics()
 
     # ------------------------------------------------------------------ diagnostics
-    def publish_diagnostics(self, level: bytes, message: str, values: dict,
-                            stamp_ns: int | None = None) -> None:
-        status = DiagnosticStatus(level=level, name=self.diag_name, message=message[:500],
-                                  hardware_id=self.get_name())
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
-        msg = DiagnosticArray(status=[status])
-        if stamp_ns is not None:
-            msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
-        self._pub_diag.publish(msg)
+    def level(self) -> bytes:
+        if self.exit_code or self.plant_lost:
+            return ERROR
+        if not self.commanding:
+            return WARN
+        r = self.last_result
+        return WARN if (r is not None and (r.held or r.fallback or r.degraded)) else OK
 
-    def result_level(self, result: CommandResult) -> bytes:
-        if result.held or result.fallback:
-            return DiagnosticStatus.WARN
-        return DiagnosticStatus.WARN if result.degraded else DiagnosticStatus.OK
+    def _diagnostics_tick(self) -> None:
+        self.publish_diagnostics()
 
-    def common_values(self, result: CommandResult) -> dict:
-        return {'status': result.status, 'solve_time': f'{result.solve_time:.6g}',
-                'sample': result.index, 'sample_stamp_ns': result.stamp_ns,
-                'held': result.held, 'rejected_inputs': self.gate.rejected_inputs,
-                'dropped_partial': self.gate.dropped_partial}
+    def publish_diagnostics(self, force: bool = False, level: bytes | None = None) -> None:
+        """The status of this device (rate-limited unless ``force``)."""
+        level = self.level() if level is None else level
+        now = time.monotonic()
+        if not force and not self._diag_throttle.due(level, now):
+            return
+        self._diag_throttle.sent(level, now)
+        r = self.last_result
+        if self._problem:
+            message = self._problem
+        elif not self.commanding:
+            message = 'waiting for the linear model' if self.ctrl is None else 'inactive'
+        else:
+            message = r.status if r is not None else 'active, no sample yet'
+        values = {'state': 'active' if self.commanding else
+                  ('inactive' if self.ctrl is not None else 'unconfigured'),
+                  'timing': self.timing, 'commands_sent': self.commands_sent,
+                  'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
+                  'rejected_models': self.rejected_models}
+        if self.gate is not None:
+            values.update(self.gate.counters())
+        if self.ctrl is not None:
+            Ts = self.Ts_ns * 1e-9
+            period = self.deadline_fraction * Ts if self.timing == 'realtime' else Ts
+            values.update(self.solve_stats.summary_ms('solve_time'))
+            values.update(self.latency_stats.summary_ms('latency'))
+            values.update(self.latency_stats.margin_ms(period))
+            values.update(self.status_values())
+        if r is not None:
+            values['last_sample_stamp'] = r.stamp_ns * 1e-9
+        self._pub_diag.publish(status_msg(self.diag_name, self.get_name(), level, message,
+                                          values, r.stamp_ns if r is not None else None))
+
+    def on_process_exit(self) -> None:
+        """Last status before the process ends (spin_node's hook), while the context lives."""
+        if not self.context.ok():
+            return   # a fatal start-up error shut it down; _fail published the status
+        self.publish_diagnostics(force=True)
+        self._pub_diag.wait_for_all_acked(_ns_duration(0.5))
+
+
+def _ns_duration(seconds: float):
+    from rclpy.duration import Duration
+    return Duration(nanoseconds=int(seconds * 1e9))
+
+
+def _ptype(default) -> int:
+    if isinstance(default, bool):
+        return _B
+    if isinstance(default, int):
+        return _I
+    if isinstance(default, float):
+        return _D
+    if isinstance(default, str):
+        return _S
+    if isinstance(default, tuple | list):
+        if all(isinstance(v, str) for v in default):
+            return ParameterType.PARAMETER_STRING_ARRAY
+        return ParameterType.PARAMETER_DOUBLE_ARRAY
+    return ParameterType.PARAMETER_NOT_SET
 
 
 def _same_model(a: LinearModelData, b: LinearModelData) -> bool:
@@ -301,7 +496,7 @@ class WheelControllerNode(ControllerNodeBase):
         wheel: default of the ``wheel`` parameter (the parameter, if given, wins).
         node_name: default ``wheel_controller_<wheel>``.
         controller: an already designed controller (see :class:`ControllerNodeBase`).
-        **kwargs: passed to ``Node`` (``context``, ``parameter_overrides``, ...).
+        **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 
     def __init__(self, wheel: str | None = None, node_name: str | None = None,
@@ -311,73 +506,82 @@ class WheelControllerNode(ControllerNodeBase):
             hint = overrides.get('wheel') or wheel or _probe_wheel(kwargs.get('context'))
             if not hint:
                 raise ValueError(f"parameter 'wheel' is required: one of {', '.join(ifc.WHEELS)}")
-            node_name = f'{NODE_PREFIX}_{ifc.check_wheel(hint)}'
+            node_name = ifc.wheel_node_name(hint)
+        self._wheel_hint = wheel
         super().__init__(node_name, controller=controller, **kwargs)
-        try:
-            self._declare_wheel_parameters(wheel)
-        except BaseException:
-            self.destroy_node()   # a refused node must not linger in the graph
-            raise
         self.core: WheelControllerCore | None = None
         self.superseded_samples = 0
         self.rejected_plans = 0
-        self._round_started = 0.0
 
-    def _declare_wheel_parameters(self, wheel: str | None) -> None:
-        self.wheel = ifc.check_wheel(self.declare_parameter('wheel', wheel or '').value)
+    def _declare_config_parameters(self) -> None:
+        super()._declare_config_parameters()
+        self.wheel = ifc.check_wheel(self.declare_parameter(
+            'wheel', self._wheel_hint or '', descriptor('the wheel: ' + ', '.join(ifc.WHEELS),
+                                                        _S)).value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
-        self.mode = self.declare_parameter('mode', 'dnc').value
+        self.mode = self.declare_parameter('mode', 'dnc', descriptor(
+            "'dnc' (no iterations), 'dnc_iter' (iterations from the D&C plan) or 'coop' "
+            '(iterations from the shifted plan)', _S)).value
         if self.mode not in MODES:
             raise ValueError(f"parameter 'mode' must be one of {', '.join(MODES)}; "
                              f'got {self.mode!r}')
-        self.iterations = int(self.declare_parameter('iterations', 5).value)
-        if self.iterations < 0:
-            raise ValueError(f"parameter 'iterations' must be >= 0; got {self.iterations}")
-        self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5).value)
-        if not self.peer_timeout > 0:
-            raise ValueError(f"parameter 'peer_timeout' must be > 0 s; got {self.peer_timeout}")
-        self.controller_config()  # refuse bad controller parameters now, not at the model
+        self.iterations = int(self.declare_parameter('iterations', 5, descriptor(
+            'cooperative iterations per sample (dnc_iter, coop)', _I)).value)
+        if self.iterations < 0 or (self.mode in ITERATIVE_MODES and self.iterations < 1):
+            raise ValueError(f"parameter 'iterations' must be >= 1 for mode {self.mode}; "
+                             f'got {self.iterations}')
+        self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5, descriptor(
+            'lockstep: wall s to wait for the peers plans of a round before degrading the '
+            'sample to the D&C plan', _D, low=1e-3, high=3600.0)).value)
 
     @property
     def iterative(self) -> bool:
-        return self.mode in ('dnc_iter', 'coop')
+        return self.mode in ITERATIVE_MODES
 
     def describe(self) -> str:
-        it = f', {self.iterations} iterations, peer_timeout {self.peer_timeout:g} s' \
-            if self.iterative else ''
-        return f'{self.get_name()}: wheel {self.wheel}, mode {self.mode}{it}'
+        it = f', {self.iterations} iterations' if self.iterative else ''
+        return f'{self.get_name()}: wheel {self.wheel}, mode {self.mode}{it}, {self.timing}'
 
     def _start(self, ctrl: VehicleController) -> None:
         self.core = WheelControllerCore(ctrl, self.wheel, self.mode, self.iterations,
-                                        attribution=self.controller_config().attribution)
-        self.peers = [ifc.WHEELS[l] for l in self.core.peers]
-        self._plan_shapes = {l: (ctrl.design.N, ctrl.design.predictions[l].m)
-                             for l in self.core.peers}
-        self._pub_cmd = self.create_publisher(Float64, ifc.torque_cmd_topic(self.wheel),
-                                              SAMPLE_QOS)
+                                        attribution=self.config.attribution)
+        self.N = ctrl.design.N
+        self.limit = float(self.config.torque_limit)
+        self._pub_cmd = self.create_lifecycle_publisher(
+            WrenchStamped, ifc.torque_cmd_topic(self.wheel), SAMPLE_QOS)
         if self.iterative:
             self.buffer = PlanBuffer(self.core.peers)
-            self._prev_stamp: int | None = None
-            self._pub_plan = self.create_publisher(Float64MultiArray,
-                                                   ifc.plan_topic(self.wheel), SAMPLE_QOS)
+            self._pub_plan = self.create_lifecycle_publisher(
+                JointTrajectory, ifc.plan_topic(self.wheel), SAMPLE_QOS)
             self._plan_subs = [self.create_subscription(
-                Float64MultiArray, ifc.plan_topic(ifc.WHEELS[l]),
+                JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
                 lambda msg, l=l: self._on_peer_plan(l, msg), SAMPLE_QOS)
                 for l in self.core.peers]
-            self._peer_timer = self.create_timer(min(0.05, self.peer_timeout / 5),
-                                                 self._check_peers, clock=_steady_clock())
+            # one one-shot timer: the real-time deadline, or the lock-step peer timeout
+            wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
+                    else self.peer_timeout)
+            self._round_timer = self.create_timer(wait, self._on_round_timer, clock=self._wall)
+            self._round_timer.cancel()
         self._subscribe_inputs()
 
+    def new_run(self) -> None:
+        if self.core.active:
+            self.core.abandon('new run')
+        self.core.node.reset()
+        self.core.estimator.reset()
+        if self.iterative:
+            self.buffer.clear()
+
     # ------------------------------------------------------------------ per sample
-    def on_sample(self) -> None:
+    def on_sample(self, sample: Sample, arrived: float) -> None:
         core = self.core
-        sample = self.gate.take()
         if core.active:   # the previous sample never finished its rounds: superseded
             self.superseded_samples += 1
-            core.abandon('superseded by a newer sample')
+            self._publish(core.abandon('superseded by a newer sample'))
             self.get_logger().warning('a new sample arrived before the cooperative rounds '
-                                      'finished: previous sample degraded, not published',
+                                      'finished: the previous one got its latest iterate',
                                       throttle_duration_sec=WARN_THROTTLE_S)
+        self._arrived = arrived
         if not sample.ok:
             self._publish(core.hold(sample))
             return
@@ -385,9 +589,10 @@ class WheelControllerNode(ControllerNodeBase):
             self._publish(core.step(sample))
             return
         U = core.begin_sample(sample)
-        self.buffer.begin(sample.stamp_ns, self._prev_stamp)
-        self._prev_stamp = sample.stamp_ns
+        self.buffer.begin(sample.stamp_ns)
         self._publish_plan(U)
+        if self.timing == 'realtime':
+            self._round_timer.reset()    # the deadline counts from the sample's arrival
         self._advance()
 
     def _advance(self) -> None:
@@ -396,7 +601,7 @@ class WheelControllerNode(ControllerNodeBase):
         while core.active and core.rounds_left > 0:
             peers = self.buffer.complete(core.stamp_ns, core.rounds_done)
             if peers is None:
-                return   # wait for the peers (or peer_timeout)
+                return   # wait for the peers (or the deadline / peer_timeout)
             U = core.round([peers.get(l) for l in range(core.M)])
             if core.rounds_left > 0:   # the last iterate is applied, nobody waits for it
                 self._publish_plan(U)
@@ -404,49 +609,71 @@ class WheelControllerNode(ControllerNodeBase):
             self._publish(core.finish())
 
     def _publish_plan(self, U: np.ndarray) -> None:
-        self._pub_plan.publish(array_to_msg(U, plan_labels(self.core.stamp_ns,
-                                                           self.core.rounds_done)))
-        self._round_started = time.monotonic()
+        core = self.core
+        self._pub_plan.publish(plan_msg(self.wheel, core.stamp_ns, core.rounds_done,
+                                        core.u_ss_j + U[:, 0], self.Ts_ns))
+        if self.timing == 'lockstep':
+            self._round_timer.reset()
 
-    def _on_peer_plan(self, l: int, msg: Float64MultiArray) -> None:
-        topic = ifc.plan_topic(ifc.WHEELS[l])
+    def _on_peer_plan(self, l: int, msg: JointTrajectory) -> None:
+        if not self.commanding:
+            return
+        peer = ifc.WHEELS[l]
+        topic = ifc.plan_topic(peer)
         try:
-            stamp_ns, r = parse_plan_labels([d.label for d in msg.layout.dim], topic)
-            U = msg_to_array(msg, topic, self._plan_shapes[l])
-        except ValueError as exc:
+            stamp_ns, r, torques = plan_of(msg, peer, self.N, topic)
+            worst = float(np.max(np.abs(torques)))
+            if worst > self.limit * (1.0 + 1e-9):
+                raise InputRejected(f'{topic}: planned torque {worst:g} N m beyond the torque '
+                                    f'limit {self.limit:g}')
+        except InputRejected as exc:
             self.rejected_plans += 1
             self.get_logger().warning(f'rejected plan: {exc}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
+        U = (torques - float(self.ctrl.lm.u_ss[l]))[:, None]
         self.buffer.add(l, stamp_ns, r, U)
         if self.core.active and stamp_ns == self.core.stamp_ns:
             self._advance()
 
-    def _check_peers(self) -> None:
+    def _on_round_timer(self) -> None:
+        self._round_timer.cancel()
         core = self.core
-        if not core.active or time.monotonic() - self._round_started <= self.peer_timeout:
+        if not core.active:
             return
         missing = [ifc.WHEELS[l] for l in self.buffer.missing(core.stamp_ns, core.rounds_done)]
-        why = (f'no plan from {", ".join(missing)} for round {core.rounds_done} within '
-               f'{self.peer_timeout:g} s')
-        self.get_logger().warning(f'sample {core.stamp_ns * 1e-9:.3f} s: {why}: degraded to the '
-                                  f'no-iteration D&C plan', throttle_duration_sec=WARN_THROTTLE_S)
-        core.degrade(why)
+        if self.timing == 'realtime':
+            core.cut(f'deadline ({self.deadline_fraction:g} Ts)')
+        else:
+            why = (f'no plan from {", ".join(missing)} for round {core.rounds_done} within '
+                   f'{self.peer_timeout:g} s')
+            self.get_logger().warning(f'sample {core.stamp_ns * 1e-9:.3f} s: {why}: degraded '
+                                      'to the no-iteration D&C plan',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            core.degrade(why)
         self._publish(core.finish())
 
     def _publish(self, result: CommandResult) -> None:
-        self._pub_cmd.publish(Float64(data=float(result.commands[0])))
-        self._record(result)
+        if self.iterative and not self.core.active:
+            self._round_timer.cancel()
+        self._pub_cmd.publish(command_msg(self.wheel, result.stamp_ns,
+                                          float(result.commands[0])))
+        self._record(result, self._arrived)
+
+    def status_values(self) -> dict:
         core = self.core
-        values = {'mode': self.mode, **self.common_values(result),
-                  'command': f'{result.commands[0]:.9g}', 'iterations': result.iterations,
+        r = self.last_result
+        values = {'mode': self.mode, 'iterations': self.iterations if self.iterative else 0,
                   'fallbacks': core.fallbacks, 'degraded_samples': core.degraded_samples,
-                  'held_samples': core.held_samples}
+                  'held_samples': core.held_samples, 'cut_samples': core.cut_samples}
+        if r is not None:
+            values['last_command'] = float(r.commands[0])
+            values['last_iterations'] = r.iterations
         if self.iterative:
             values['superseded_samples'] = self.superseded_samples
             values['rejected_plans'] = self.rejected_plans
-        self.publish_diagnostics(self.result_level(result), result.status, values,
-                                 result.stamp_ns)
+            values['duplicate_plans'] = self.buffer.duplicates
+        return values
 
 
 def _main_with(factory: Callable[[], ControllerNodeBase], name: str,

@@ -57,6 +57,14 @@ class ControllerConfig:
     attribution: str = 'value_optimal'
     kalman_process_noise: float = 1e-2
     kalman_measurement_noise: float = 1e-4
+    # physical ranges of the inputs: anything outside is rejected like NaN
+    plausible_speed: tuple[float, ...] = (0.0, 100.0)
+    plausible_sideslip: tuple[float, ...] = (-1.5708, 1.5708)
+    plausible_yaw_rate: tuple[float, ...] = (-10.0, 10.0)
+    plausible_wheel_speed: tuple[float, ...] = (-400.0, 400.0)
+    plausible_model_entry: float = 1e3
+    plausible_spectral_radius: float = 1.5
+    plausible_sample_time: tuple[float, ...] = (1e-3, 1.0)
 
     @classmethod
     def from_mapping(cls, params: dict, label: str = 'controller.yaml') -> 'ControllerConfig':
@@ -92,8 +100,14 @@ class ControllerConfig:
             bad('attribution', f'must be one of {ATTRIBUTIONS}, got {self.attribution!r}')
         if self.terminal_design not in ('lmi', 'dd'):
             bad('terminal_design', f"must be 'lmi' or 'dd', got {self.terminal_design!r}")
+        for f in ('plausible_speed', 'plausible_sideslip', 'plausible_yaw_rate',
+                  'plausible_wheel_speed', 'plausible_sample_time'):
+            v = getattr(self, f)
+            if len(v) != 2 or not all(np.isfinite(v)) or not v[0] < v[1]:
+                bad(f, f'must be [low, high] with low < high, got {list(v)}')
         for f in ('terminal_lqr_q', 'terminal_lqr_r', 'kalman_process_noise',
-                  'kalman_measurement_noise', 'realization_tol'):
+                  'kalman_measurement_noise', 'realization_tol', 'plausible_model_entry',
+                  'plausible_spectral_radius'):
             v = getattr(self, f)
             if not (np.isfinite(v) and v > 0):
                 bad(f, f'must be positive, got {v!r}')
@@ -132,6 +146,39 @@ class LinearModelData:
                 raise ValueError(f'vehicle/linear_model/{name}: non-finite entries')
         if not (np.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f'vehicle/linear_model/sample_time: must be positive, got {self.Ts}')
+
+    def check_plausible(self, cfg: 'ControllerConfig') -> None:
+        """Reject a model outside the physical ranges of ``cfg`` (``plausible_*``): entries of
+        ``A_d``/``B_d`` beyond ``plausible_model_entry``, a spectral radius of ``A_d`` beyond
+        ``plausible_spectral_radius``, a sample time or an operating point out of range.
+        ValueError naming the topic."""
+        self.validate()
+        for name, arr in (('a_d', self.A_d), ('b_d', self.B_d)):
+            worst = float(np.max(np.abs(arr)))
+            if worst > cfg.plausible_model_entry:
+                raise ValueError(f'vehicle/linear_model/{name}: entry of magnitude {worst:g} '
+                                 f'beyond plausible_model_entry {cfg.plausible_model_entry:g}')
+        rho = float(np.max(np.abs(np.linalg.eigvals(self.A_d))))
+        if rho > cfg.plausible_spectral_radius:
+            raise ValueError(f'vehicle/linear_model/a_d: spectral radius {rho:g} beyond '
+                             f'plausible_spectral_radius {cfg.plausible_spectral_radius:g}')
+        lo, hi = cfg.plausible_sample_time
+        if not lo <= self.Ts <= hi:
+            raise ValueError(f'vehicle/linear_model/sample_time: {self.Ts:g} s outside '
+                             f'[{lo:g}, {hi:g}]')
+        for i, (what, rng) in enumerate((('V', cfg.plausible_speed),
+                                         ('beta', cfg.plausible_sideslip),
+                                         ('yaw_rate', cfg.plausible_yaw_rate))):
+            if not rng[0] <= self.x_ss[i] <= rng[1]:
+                raise ValueError(f'vehicle/linear_model/x_ss: {what} = {self.x_ss[i]:g} '
+                                 f'outside [{rng[0]:g}, {rng[1]:g}]')
+        lo, hi = cfg.plausible_wheel_speed
+        if np.any(self.x_ss[3:] < lo) or np.any(self.x_ss[3:] > hi):
+            raise ValueError(f'vehicle/linear_model/x_ss: wheel speeds {self.x_ss[3:]} outside '
+                             f'[{lo:g}, {hi:g}]')
+        if np.any(np.abs(self.u_ss) >= cfg.torque_limit):
+            raise ValueError(f'vehicle/linear_model/u_ss: {self.u_ss} not strictly inside '
+                             f'+-{cfg.torque_limit:g} N m')
 
 
 def local_value_matrix(design: DnCDesign, j: int) -> np.ndarray:
