@@ -19,6 +19,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'run': ('dnc_mpc_ros.run_cli',
             'the main job: every strategy over ROS 2 (one process per node), bags, table, '
             'plot'),
+    'design': ('dnc_mpc_ros.design_cli',
+               "compute the vehicle controller's design once and store it for the nodes"),
     'bench': ('dnc_mpc_ros.bench', 'solve-time benchmarks, side by side in one run'),
     'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '

@@ -1,4 +1,4 @@
-"""Recording runs as rosbag2 bags (DESIGN.md section 6).
+"""Recording runs as rosbag2 bags (metadata.yaml + MCAP).
 
 A bag is a rosbag2 directory: ``metadata.yaml`` plus one MCAP (default) or SQLite3 storage
 file, written with the ``rosbags`` library from CDR bytes as produced by

@@ -17,7 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='iterations for dnc_iter / coop with --mode')
     parser.add_argument('--scenario', default='cornering')
     parser.add_argument('--realtime', action='store_true',
-                        help='simulator on a wall timer instead of lock-step')
+                        help='simulator on a wall timer instead of lock-step; late commands '
+                             'are counted and reported (not an error of the run)')
+    parser.add_argument('--hog', action='store_true',
+                        help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
     parser.add_argument('--timeout', type=float, default=600.0, help='per run, s')
     parser.add_argument('--no-progress', action='store_true')
@@ -46,10 +49,13 @@ def run(args: argparse.Namespace) -> int:
         for name, (mode, it) in plan.items():
             bar.set_postfix_str(name)
             spec = RunSpec(name=name, mode=mode, iterations=it, scenario=args.scenario,
-                           realtime=args.realtime, out_dir=out)
+                           realtime=args.realtime, out_dir=out, hog=args.hog,
+                           tolerate_timeouts=args.realtime)
             results.append(run_one(spec, timeout=args.timeout))
             bar.update(1)
     _print_table(results)
+    if args.realtime:
+        _print_timing(results)
     png = out / 'fig3_vehicle.png'
     _plot(results, png)
     summary = out / 'summary.json'
@@ -75,6 +81,22 @@ def _print_table(results: list[dict]) -> None:
         print(f'{r["name"]:<12} {cost:>9.3f} {rel:>9} {st_v:>9} {st_b:>6} {st_r:>6} '
               f'{r["peak_torque_Nm"]:>8.1f}  {solve:>30} '
               f'{r["inter_node_msgs_per_sample"]:>9.1f} {r["inter_node_bytes_per_sample"]:>10.0f}')
+
+
+def _print_timing(results: list[dict]) -> None:
+    """Real time: late commands per wheel, and the margin of the commands to the next tick
+    (measured by the simulator when each command arrived), median and worst."""
+    from .interface import WHEELS
+    print('\nreal time: late commands per wheel (not in by the next tick) and the margin to '
+          'the tick, ms (median / worst)')
+    print(f'{"strategy":<12} {"samples":>7} ' + ' '.join(f'{w:>24}' for w in WHEELS))
+    for r in results:
+        cells = []
+        for w in WHEELS:
+            m = r.get('margin_ms', {}).get(w)
+            late = r.get('late_commands', {}).get(w, '?')
+            cells.append(f'{late} late, {m["median"]:.1f} / {m["min"]:.1f}' if m else '-')
+        print(f'{r["name"]:<12} {r["samples"]:>7} ' + ' '.join(f'{c:>24}' for c in cells))
 
 
 def _fmt_s(v) -> str:

@@ -45,6 +45,7 @@ class RunSpec:
     realtime: bool = False
     out_dir: Path = Path('runs')
     tolerate_timeouts: bool = False
+    hog: bool = False             # a busy-loop process beside the run (a CPU hog)
 
 
 def _ros_args(params: dict) -> list[str]:
@@ -101,6 +102,9 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     try:
+        if spec.hog:
+            procs['cpu_hog'] = subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                                                start_new_session=True)
         for name, cmd in commands(spec, bag_dir).items():
             logs[name] = open(run_dir / f'{name}.log', 'w', encoding='utf-8')
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name],
@@ -122,11 +126,33 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
         _stop_all(procs)
         for fh in logs.values():
             fh.close()
+    procs.pop('cpu_hog', None)
     metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
+    metrics.update(timing_metrics(metrics['diagnostics']))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
                     'bag': str(bag_dir), 'wall_time_s': wall,
                     'exit_codes': {n: p.returncode for n, p in procs.items()}})
     return metrics
+
+
+def timing_metrics(last_status: dict[str, dict[str, str]]) -> dict:
+    """Late commands and deadline margins per wheel from the simulator's last status (it
+    measures when each command arrived against the next tick), and each controller's own
+    margin."""
+    sim = last_status.get('vehicle_sim', {})
+    late = {w: int(sim[f'timeouts.{w}']) for w in WHEELS if f'timeouts.{w}' in sim}
+    margin = {w: {'median': float(sim[f'deadline_margin_median_ms.{w}']),
+                  'min': float(sim[f'deadline_margin_min_ms.{w}'])}
+              for w in WHEELS if f'deadline_margin_median_ms.{w}' in sim}
+    latency = {w: {'median': float(sim[f'latency_median_ms.{w}']),
+                   'p99': float(sim[f'latency_p99_ms.{w}'])}
+               for w in WHEELS if f'latency_median_ms.{w}' in sim}
+    nodes = {name: {'median': float(st['deadline_margin_median_ms']),
+                    'min': float(st['deadline_margin_min_ms']),
+                    'cut_samples': int(st.get('cut_samples', 0))}
+             for name, st in last_status.items() if 'deadline_margin_median_ms' in st}
+    return {'late_commands': late, 'margin_ms': margin, 'command_latency_ms': latency,
+            'node_margin_ms': nodes}
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> None:

@@ -1,4 +1,4 @@
-"""BagWriter / read_bag / summarize_bag: rosbag2 directories with MCAP storage (DESIGN.md s. 6)."""
+"""BagWriter / read_bag / summarize_bag: rosbag2 directories with MCAP storage."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -54,12 +54,7 @@ from collections.abc import Sequence
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from lifecycle_msgs.srv import GetState
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -84,6 +79,7 @@ from dnc_mpc_ros.nodes.messages import (
     array_to_msg,
     command_of,
 )
+from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import EXIT_OK, spin_node
 
 from .parameters import load_vehicle_parameters
@@ -112,6 +108,8 @@ EXIT_TIMEOUTS = 5
 START_POLL_S = 0.02
 #: period of the lifecycle-state queries during start-up, s
 STATE_QUERY_S = 0.2
+#: a lifecycle-state query unanswered this long is asked again, s
+STATE_QUERY_TIMEOUT_S = 1.0
 #: period of the lock-step command-timeout check, s (wall time): the timeout's resolution
 TIMEOUT_POLL_S = 0.01
 #: longest wait (all topics together) for subscribers to acknowledge the last sample before
@@ -121,14 +119,6 @@ FINAL_ACK_TIMEOUT_S = 1.0
 WARN_THROTTLE_S = 2.0
 
 
-def _descriptor(description: str, ptype: int, *, read_only: bool = True,
-                low: float | None = None, high: float | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, type=ptype, read_only=read_only)
-    if low is not None and high is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return d
-
-
 _S = ParameterType.PARAMETER_STRING
 _D = ParameterType.PARAMETER_DOUBLE
 _B = ParameterType.PARAMETER_BOOL
@@ -136,43 +126,43 @@ _SA = ParameterType.PARAMETER_STRING_ARRAY
 
 #: name -> (default, descriptor); the defaults are also in config/vehicle_sim.yaml
 PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
-    'scenario': ('cornering', _descriptor(
+    'scenario': ('cornering', descriptor(
         'scenario name (config/scenarios/<name>.yaml) or path to a scenario file', _S)),
-    'vehicle_config': ('', _descriptor(
+    'vehicle_config': ('', descriptor(
         "vehicle parameter file; '' = config/vehicle.yaml", _S)),
-    'mode': ('lockstep', _descriptor(
+    'mode': ('lockstep', descriptor(
         'lockstep: wait for all four commands each sample; realtime: wall timer at 1/Ts', _S)),
-    'sample_time': (0.1, _descriptor('sample time Ts, s', _D, low=1e-4, high=10.0)),
-    'command_timeout': (1.0, _descriptor(
+    'sample_time': (0.1, descriptor('sample time Ts, s', _D, low=1e-4, high=10.0)),
+    'command_timeout': (1.0, descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
         _D, low=1e-3, high=3600.0)),
-    'torque_limit': (400.0, _descriptor(
+    'torque_limit': (400.0, descriptor(
         'commands are clamped to +-torque_limit, N m', _D, low=1.0, high=1e5)),
-    'integrator': ('cvodes', _descriptor(
+    'integrator': ('cvodes', descriptor(
         f"stiff plant integrator: {' or '.join(STIFF_METHODS)}", _S)),
-    'abstol': (DEFAULT_ABSTOL, _descriptor(
+    'abstol': (DEFAULT_ABSTOL, descriptor(
         'integrator absolute tolerance (units of x)', _D, low=1e-16, high=1e-2)),
-    'reltol': (DEFAULT_RELTOL, _descriptor(
+    'reltol': (DEFAULT_RELTOL, descriptor(
         'integrator relative tolerance', _D, low=1e-16, high=1e-2)),
-    'controllers': ([ifc.wheel_node_name(w) for w in ifc.WHEELS], _descriptor(
+    'controllers': ([ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
         'node names that must be active (lifecycle) and subscribed before sample 0', _SA)),
-    'wait_for_controllers': (True, _descriptor(
+    'wait_for_controllers': (True, descriptor(
         'hold sample 0 until every node of controllers is active; false: start after '
         'start_delay (open loop until commands come: for tests that play the controllers)',
         _B)),
-    'wait_for_subscribers': ('', _descriptor(
+    'wait_for_subscribers': ('', descriptor(
         'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
         'per-sample topic before sample 0', _S)),
-    'start_timeout': (60.0, _descriptor(
+    'start_timeout': (60.0, descriptor(
         'longest wait for the controllers and subscribers; then exit with code 4, naming '
         'what is missing, s', _D, low=0.0, high=3600.0)),
-    'start_delay': (0.0, _descriptor(
+    'start_delay': (0.0, descriptor(
         'wall time between everything ready and sample 0, s', _D, low=0.0, high=3600.0)),
-    'tolerate_timeouts': (False, _descriptor(
+    'tolerate_timeouts': (False, descriptor(
         'end with exit code 0 even when commands timed out or were late (else code 5)', _B)),
-    'diagnostics_period': (1.0, _descriptor('wall s between /diagnostics statuses', _D,
+    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', _D,
                                             low=0.01, high=60.0)),
-    'exit_on_done': (True, _descriptor(
+    'exit_on_done': (True, descriptor(
         'shut down when the scenario is over (else keep spinning, publishing nothing)', _B)),
 }
 
@@ -197,8 +187,8 @@ class VehicleSimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
+        for name, (default, desc) in PARAMETERS.items():
+            self.declare_parameter(name, default, desc)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self.mode = _one_of('mode', p['mode'], MODES)
         _one_of('integrator', p['integrator'], STIFF_METHODS)
@@ -245,6 +235,9 @@ class VehicleSimNode(Node):
         self._created_at = time.monotonic()
         self._ready_at: float | None = None      # monotonic s: everything ready
         self._published_at = 0.0                 # monotonic s: when the current sample went out
+        self._current_stamp_ns = -1
+        self._previous_published_at, self._previous_stamp_ns = 0.0, -1
+        self._late_seen: set[str] = set()        # wheels whose late command was timed
         self._integration_s = 0.0                # wall time of the last plant step, s
         self.latency = {w: TimingStats() for w in ifc.WHEELS}   # sample out -> command in, s
         self.wrong_stamp = dict.fromkeys(ifc.WHEELS, 0)        # commands for another sample
@@ -276,6 +269,10 @@ class VehicleSimNode(Node):
         m.fill(out.sim_time_ns, out.V, out.beta, out.yaw_rate, out.wheel_speeds,
                out.applied_torques)
         self._clock_msg.clock = m.velocity.header.stamp
+        self._previous_published_at, self._previous_stamp_ns = (self._published_at,
+                                                                self._current_stamp_ns)
+        self._late_seen = set(self.core.last_events.timed_out) ^ set(ifc.WHEELS)
+        self._current_stamp_ns = out.sim_time_ns
         self._published_at = time.monotonic()
         self._pub_clock.publish(self._clock_msg)
         self._pub_v.publish(m.velocity)
@@ -332,8 +329,11 @@ class VehicleSimNode(Node):
         k = self.core.k
         if stamp_ns != self.core.outputs().sim_time_ns:
             # a command for another sample (late, replayed or from the future) is never
-            # applied to this one
+            # applied to this one; a late one still counts in the latency (negative margin)
             self.wrong_stamp[wheel] += 1
+            if (stamp_ns == self._previous_stamp_ns and wheel not in self._late_seen):
+                self._late_seen.add(wheel)
+                self.latency[wheel].add(time.monotonic() - self._previous_published_at)
             self.get_logger().warn(
                 f'{wheel}: command stamped {stamp_ns * 1e-9:.3f} s ignored at sample {k} '
                 f'(t = {self.core.sim_time:.3f} s)', throttle_duration_sec=WARN_THROTTLE_S)
@@ -370,10 +370,14 @@ class VehicleSimNode(Node):
 
     def _query_controllers(self, now: float) -> None:
         """Ask every expected controller for its lifecycle state (one request in flight)."""
-        for name, fut in list(self._state_futures.items()):
+        for name, (fut, sent) in list(self._state_futures.items()):
             if fut.done():
                 res = fut.result()
                 self._controller_state[name] = res.current_state.label if res else 'unknown'
+                del self._state_futures[name]
+            elif now - sent > STATE_QUERY_TIMEOUT_S:
+                # a reply lost while the service was still being discovered: ask again
+                self._state_clients[name].remove_pending_request(fut)
                 del self._state_futures[name]
         if now - self._last_query < STATE_QUERY_S:
             return
@@ -382,7 +386,7 @@ class VehicleSimNode(Node):
             if name in self._state_futures or self._controller_state[name] == 'active':
                 continue
             if client.service_is_ready():
-                self._state_futures[name] = client.call_async(GetState.Request())
+                self._state_futures[name] = (client.call_async(GetState.Request()), now)
 
     def _missing(self) -> list[str]:
         missing = [f'{n} ({s})' for n, s in self._controller_state.items() if s != 'active']

@@ -50,7 +50,7 @@ class SimulatorError(RuntimeError):
 
 @dataclass(frozen=True)
 class SampleOutputs:
-    """What the simulator reports for sample k (DESIGN.md section 5), SI units.
+    """What the simulator reports for sample k (the ROS interface, README), SI units.
 
     Attributes:
         k: sample index.

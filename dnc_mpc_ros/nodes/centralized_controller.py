@@ -15,7 +15,7 @@ from geometry_msgs.msg import WrenchStamped
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
-from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, command_msg
+from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, CommandMessage
 from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase, _main_with
 from dnc_mpc_ros.vehicle.controller import VehicleController
 
@@ -45,7 +45,11 @@ class CentralizedControllerNode(ControllerNodeBase):
         self.core = CentralizedControllerCore(ctrl, attribution=self.config.attribution)
         self._pub_cmd = [self.create_lifecycle_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
                                                          SAMPLE_QOS) for w in ifc.WHEELS]
+        self._cmd_msgs = [CommandMessage(w) for w in ifc.WHEELS]
         self._subscribe_inputs()
+
+    def _sample_publishers(self) -> list:
+        return list(self._pub_cmd)
 
     def new_run(self) -> None:
         self.core.mpc.reset()
@@ -53,8 +57,8 @@ class CentralizedControllerNode(ControllerNodeBase):
 
     def on_sample(self, sample: Sample, arrived: float) -> None:
         result = self.core.step(sample)
-        for w, pub, cmd in zip(ifc.WHEELS, self._pub_cmd, result.commands):
-            pub.publish(command_msg(w, result.stamp_ns, float(cmd)))
+        for out, pub, cmd in zip(self._cmd_msgs, self._pub_cmd, result.commands):
+            pub.publish(out.fill(result.stamp_ns, float(cmd)))
         self._record(result, arrived)
 
     def status_values(self) -> dict:

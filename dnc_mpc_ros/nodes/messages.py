@@ -140,6 +140,18 @@ def command_msg(wheel: str, stamp_ns: int, torque: float) -> WrenchStamped:
     return msg
 
 
+class CommandMessage:
+    """A wheel's ``torque_cmd`` message, allocated once and refilled every sample."""
+
+    def __init__(self, wheel: str) -> None:
+        self.msg = command_msg(wheel, 0, 0.0)
+
+    def fill(self, stamp_ns: int, torque: float) -> WrenchStamped:
+        self.msg.header.stamp = time_msg(stamp_ns)
+        self.msg.wrench.torque.y = float(torque)
+        return self.msg
+
+
 def command_of(msg: WrenchStamped, topic: str = 'torque_cmd') -> tuple[int, float]:
     """``(stamp_ns, torque)`` of a torque command; the torque may be non-finite (the
     simulator counts and rejects that itself)."""
@@ -167,6 +179,21 @@ def plan_msg(wheel: str, stamp_ns: int, round_index: int, torques: np.ndarray,
             sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)))
     msg.points = points
     return msg
+
+
+class PlanMessage:
+    """A wheel's ``plan`` message (:func:`plan_msg`), allocated once and refilled per round:
+    only the stamp, the iterate and the efforts change."""
+
+    def __init__(self, wheel: str, N: int, Ts_ns: int) -> None:
+        self.msg = plan_msg(wheel, 0, 0, np.zeros(N), Ts_ns)
+
+    def fill(self, stamp_ns: int, round_index: int, torques: np.ndarray) -> JointTrajectory:
+        self.msg.header.stamp = time_msg(stamp_ns)
+        self.msg.header.frame_id = f'{ITERATE_PREFIX}{int(round_index)}'
+        for point, u in zip(self.msg.points, np.asarray(torques, dtype=float).ravel()):
+            point.effort[0] = float(u)
+        return self.msg
 
 
 def plan_of(msg: JointTrajectory, wheel: str, N: int,

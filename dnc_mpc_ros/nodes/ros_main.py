@@ -1,4 +1,4 @@
-"""The shared ``main()`` of every node executable (STYLE.md, ros2/examples pattern).
+"""The shared ``main()`` of every node executable (the ros2/examples pattern).
 
 ``spin_node(factory, args)`` does ``rclpy.init``, constructs the node, spins it, and on Ctrl-C
 (SIGINT) or SIGTERM ends cleanly: no traceback, exit code 0, the node's optional

@@ -41,7 +41,7 @@ from collections.abc import Callable
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -75,12 +75,13 @@ from dnc_mpc_ros.nodes.messages import (
     SAMPLE_QOS,
     STATE_PARSERS,
     STATE_TYPES,
-    command_msg,
+    CommandMessage,
+    PlanMessage,
     msg_to_array,
-    plan_msg,
     plan_of,
     stamp_to_ns,
 )
+from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import spin_node
 from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
 
@@ -94,6 +95,7 @@ WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lin
 WARN_THROTTLE_S = 2.0        # wall s between repeated warnings of one kind
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
 PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
+ACTIVATE_WAIT_S = 5.0        # wall s to wait for the matching of every topic before activating
 _D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING,
                   ParameterType.PARAMETER_BOOL, ParameterType.PARAMETER_INTEGER)
 
@@ -101,15 +103,6 @@ _D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING
 def _steady_clock() -> Clock:
     """Wall time for timeouts: in lock-step the sim clock stands still while we wait."""
     return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def descriptor(description: str, ptype: int, *, read_only: bool = True,
-               low: float | None = None, high: float | None = None) -> ParameterDescriptor:
-    """A parameter descriptor (read-only by default: these nodes read parameters once)."""
-    d = ParameterDescriptor(description=description, type=ptype, read_only=read_only)
-    if low is not None and high is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return d
 
 
 #: The timing parameters every controller node has: name -> (default, descriptor).
@@ -248,8 +241,40 @@ class ControllerNodeBase(LifecycleNode):
             return
         if len(self._lm) == len(LINEAR_MODEL_SHAPES) and self.autostart:
             self.trigger_configure()
-            if self.ctrl is not None:
-                self.trigger_activate()
+            if self.ctrl is not None:   # activate once connected (see _try_activate)
+                self._configured_at = time.monotonic()
+                self._activate_timer = self.create_timer(0.02, self._try_activate,
+                                                         clock=self._wall)
+
+    def connected(self) -> bool:
+        """Every per-sample publisher of this node has matched every subscription the graph
+        lists for its topic, and every per-sample subscription every publisher: a sample or a
+        command sent now reaches everyone that asked for it (the recorder included)."""
+        for pub in self._sample_publishers():
+            if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(
+                    pub.topic_name)):
+                return False
+        for sub in self._sample_subscriptions():
+            if sub.get_publisher_count() < len(self.get_publishers_info_by_topic(
+                    sub.topic_name)):
+                return False
+        return True
+
+    def _try_activate(self) -> None:
+        waited = time.monotonic() - self._configured_at
+        if not self.connected() and waited < ACTIVATE_WAIT_S:
+            return
+        self._activate_timer.cancel()
+        if waited >= ACTIVATE_WAIT_S:
+            self.get_logger().warning(f'activating although not every subscriber matched '
+                                      f'within {ACTIVATE_WAIT_S:g} s')
+        self.trigger_activate()
+
+    def _sample_publishers(self) -> list:
+        return []
+
+    def _sample_subscriptions(self) -> list:
+        return list(self._input_subs)
 
     def linear_model(self) -> LinearModelData:
         return LinearModelData(A_d=self._lm[ifc.TOPIC_LM_A], B_d=self._lm[ifc.TOPIC_LM_B],
@@ -549,10 +574,12 @@ class WheelControllerNode(ControllerNodeBase):
         self.limit = float(self.config.torque_limit)
         self._pub_cmd = self.create_lifecycle_publisher(
             WrenchStamped, ifc.torque_cmd_topic(self.wheel), SAMPLE_QOS)
+        self._cmd_msg = CommandMessage(self.wheel)
         if self.iterative:
             self.buffer = PlanBuffer(self.core.peers)
             self._pub_plan = self.create_lifecycle_publisher(
                 JointTrajectory, ifc.plan_topic(self.wheel), SAMPLE_QOS)
+            self._plan_out = PlanMessage(self.wheel, self.N, self.Ts_ns)
             self._plan_subs = [self.create_subscription(
                 JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
                 lambda msg, l=l: self._on_peer_plan(l, msg), SAMPLE_QOS)
@@ -563,6 +590,12 @@ class WheelControllerNode(ControllerNodeBase):
             self._round_timer = self.create_timer(wait, self._on_round_timer, clock=self._wall)
             self._round_timer.cancel()
         self._subscribe_inputs()
+
+    def _sample_publishers(self) -> list:
+        return [self._pub_cmd] + ([self._pub_plan] if self.iterative else [])
+
+    def _sample_subscriptions(self) -> list:
+        return list(self._input_subs) + (list(self._plan_subs) if self.iterative else [])
 
     def new_run(self) -> None:
         if self.core.active:
@@ -610,8 +643,8 @@ class WheelControllerNode(ControllerNodeBase):
 
     def _publish_plan(self, U: np.ndarray) -> None:
         core = self.core
-        self._pub_plan.publish(plan_msg(self.wheel, core.stamp_ns, core.rounds_done,
-                                        core.u_ss_j + U[:, 0], self.Ts_ns))
+        self._pub_plan.publish(self._plan_out.fill(core.stamp_ns, core.rounds_done,
+                                                   core.u_ss_j + U[:, 0]))
         if self.timing == 'lockstep':
             self._round_timer.reset()
 
@@ -656,8 +689,7 @@ class WheelControllerNode(ControllerNodeBase):
     def _publish(self, result: CommandResult) -> None:
         if self.iterative and not self.core.active:
             self._round_timer.cancel()
-        self._pub_cmd.publish(command_msg(self.wheel, result.stamp_ns,
-                                          float(result.commands[0])))
+        self._pub_cmd.publish(self._cmd_msg.fill(result.stamp_ns, float(result.commands[0])))
         self._record(result, self._arrived)
 
     def status_values(self) -> dict:

@@ -1,0 +1,69 @@
+"""Start-up and real time across processes (launch-free, bounded, every process cleaned up).
+
+- A controller started 30 s after the simulator still gets sample 0: the simulator waits for
+  it to be *active* and never runs open loop.
+- Real time at 10 Hz: the wheel controllers in ``dnc`` and ``dnc_iter`` (5 iterations) get
+  their commands in before the next tick. The bound here is generous (the machine is shared);
+  the measured numbers belong to the benchmark (``dnc-mpc run --realtime``, README).
+"""
+from __future__ import annotations
+
+import time
+
+import pytest
+from geometry_msgs.msg import TwistStamped
+from ros_helpers import REPO_ROOT, NodeProcess, RosHarness
+
+from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, stamp_to_ns
+from dnc_mpc_ros.system_run import RunSpec, run_one
+from dnc_mpc_ros.vehicle.vehicle_cli import build
+
+PARAMS_FILE = REPO_ROOT / 'config' / 'vehicle_sim.yaml'
+
+
+@pytest.fixture(scope='module', autouse=True)
+def stored_design():
+    """The design, stored once for the session (the nodes re-certify it)."""
+    build('cornering')
+
+
+def test_a_controller_started_30_s_late_gets_sample_0(tmp_path):
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text('name: short\nduration: 0.5\n')
+    sim_args = ['--params-file', str(PARAMS_FILE), '-p', f'scenario:={scenario}',
+                '-p', 'controllers:=[centralized_controller]', '-p', 'start_timeout:=120.0']
+    with RosHarness() as ros:
+        got: list[tuple[float, int]] = []
+        ros.node('late_probe').create_subscription(
+            TwistStamped, ifc.TOPIC_VELOCITY,
+            lambda m: got.append((time.monotonic(), stamp_to_ns(m.header.stamp))), SAMPLE_QOS)
+        with NodeProcess.module('vehicle_sim.node', tmp_path, ros_args=sim_args,
+                                name='vehicle_sim') as sim:
+            sim.wait_for_output('waiting for centralized_controller', 30.0)
+            ros.spin_for(30.0)
+            assert got == [] and sim.poll() is None      # waited, published nothing
+            started = time.monotonic()
+            with NodeProcess.module('dnc_mpc_ros.nodes.centralized_controller', tmp_path,
+                                    name='centralized') as ctrl:
+                ros.spin_until(lambda: sim.poll() is not None, 90.0, 'the run to end')
+                ros.spin_for(0.3)
+            assert ctrl.returncode == 0, ctrl.stderr
+    assert sim.returncode == 0, sim.stderr
+    assert [s for _, s in got] == [k * 100_000_000 for k in range(6)]   # from sample 0 on
+    assert got[0][0] > started
+    assert 'commands timed out or late 0' in sim.stderr + sim.stdout
+
+
+@pytest.mark.parametrize('mode, iterations', [('dnc', 0), ('dnc_iter', 5)])
+def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations):
+    res = run_one(RunSpec(name=f'rt_{mode}', mode=mode, iterations=iterations, realtime=True,
+                          tolerate_timeouts=True, out_dir=tmp_path), timeout=300)
+    n = res['samples'] - 1                                # integrated samples
+    late = res['late_commands']
+    assert set(late) == set(ifc.WHEELS) and n == 60
+    assert sum(late.values()) <= 0.1 * 4 * n, late       # generous: a shared 2-core machine
+    assert all(m['median'] > 0 for m in res['margin_ms'].values()), res['margin_ms']
+    assert res['peak_torque_Nm'] <= 400.0 + 1e-9
+    if mode == 'dnc_iter':
+        assert res['inter_node_msgs_per_sample'] > 0
