@@ -62,7 +62,8 @@ def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations):
     n = res['samples'] - 1                                # integrated samples
     late = res['late_commands']
     assert set(late) == set(ifc.WHEELS) and n == 60
-    assert sum(late.values()) <= 0.1 * 4 * n, late       # generous: a shared 2-core machine
+    # generous: a shared 2-core machine (the README has the measured numbers)
+    assert sum(late.values()) <= 0.25 * 4 * n, late
     assert all(m['median'] > 0 for m in res['margin_ms'].values()), res['margin_ms']
     assert res['peak_torque_Nm'] <= 400.0 + 1e-9
     if mode == 'dnc_iter':

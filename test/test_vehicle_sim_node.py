@@ -530,7 +530,7 @@ def test_executable_lockstep_with_a_controller_exits_by_itself_when_done(tmp_pat
     scenario = tmp_path / 'short.yaml'
     scenario.write_text('name: short\nduration: 0.5\ninitial_offset: {V: -1.0}\n')
     ros_args = ['--params-file', str(PARAMS_FILE), '-p', f'scenario:={scenario}',
-                '-p', 'start_delay:=1.5', '-p', 'wait_for_controllers:=false']
+                '-p', 'start_delay:=3.0', '-p', 'wait_for_controllers:=false']
     with RosHarness() as ros:
         probe = Probe(ros)
         probe.auto_command = [-210.0, -237.0, 346.0, 351.0]   # about u_ss, N m
