@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 from pathlib import Path
 
@@ -21,6 +22,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--json', dest='json_path', default=None)
     parser.add_argument('--skip-vehicle', action='store_true')
+    parser.add_argument('--skip-ros', action='store_true',
+                        help='without the ROS latency table (lock-step runs against the '
+                             'messaging floor, alternated in this sitting: about 2 minutes)')
+    parser.add_argument('--ros-only', action='store_true', help='only the ROS latency table')
+    parser.add_argument('--ros-repeats', type=int, default=2,
+                        help='alternations of floor and runs (default 2)')
+    parser.add_argument('--iterations', type=int, default=5,
+                        help='iterations p of the dnc_iter row (default 5)')
 
 
 def bench_design(design, states: list[np.ndarray]) -> dict:
@@ -60,9 +69,71 @@ def bench_design(design, states: list[np.ndarray]) -> dict:
     return out
 
 
+def bench_ros(repeats: int = 2, iterations: int = 5, samples: int = 600) -> dict:
+    """Lock-step wall time per sample of real runs (``dnc``, ``dnc_iter`` with ``iterations``,
+    the recorder included, scenario ``cornering_long``: 600 samples) beside the messaging floor
+    (:mod:`dnc_mpc_ros.ros_floor`: bare rclpy, the same processes and messages), alternated
+    ``repeats`` times in one sitting. The runs' periods are measured by the simulator (the
+    time between the samples it publishes), the floor's by its sim process, both skipping
+    nothing but the floor's first 20 samples."""
+    import tempfile
+
+    from .ros_floor import floor
+    from .system_run import RunSpec, ros_env, run_one
+
+    os.environ.update({k: v for k, v in ros_env().items()
+                       if k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    rows: dict[str, list[dict]] = {'floor': [], f'floor_p{iterations}': [], 'dnc': [],
+                                   f'dnc_iter{iterations}': []}
+    with tempfile.TemporaryDirectory(prefix='dnc_bench_ros_') as tmp:
+        for rep in range(repeats):
+            rows['floor'].append(floor(samples, 0))
+            for mode, it in (('dnc', 0), ('dnc_iter', iterations)):
+                res = run_one(RunSpec(name=f'{mode}{it}_{rep}', mode=mode, iterations=it,
+                                      scenario='cornering_long', out_dir=Path(tmp)))
+                sim = res['diagnostics']['vehicle_sim']
+                rows['dnc' if mode == 'dnc' else f'dnc_iter{iterations}'].append(
+                    {'median_ms': float(sim['sample_period_median_ms']),
+                     'p99_ms': float(sim['sample_period_p99_ms'])})
+            rows[f'floor_p{iterations}'].append(floor(samples, iterations))
+    out = {name: {'median_ms': statistics.median(r['median_ms'] for r in v),
+                  'p99_ms': statistics.median(r['p99_ms'] for r in v), 'runs': v}
+           for name, v in rows.items()}
+    f = out['floor']
+    out['targets'] = {
+        'dnc': {'ratio': out['dnc']['median_ms'] / f['median_ms'], 'target': 1.5,
+                'p99_ratio': out['dnc']['p99_ms'] / f['p99_ms'], 'p99_target': 3.0},
+        f'dnc_iter{iterations}': {
+            'ratio': out[f'dnc_iter{iterations}']['median_ms'] / f['median_ms'],
+            'target': 1.5 * (2 + iterations) / 2,
+            'p99_ratio': out[f'dnc_iter{iterations}']['p99_ms'] / f['p99_ms'],
+            'p99_target': 3.0 * (2 + iterations) / 2}}
+    return out
+
+
+def _print_ros(r: dict) -> None:
+    print('\nROS lock-step wall time per sample (ms), median of the sittings\' medians; '
+          'floor = bare rclpy, same processes and messages')
+    print(f'{"":<14} {"median":>8} {"p99":>8} {"vs floor":>9} {"target":>7} {"p99 vs floor":>13} '
+          f'{"target":>7}')
+    for name, v in r.items():
+        if name == 'targets':
+            continue
+        t = r['targets'].get(name)
+        extra = (f' {t["ratio"]:>9.2f} {t["target"]:>7.2f} {t["p99_ratio"]:>13.2f} '
+                 f'{t["p99_target"]:>7.2f}') if t else ''
+        print(f'{name:<14} {v["median_ms"]:>8.2f} {v["p99_ms"]:>8.2f}{extra}')
+
+
 def run(args: argparse.Namespace) -> int:
     from .examples.academic import load_academic
 
+    if args.ros_only:
+        results = {'ros': bench_ros(args.ros_repeats, args.iterations)}
+        _print_ros(results['ros'])
+        if args.json_path:
+            Path(args.json_path).write_text(json.dumps(results, indent=1))
+        return 0
     rng = np.random.default_rng(args.seed)
     results = {}
     ex = load_academic()
@@ -82,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
         results['vehicle'] = bench_design(ctrl.design, vstates)
         results['vehicle']['plant_step_median_ms'] = 1e3 * benchmark_step(50, plant)
     _print(results)
+    if not args.skip_ros:
+        results['ros'] = bench_ros(args.ros_repeats, args.iterations)
+        _print_ros(results['ros'])
     if args.json_path:
         Path(args.json_path).write_text(json.dumps(results, indent=1))
         print(f'wrote {args.json_path}')

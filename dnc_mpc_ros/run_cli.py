@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--realtime', action='store_true',
                         help='simulator on a wall timer instead of lock-step; late commands '
                              'are counted and reported (not an error of the run)')
+    parser.add_argument('--cold', action='store_true',
+                        help='do not design before starting the nodes: the first controller '
+                             'designs (or loads the stored design), the others wait for it')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
@@ -40,9 +43,11 @@ def run(args: argparse.Namespace) -> int:
         plan = dict(DEFAULT_STRATEGIES)
     # Design once here: the nodes find the verified design in the cache instead of each
     # solving the same SDP (they re-certify it on load).
-    from .vehicle.vehicle_cli import build
-    print('designing the distributed controller once (cached for the nodes) ...', flush=True)
-    build(args.scenario)
+    if not args.cold:
+        from .vehicle.vehicle_cli import build
+        print('designing the distributed controller once (stored for the nodes) ...',
+              flush=True)
+        build(args.scenario)
     results = []
     with tqdm(total=len(plan), desc='closed-loop runs', disable=args.no_progress,
               file=sys.stderr) as bar:

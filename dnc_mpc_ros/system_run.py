@@ -33,6 +33,7 @@ def ros_env() -> dict[str, str]:
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
     env.setdefault('PYTHONUNBUFFERED', '1')
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')   # see dnc_mpc_ros/__init__.py
     return env
 
 

@@ -704,3 +704,44 @@ def test_a_held_sample_coasts_on_the_shifted_plan(ctrl):
     fresh = WheelControllerCore(ctrl, 'front_left', 'dnc')   # nothing to shift: last command
     out = fresh.hold(Sample(index=0, stamp_ns=0, rejected=('x',)))
     assert out.commands[0] == fresh.last_command and not fresh.node.has_previous_plan()
+
+
+@pytest.mark.parametrize('seed', range(20))
+def test_raw_plan_reader_agrees_with_rclpy(seed):
+    """The CDR reader of the plan topics against rclpy's own deserialization, on random
+    trajectories (fields a plan does not use filled too, odd lengths, empty points)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import JointTrajectoryPoint
+
+    from dnc_mpc_ros.nodes.cdr import read_plan
+    rng = np.random.default_rng(seed)
+    msg = JointTrajectory(joint_names=['x' * int(rng.integers(1, 9))
+                                       for _ in range(int(rng.integers(0, 3)))])
+    msg.header.frame_id = 'iterate:' + str(int(rng.integers(0, 99))) * int(rng.integers(0, 3))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(0, 9999)), int(
+        rng.integers(0, 10**9))
+    for _ in range(int(rng.integers(0, 10))):
+        msg.points.append(JointTrajectoryPoint(
+            positions=list(rng.normal(size=int(rng.integers(0, 3)))),
+            velocities=list(rng.normal(size=int(rng.integers(0, 2)))),
+            accelerations=list(rng.normal(size=int(rng.integers(0, 2)))),
+            effort=list(rng.normal(size=int(rng.integers(0, 3))) * 300)))
+    raw = serialize_message(msg)
+    back = deserialize_message(raw, JointTrajectory)
+    sec, nanosec, frame, names, efforts, lengths = read_plan(raw)
+    assert (sec, nanosec, frame, names) == (back.header.stamp.sec, back.header.stamp.nanosec,
+                                            back.header.frame_id, list(back.joint_names))
+    assert lengths == [len(p.effort) for p in back.points]
+    expect = [p.effort[0] if len(p.effort) else math.nan for p in back.points]
+    np.testing.assert_array_equal(efforts, expect)
+
+
+def test_raw_plan_reader_rejects_malformed_bytes():
+    from rclpy.serialization import serialize_message
+
+    from dnc_mpc_ros.nodes.messages import InputRejected, plan_of_raw
+    raw = serialize_message(plan_msg('front_left', TS_NS, 1, np.arange(8.0), TS_NS))
+    assert plan_of_raw(raw, 'front_left', 8)[:2] == (TS_NS, 1)
+    for bad in (raw[:3], raw[:40], raw[:200], raw[:300], b'\x07\x07' + raw[2:]):
+        with pytest.raises(InputRejected, match='plan: malformed message'):
+            plan_of_raw(bad, 'front_left', 8)

@@ -241,6 +241,7 @@ class VehicleSimNode(Node):
         self._integration_s = 0.0                # wall time of the last plant step, s
         self.latency = {w: TimingStats() for w in ifc.WHEELS}   # sample out -> command in, s
         self.wrong_stamp = dict.fromkeys(ifc.WHEELS, 0)        # commands for another sample
+        self.period = TimingStats()              # wall time from one sample to the next, s
         self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
         self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll,
                                               clock=self._wall)
@@ -273,7 +274,10 @@ class VehicleSimNode(Node):
                                                                 self._current_stamp_ns)
         self._late_seen = set(self.core.last_events.timed_out) ^ set(ifc.WHEELS)
         self._current_stamp_ns = out.sim_time_ns
-        self._published_at = time.monotonic()
+        now = time.monotonic()
+        if self._published_at:
+            self.period.add(now - self._published_at)
+        self._published_at = now
         self._pub_clock.publish(self._clock_msg)
         self._pub_v.publish(m.velocity)
         self._pub_beta.publish(m.sideslip)
@@ -307,7 +311,8 @@ class VehicleSimNode(Node):
                 'waiting for: ' + ', '.join(self._missing()) if self._missing() else 'starting'
         values = {'state': self.state, 'sample': self.core.k, 'sim_time': self.core.sim_time,
                   'mode': self.mode, 'done': self.core.done,
-                  'integration_time_ms': 1e3 * self._integration_s}
+                  'integration_time_ms': 1e3 * self._integration_s,
+                  **self.period.summary_ms('sample_period')}
         for kind, per_wheel in self.core.counters().items():
             for wheel, n in per_wheel.items():
                 values[f'{kind}.{wheel}'] = n

@@ -19,6 +19,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.nodes.cdr import CdrError, read_plan
 
 NS_PER_S = 1_000_000_000
 
@@ -200,10 +201,28 @@ def plan_of(msg: JointTrajectory, wheel: str, N: int,
             topic: str = 'plan') -> tuple[int, int, np.ndarray]:
     """``(stamp_ns, round, torques (N,))`` of a plan; :class:`InputRejected` naming the field
     when the joint, the round, the length or a value is wrong."""
-    if list(msg.joint_names) != [wheel]:
-        raise InputRejected(f'{topic}: joint_names must be [{wheel!r}], got '
-                            f'{list(msg.joint_names)}')
-    frame = msg.header.frame_id
+    lengths = [len(p.effort) for p in msg.points]
+    efforts = [p.effort[0] if len(p.effort) else math.nan for p in msg.points]
+    return _check_plan(stamp_to_ns(msg.header.stamp), msg.header.frame_id,
+                       list(msg.joint_names), efforts, lengths, wheel, N, topic)
+
+
+def plan_of_raw(raw: bytes, wheel: str, N: int,
+                topic: str = 'plan') -> tuple[int, int, np.ndarray]:
+    """:func:`plan_of` from the serialized bytes (a ``raw=True`` subscription), read by
+    :mod:`~dnc_mpc_ros.nodes.cdr` without building the message object."""
+    try:
+        sec, nanosec, frame, names, efforts, lengths = read_plan(raw)
+    except (CdrError, UnicodeDecodeError) as exc:
+        raise InputRejected(f'{topic}: malformed message ({exc})') from None
+    return _check_plan(int(sec) * NS_PER_S + int(nanosec), frame, names, efforts, lengths,
+                       wheel, N, topic)
+
+
+def _check_plan(stamp_ns: int, frame: str, names: list, efforts, lengths: list[int],
+                wheel: str, N: int, topic: str) -> tuple[int, int, np.ndarray]:
+    if names != [wheel]:
+        raise InputRejected(f'{topic}: joint_names must be [{wheel!r}], got {names}')
     if not frame.startswith(ITERATE_PREFIX):
         raise InputRejected(f"{topic}: header.frame_id must be 'iterate:<r>', got {frame!r}")
     try:
@@ -212,15 +231,16 @@ def plan_of(msg: JointTrajectory, wheel: str, N: int,
         raise InputRejected(f'{topic}: bad iterate in header.frame_id {frame!r}') from None
     if r < 0:
         raise InputRejected(f'{topic}: negative iterate {r}')
-    if len(msg.points) != N:
-        raise InputRejected(f'{topic}: needs {N} points, got {len(msg.points)}')
-    out = np.empty(N)
-    for i, p in enumerate(msg.points):
-        if len(p.effort) != 1:
-            raise InputRejected(f'{topic}: points[{i}].effort needs 1 entry, got '
-                                f'{len(p.effort)}')
-        out[i] = _finite(topic, f'points[{i}].effort[0]', p.effort[0])
-    return stamp_to_ns(msg.header.stamp), r, out
+    if len(lengths) != N:
+        raise InputRejected(f'{topic}: needs {N} points, got {len(lengths)}')
+    for i, n in enumerate(lengths):
+        if n != 1:
+            raise InputRejected(f'{topic}: points[{i}].effort needs 1 entry, got {n}')
+    out = np.array(efforts, dtype=float)
+    if not np.all(np.isfinite(out)):
+        i = int(np.flatnonzero(~np.isfinite(out))[0])
+        raise InputRejected(f'{topic}: points[{i}].effort[0] is not finite ({out[i]})')
+    return stamp_ns, r, out
 
 
 # ====================================================================== arrays

@@ -103,8 +103,24 @@ def _drain(executor: Executor, duration_s: float) -> None:
         executor.spin_once(timeout_sec=min(_DRAIN_POLL_S, left))
 
 
+def default_executor() -> Executor:
+    """rclpy's EventsExecutor where it exists, else the SingleThreadedExecutor.
+
+    Measured on the 2-core reference machine with this package's lock-step message pattern
+    (five processes, stamped messages): about 2.4 ms per sample with the EventsExecutor
+    against 5 to 6 ms with the SingleThreadedExecutor, whose cost also grows by about 10 us
+    per wake-up for every waitable of the node (a lifecycle node has many). It is driven here
+    by ``spin_once(timeout)`` only: its ``spin()`` holds the Python lock while it waits.
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:   # an rclpy without it
+        return SingleThreadedExecutor()
+    return EventsExecutor()
+
+
 def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
-              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
+              executor_factory: Callable[[], Executor] = default_executor) -> int:
     """Run one node until SIGINT/SIGTERM or context shutdown; return the exit code.
 
     After a stop request, a node with a ``shutdown_drain_s`` attribute (seconds) keeps being
@@ -116,7 +132,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
         node_factory: Builds the node after ``rclpy.init`` (usually the Node subclass itself);
             it reads its parameters from the ``--ros-args`` in ``args``.
         args: Command line arguments for ``rclpy.init`` (None: ``sys.argv``).
-        executor_factory: The executor to spin with (default SingleThreadedExecutor).
+        executor_factory: The executor to spin with (default :func:`default_executor`).
 
     Returns:
         0 after a clean stop, 2 when the node factory raised one of :data:`CONFIG_ERRORS`

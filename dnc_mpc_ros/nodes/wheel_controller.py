@@ -78,7 +78,7 @@ from dnc_mpc_ros.nodes.messages import (
     CommandMessage,
     PlanMessage,
     msg_to_array,
-    plan_of,
+    plan_of_raw,
     stamp_to_ns,
 )
 from dnc_mpc_ros.nodes.params import descriptor
@@ -580,9 +580,11 @@ class WheelControllerNode(ControllerNodeBase):
             self._pub_plan = self.create_lifecycle_publisher(
                 JointTrajectory, ifc.plan_topic(self.wheel), SAMPLE_QOS)
             self._plan_out = PlanMessage(self.wheel, self.N, self.Ts_ns)
+            # raw: the plans are read from their bytes (messages.plan_of_raw), not rebuilt as
+            # Python objects point by point
             self._plan_subs = [self.create_subscription(
                 JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
-                lambda msg, l=l: self._on_peer_plan(l, msg), SAMPLE_QOS)
+                lambda raw, l=l: self._on_peer_plan(l, raw), SAMPLE_QOS, raw=True)
                 for l in self.core.peers]
             # one one-shot timer: the real-time deadline, or the lock-step peer timeout
             wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
@@ -648,13 +650,13 @@ class WheelControllerNode(ControllerNodeBase):
         if self.timing == 'lockstep':
             self._round_timer.reset()
 
-    def _on_peer_plan(self, l: int, msg: JointTrajectory) -> None:
+    def _on_peer_plan(self, l: int, raw: bytes) -> None:
         if not self.commanding:
             return
         peer = ifc.WHEELS[l]
         topic = ifc.plan_topic(peer)
         try:
-            stamp_ns, r, torques = plan_of(msg, peer, self.N, topic)
+            stamp_ns, r, torques = plan_of_raw(raw, peer, self.N, topic)
             worst = float(np.max(np.abs(torques)))
             if worst > self.limit * (1.0 + 1e-9):
                 raise InputRejected(f'{topic}: planned torque {worst:g} N m beyond the torque '

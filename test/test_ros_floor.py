@@ -1,0 +1,22 @@
+"""The messaging-floor harness of ``dnc-mpc bench --ros`` runs and measures (its numbers
+belong to the benchmark, not to this test)."""
+from __future__ import annotations
+
+import math
+
+from dnc_mpc_ros.ros_floor import floor, period_stats
+
+
+def test_period_stats_skip_and_units():
+    t = [0.0, 1.0, 1.5, 2.5, 2.75]
+    assert period_stats(t, skip=1) == {'samples': 3, 'median_ms': 500.0, 'p99_ms':
+                                       period_stats(t, skip=1)['p99_ms'], 'mean_ms':
+                                       1e3 * 1.75 / 3}
+    assert period_stats([1.0], skip=0)['samples'] == 0
+    assert math.isnan(period_stats([], skip=0)['median_ms'])
+
+
+def test_floor_harness_runs_lockstep_rounds():
+    r = floor(45, rounds=2, timeout=120.0)      # five processes, two plan rounds per sample
+    assert r['samples'] == 45 - 20 - 1
+    assert 0.0 < r['median_ms'] <= r['p99_ms']
