@@ -12,7 +12,9 @@ rad/s; effort = the torques applied over sample k-1 -> k, N m). It subscribes
 ``wheel/<name>/torque_cmd`` (geometry_msgs/WrenchStamped, ``wrench.torque.y``, N m) and applies
 a command to sample k only if it is stamped t_k: anything else is counted and ignored. At
 start-up it publishes the latched (transient local) linear model
-``vehicle/linear_model/{a_d, b_d, x_ss, u_ss, sample_time}``.
+``vehicle/linear_model/{a_d, b_d, x_ss, u_ss, sample_time}``, and again every
+:data:`LM_REPUBLISH_S` until sample 0 (a late joiner of a transient-local topic may otherwise
+wait for the next DDS heartbeat, 3 s with Fast DDS).
 
 Modes (parameter ``mode``):
 
@@ -108,6 +110,8 @@ EXIT_TIMEOUTS = 5
 START_POLL_S = 0.02
 #: period of the lifecycle-state queries during start-up, s
 STATE_QUERY_S = 0.2
+#: period of republishing the latched linear model until sample 0, s
+LM_REPUBLISH_S = 0.25
 #: a lifecycle-state query unanswered this long is asked again, s
 STATE_QUERY_TIMEOUT_S = 1.0
 #: period of the lock-step command-timeout check, s (wall time): the timeout's resolution
@@ -258,6 +262,7 @@ class VehicleSimNode(Node):
     # ------------------------------------------------------------------ publishing
     def publish_linear_model(self) -> None:
         """Publish the core's linear model on the latched ``vehicle/linear_model/*`` topics."""
+        self._lm_published_at = time.monotonic()
         lm = self.core.linear_model()
         self._lm_pubs[ifc.TOPIC_LM_A].publish(array_to_msg(lm.A_d, ('state', 'state')))
         self._lm_pubs[ifc.TOPIC_LM_B].publish(array_to_msg(lm.B_d, ('state', 'input')))
@@ -401,6 +406,10 @@ class VehicleSimNode(Node):
 
     def _on_start_poll(self) -> None:
         now = time.monotonic()
+        if now - self._lm_published_at >= LM_REPUBLISH_S:
+            # a late joiner of a transient-local topic may otherwise get it only at the next
+            # DDS heartbeat (3 s with Fast DDS): publish again until the run starts
+            self.publish_linear_model()
         if self._ready_at is None:
             self._query_controllers(now)
             missing = self._missing()

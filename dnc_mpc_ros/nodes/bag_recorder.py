@@ -129,6 +129,8 @@ class BagRecorderNode(Node):
         except FileExistsError as exc:
             raise ValueError(f"parameter 'output': {exc}") from exc
         self._counts = {resolved[n]: 0 for n in names}
+        self._latched_last: dict[str, bytes | None] = {resolved[n]: None for n in names
+                                                       if n in LATCHED_TOPICS}
 
         # /clock is always followed: it gives the stamps, recorded or not. It is subscribed
         # first so that, when a /clock and a data message are ready in the same executor wait,
@@ -186,7 +188,13 @@ class BagRecorderNode(Node):
             self._record(self._clock_topic, raw)
 
     def _record(self, topic: str, raw: bytes) -> None:
-        """Write one raw message at the current sim time; log, never raise, on failure."""
+        """Write one raw message at the current sim time; log, never raise, on failure. A
+        latched topic's message equal to the last one recorded (the simulator republishes its
+        linear model until it starts, for late joiners) is written once."""
+        if topic in self._latched_last:
+            if self._latched_last[topic] == raw:
+                return
+            self._latched_last[topic] = raw
         self._counts[topic] += 1
         if self.bag.closed:
             return
