@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--cold', action='store_true',
                         help='do not design before starting the nodes: the first controller '
                              'designs (or loads the stored design), the others wait for it')
+    parser.add_argument('--sample-time', type=float, default=0.1,
+                        help='Ts of the simulator (and so of the linear model the controllers '
+                             'design for), s (default 0.1)')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
@@ -47,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         from .vehicle.vehicle_cli import build
         print('designing the distributed controller once (stored for the nodes) ...',
               flush=True)
-        build(args.scenario)
+        build(args.scenario, sample_time=args.sample_time)
     results = []
     with tqdm(total=len(plan), desc='closed-loop runs', disable=args.no_progress,
               file=sys.stderr) as bar:
@@ -55,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(name)
             spec = RunSpec(name=name, mode=mode, iterations=it, scenario=args.scenario,
                            realtime=args.realtime, out_dir=out, hog=args.hog,
+                           sample_time=args.sample_time,
                            tolerate_timeouts=args.realtime)
             results.append(run_one(spec, timeout=args.timeout))
             bar.update(1)

@@ -47,6 +47,7 @@ class RunSpec:
     out_dir: Path = Path('runs')
     tolerate_timeouts: bool = False
     hog: bool = False             # a busy-loop process beside the run (a CPU hog)
+    sample_time: float = 0.1      # Ts of the simulator, s
 
 
 def _ros_args(params: dict) -> list[str]:
@@ -76,6 +77,7 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                                               'iterations': max(spec.iterations, 1)})]
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
                            *_ros_args({'scenario': spec.scenario, 'mode': timing,
+                                       'sample_time': float(spec.sample_time),
                                        'controllers': '[' + ','.join(controllers) + ']',
                                        # the bag must hold every sample from sample 0 on
                                        'wait_for_subscribers': 'bag_recorder',

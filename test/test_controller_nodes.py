@@ -745,3 +745,40 @@ def test_raw_plan_reader_rejects_malformed_bytes():
     for bad in (raw[:3], raw[:40], raw[:200], raw[:300], b'\x07\x07' + raw[2:]):
         with pytest.raises(InputRejected, match='plan: malformed message'):
             plan_of_raw(bad, 'front_left', 8)
+
+
+def test_child_process_pairs_by_stamp_and_a_rejected_member_costs_one_sample(ros, bus, ctrl,
+                                                                           tmp_path):
+    """The same across processes: a wheel_controller executable (it loads the design the
+    ``ctrl`` fixture stored) under duplicates, a replay, a flood of future stamps and a
+    rejected member; every sample is answered exactly once, stamped, and nothing stalls."""
+    ref = reference(ctrl, DnCMPC(ctrl.design))
+    core = WheelControllerCore(ctrl, 'rear_left', 'dnc')
+    with NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path,
+                            ros_args=['-p', 'wheel:=rear_left'], name='rear_left') as proc:
+        proc.wait_for_output('active: wheel_controller_rear_left', 60.0)
+        wait_for_subscribers(ros, bus.sample_pubs)
+        ros.spin_until(lambda: bus.cmd_subs[2].get_publisher_count() >= 1, 10.0, 'cmd pub')
+        effort = np.array(ctrl.lm.u_ss)
+        xa, xb = measured(ctrl, 1), measured(ctrl, 2)
+        bus.publish(xa, effort, TS_NS)
+        bus.publish(xa * 0 + 3.0, effort, TS_NS, topics=('v',), clock=False)   # duplicate
+        ros.spin_until(lambda: bus.n_cmds(['rear_left']) == [1], 10.0, 'command of a')
+        bus.publish(xa, effort, TS_NS, clock=False)                            # replayed
+        for _ in range(5):
+            bus.publish(xb, effort, 80 * TS_NS, clock=False)                   # future
+        bus.publish(np.r_[1e300, xb[1:]], effort, 2 * TS_NS)                   # rejected V
+        ros.spin_until(lambda: bus.n_cmds(['rear_left']) == [2], 10.0, 'answer of the bad one')
+        bus.publish(xb, effort, 3 * TS_NS)
+        ros.spin_until(lambda: bus.n_cmds(['rear_left']) == [3], 10.0, 'command of b')
+        ros.spin_for(0.3)
+    assert proc.returncode == 0, proc.stderr
+    assert bus.cmd_stamps['rear_left'] == [TS_NS, 2 * TS_NS, 3 * TS_NS]
+    c = bus.cmds['rear_left']
+    assert c[0] == pytest.approx(ref(xa, effort)[2], abs=1e-9)
+    core.step(_sample(xa, effort, TS_NS))
+    assert c[1] == pytest.approx(core.hold(Sample(index=1, stamp_ns=2 * TS_NS,
+                                                  rejected=('x',))).commands[0], abs=1e-9)
+    assert c[2] == pytest.approx(core.step(_sample(xb, effort, 3 * TS_NS)).commands[0],
+                                 abs=1e-9)
+    assert 'rejected input: vehicle/velocity: twist.linear.x (V, m/s) = 1e+300' in proc.stderr

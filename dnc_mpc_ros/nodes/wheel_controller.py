@@ -43,6 +43,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -473,12 +474,7 @@ class ControllerNodeBase(LifecycleNode):
         if not self.context.ok():
             return   # a fatal start-up error shut it down; _fail published the status
         self.publish_diagnostics(force=True)
-        self._pub_diag.wait_for_all_acked(_ns_duration(0.5))
-
-
-def _ns_duration(seconds: float):
-    from rclpy.duration import Duration
-    return Duration(nanoseconds=int(seconds * 1e9))
+        self._pub_diag.wait_for_all_acked(Duration(nanoseconds=500_000_000))
 
 
 def _ptype(default) -> int:

@@ -29,8 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true')
 
 
-def build(scenario_name: str, config_path: str | None = None):
-    """Model, steady state, linear model, plant, scenario and controller (once)."""
+def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1):
+    """Model, steady state, linear model (ZOH at ``sample_time`` s), plant, scenario and
+    controller (once)."""
     from vehicle_sim.linearize import linearize
     from vehicle_sim.model import TwoTrackModel
     from vehicle_sim.parameters import load_vehicle_parameters
@@ -43,7 +44,7 @@ def build(scenario_name: str, config_path: str | None = None):
 
     params = load_vehicle_parameters()
     model = TwoTrackModel(params)
-    lm = linearize(model, solve_steady_state(model), 0.1)
+    lm = linearize(model, solve_steady_state(model), sample_time)
     plant = Plant(model, lm.Ts)
     scenario = load_scenario(scenario_name)
     ctrl = VehicleController(linear_model_from_vehicle(lm), load_controller_config(config_path))
