@@ -39,7 +39,12 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if args.mode:
-        it = args.iterations if args.mode in ('dnc_iter', 'coop') else 0
+        iterative = args.mode in ('dnc_iter', 'coop')
+        if iterative and args.iterations < 1:
+            print(f'dnc-mpc run: --iterations must be >= 1 for --mode {args.mode}, got '
+                  f'{args.iterations}', file=sys.stderr)
+            return 2
+        it = args.iterations if iterative else 0
         name = args.mode if it == 0 else f'{args.mode}{it}'
         plan = {name: (args.mode, it)}
     else:

@@ -71,10 +71,12 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                                           *_ros_args({'timing': timing})]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
+        params = {'mode': spec.mode, 'timing': timing}
+        if spec.mode in ('dnc_iter', 'coop'):
+            params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:
             cmds[f'wheel_{w}'] = [py, '-m', 'dnc_mpc_ros.nodes.wheel_controller',
-                                  *_ros_args({'wheel': w, 'mode': spec.mode, 'timing': timing,
-                                              'iterations': max(spec.iterations, 1)})]
+                                  *_ros_args({'wheel': w, **params})]
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
                            *_ros_args({'scenario': spec.scenario, 'mode': timing,
                                        'sample_time': float(spec.sample_time),

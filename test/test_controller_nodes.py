@@ -122,7 +122,8 @@ class Bus:
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
             self.diag_log.append((s.name, s.message))
-            self.diag[s.name] = {'message': s.message, **{kv.key: kv.value for kv in s.values}}
+            self.diag[s.name] = {'message': s.message, 'hardware_id': s.hardware_id,
+                                 **{kv.key: kv.value for kv in s.values}}
 
     def publish_linear_model(self) -> None:
         lm = self.ctrl.lm
@@ -470,6 +471,7 @@ def test_four_dnc_nodes_equal_dnc_mpc_one_command_per_sample(ros, bus, ctrl, att
         'commands_sent') == str(len(DEVIATIONS)), 5.0, 'diagnostics')
     diag = bus.diag['wheel_controller/front_left']
     assert diag['mode'] == 'dnc' and diag['fallbacks'] == '0' and diag['state'] == 'active'
+    assert diag['hardware_id'] == 'front_left_wheel_motor'
     assert float(diag['solve_time_median_ms']) >= 0 and diag['plant_lost'] == 'false'
     record_times('dnc (per wheel node)', nodes)
 

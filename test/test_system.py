@@ -88,3 +88,12 @@ def test_run_report_table_and_figure(tmp_path, capsys):
     assert '+25.00%' in out and 'dnc' in out and ' - ' in out
     run_cli._plot([cen, fake], tmp_path / 'fig.png')
     assert (tmp_path / 'fig.png').read_bytes()[:4] == b'\x89PNG'
+
+
+@pytest.mark.parametrize('mode', ['dnc_iter', 'coop'])
+def test_run_refuses_fewer_than_one_iteration_in_an_iterative_mode(tmp_path, capsys, mode):
+    from dnc_mpc_ros.cli import main
+    assert main(['run', '--mode', mode, '--iterations', '0', '--out', str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f'--iterations must be >= 1 for --mode {mode}, got 0' in err
+    assert not any(tmp_path.iterdir())        # nothing was started or written

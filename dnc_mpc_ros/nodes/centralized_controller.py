@@ -32,6 +32,7 @@ class CentralizedControllerNode(ControllerNodeBase):
     """
 
     diag_name = NODE_NAME
+    hardware_id = 'wheel_motors'
 
     def __init__(self, node_name: str = NODE_NAME, controller: VehicleController | None = None,
                  **kwargs) -> None:

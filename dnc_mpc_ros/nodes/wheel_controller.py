@@ -142,6 +142,8 @@ class ControllerNodeBase(LifecycleNode):
     """
 
     diag_name: str = 'controller'
+    #: the device the diagnostics status describes (the ROS convention: a hardware id)
+    hardware_id: str = 'controller'
 
     def __init__(self, node_name: str, controller: VehicleController | None = None,
                  **kwargs) -> None:
@@ -466,7 +468,7 @@ class ControllerNodeBase(LifecycleNode):
             values.update(self.status_values())
         if r is not None:
             values['last_sample_stamp'] = r.stamp_ns * 1e-9
-        self._pub_diag.publish(status_msg(self.diag_name, self.get_name(), level, message,
+        self._pub_diag.publish(status_msg(self.diag_name, self.hardware_id, level, message,
                                           values, r.stamp_ns if r is not None else None))
 
     def on_process_exit(self) -> None:
@@ -540,6 +542,7 @@ class WheelControllerNode(ControllerNodeBase):
             'wheel', self._wheel_hint or '', descriptor('the wheel: ' + ', '.join(ifc.WHEELS),
                                                         _S)).value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
+        self.hardware_id = f'{self.wheel}_wheel_motor'
         self.mode = self.declare_parameter('mode', 'dnc', descriptor(
             "'dnc' (no iterations), 'dnc_iter' (iterations from the D&C plan) or 'coop' "
             '(iterations from the shifted plan)', _S)).value
