@@ -19,6 +19,8 @@ setup(
     install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'casadi', 'cvxpy', 'clarabel',
                       'PyYAML', 'rosbags', 'matplotlib', 'tqdm'],
     zip_safe=True,
+    # `colcon test` runs pytest (not unittest) when pytest is a test dependency here
+    extras_require={'test': ['pytest']},
     maintainer='dnc_mpc_ros maintainers',
     maintainer_email='maintainers@dnc-mpc-ros.dev',
     description='Divide-and-conquer cooperative distributed MPC for a 4WD vehicle on ROS 2',

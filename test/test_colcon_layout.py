@@ -84,3 +84,18 @@ def test_installed_executable_starts_and_stops_on_sigint(install_tree, tmp_path,
             proc.wait()
     assert proc.returncode == 0, out
     assert 'Traceback' not in out, out
+
+
+def test_colcon_test_runs_the_pytest_suite(install_tree):
+    """``colcon test`` uses pytest (a test dependency in setup.py), and ``colcon test-result``
+    counts the real tests (a selection here: the whole suite is ``make test``)."""
+    ws = install_tree.parent.parent
+    env = {**os.environ, 'PATH': os.pathsep.join([str(COLCON.parent), os.environ['PATH']])}
+    proc = subprocess.run([str(COLCON), 'test', '--packages-select', 'dnc_mpc_ros',
+                           '--pytest-args', '-k', 'test_period_stats or test_gate_pairs',
+                           '--event-handlers', 'console_direct-'],
+                          cwd=ws, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = subprocess.run([str(COLCON), 'test-result', '--verbose'], cwd=ws,
+                            capture_output=True, text=True, timeout=60, env=env)
+    assert 'Summary: 2 tests, 0 errors, 0 failures, 0 skipped' in result.stdout, result.stdout
