@@ -19,9 +19,11 @@ import numpy as np
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--samples', type=int, default=300, help='states per measurement')
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--json', dest='json_path', default=None)
-    parser.add_argument('--skip-vehicle', action='store_true')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the random states')
+    parser.add_argument('--json', dest='json_path', default=None,
+                        help='also write all results to this JSON file')
+    parser.add_argument('--skip-vehicle', action='store_true',
+                        help='the academic example only (no vehicle design)')
     parser.add_argument('--skip-ros', action='store_true',
                         help='without the ROS latency table (lock-step runs against the '
                              'messaging floor, alternated in this sitting: about 2 minutes)')

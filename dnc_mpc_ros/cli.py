@@ -28,11 +28,25 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``dnc-mpc run: error: ...``, exit code 2) and the
+    defaults shown in every option's help."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault('formatter_class', argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from . import __version__
+    parser = _Parser(
         prog='dnc-mpc',
         description='Divide-and-conquer cooperative distributed MPC (Kong et al.).')
-    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    parser.add_argument('--version', action='version', version=f'dnc-mpc {__version__}')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     sub.required = True
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

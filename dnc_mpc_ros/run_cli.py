@@ -15,7 +15,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run one configuration only (default: all five strategies)')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations for dnc_iter / coop with --mode')
-    parser.add_argument('--scenario', default='cornering')
+    parser.add_argument('--scenario', default='cornering',
+                        help='config/scenarios/<name>.yaml, or a scenario file')
     parser.add_argument('--realtime', action='store_true',
                         help='simulator on a wall timer instead of lock-step; late commands '
                              'are counted and reported (not an error of the run)')
@@ -29,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
     parser.add_argument('--timeout', type=float, default=600.0, help='per run, s')
-    parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def run(args: argparse.Namespace) -> int:

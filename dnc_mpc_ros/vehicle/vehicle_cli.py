@@ -24,9 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--mode', default=None, choices=['centralized', 'dnc', 'dnc_iter',
                                                          'coop'],
                         help='run one strategy only')
-    parser.add_argument('--iterations', type=int, default=5)
+    parser.add_argument('--iterations', type=int, default=5,
+                        help='iterations of dnc_iter / coop with --mode')
     parser.add_argument('--json', dest='json_path', default=None, help='write all runs here')
-    parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1):

@@ -1,0 +1,44 @@
+"""The ``dnc-mpc`` command line: help text and defaults for every option, ``--version``,
+one-line errors with exit code 2."""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from dnc_mpc_ros import __version__
+from dnc_mpc_ros.cli import SUBCOMMANDS, build_parser
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+@pytest.mark.parametrize('command', sorted(SUBCOMMANDS))
+def test_every_option_has_help_and_shows_its_default(command):
+    parser = _subparsers(build_parser(only=command))[command]
+    options = [a for a in parser._actions if a.option_strings and a.dest != 'help']
+    assert options, command
+    for action in options:
+        assert action.help and action.help.strip(), f'{command} {action.option_strings}'
+    text = parser.format_help()
+    assert '(default:' in text      # ArgumentDefaultsHelpFormatter
+
+
+def test_version():
+    out = subprocess.run([sys.executable, '-m', 'dnc_mpc_ros.cli', '--version'],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == f'dnc-mpc {__version__}'
+
+
+@pytest.mark.parametrize('argv', [['run', '--mode', 'fast'], ['bench', '--seed', 'x'],
+                                  ['nonsense']])
+def test_errors_are_one_line_with_exit_code_2(argv):
+    out = subprocess.run([sys.executable, '-m', 'dnc_mpc_ros.cli', *argv],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'error:' in lines[0] and 'Traceback' not in out.stderr
