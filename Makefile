@@ -23,7 +23,7 @@ $(STAMP): requirements.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/dnc-mpc run --out runs
+	$(BIN)/dnc-mpc run
 
 academic: $(STAMP)
 	$(BIN)/dnc-mpc academic --out runs/academic

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from datetime import UTC, datetime
 from pathlib import Path
 
 
@@ -28,28 +29,82 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'design for), s (default 0.1)')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
-    parser.add_argument('--out', default='runs', help='directory for bags, logs, PNG, JSON')
+    parser.add_argument('--out', default=None,
+                        help='directory for bags, logs, PNG, JSON (default: a new '
+                             'runs/<UTC time>); an existing non-empty one only with --force')
+    parser.add_argument('--force', action='store_true',
+                        help='write into an existing --out directory (its results are replaced)')
     parser.add_argument('--timeout', type=float, default=600.0, help='per run, s')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
+class BadInput(Exception):
+    """A bad argument or input file: one line on stderr, exit code 2."""
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
+    """The run's directory: a new ``runs/<UTC time>`` by default; never an earlier run's
+    results without ``--force``; writable."""
+    if args.out is None:
+        stamp = datetime.now(UTC).strftime('%Y-%m-%dT%H-%M-%S')
+        out = Path('runs') / stamp
+        n = 1
+        while out.exists():
+            n += 1
+            out = Path('runs') / f'{stamp}_{n}'
+    else:
+        out = Path(args.out)
+        if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.force)):
+            raise BadInput(f'--out {out} exists and is not empty: it may hold an earlier '
+                           "run's results; use --force to replace them, or another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / '.write_test'
+        probe.write_text('')
+        probe.unlink()
+    except OSError as exc:
+        raise BadInput(f'--out {out}: not writable ({exc.strerror or exc})') from None
+    return out
+
+
+def _check_scenario(name: str) -> None:
+    from vehicle_sim.scenario import load_scenario
+    try:
+        load_scenario(name)
+    except (OSError, ValueError) as exc:   # missing file, bad YAML, bad fields
+        raise BadInput(f'--scenario {name}: {exc}') from None
+    except Exception as exc:  # noqa: BLE001 - the YAML parser's own errors
+        raise BadInput(f'--scenario {name}: {type(exc).__name__}: {exc}') from None
+
+
 def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except BadInput as exc:
+        one_line = ' '.join(str(exc).split())   # a YAML parser's message spans lines
+        print(f'dnc-mpc run: error: {one_line}', file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from .system_run import DEFAULT_STRATEGIES, RunSpec, run_one
 
-    out = Path(args.out)
     if args.mode:
         iterative = args.mode in ('dnc_iter', 'coop')
         if iterative and args.iterations < 1:
-            print(f'dnc-mpc run: --iterations must be >= 1 for --mode {args.mode}, got '
-                  f'{args.iterations}', file=sys.stderr)
-            return 2
+            raise BadInput(f'--iterations must be >= 1 for --mode {args.mode}, got '
+                           f'{args.iterations}')
         it = args.iterations if iterative else 0
         name = args.mode if it == 0 else f'{args.mode}{it}'
         plan = {name: (args.mode, it)}
     else:
         plan = dict(DEFAULT_STRATEGIES)
+    if not args.sample_time > 0:
+        raise BadInput(f'--sample-time must be > 0 s, got {args.sample_time}')
+    _check_scenario(args.scenario)
+    out = _out_dir(args)
     # Design once here: the nodes find the verified design in the cache instead of each
     # solving the same SDP (they re-certify it on load).
     if not args.cold:
@@ -66,17 +121,27 @@ def run(args: argparse.Namespace) -> int:
                            realtime=args.realtime, out_dir=out, hog=args.hog,
                            sample_time=args.sample_time,
                            tolerate_timeouts=args.realtime)
-            results.append(run_one(spec, timeout=args.timeout))
+            try:
+                results.append(run_one(spec, timeout=args.timeout))
+            except (RuntimeError, TimeoutError, OSError) as exc:
+                # one strategy failed (a node died, a timeout): the others still run
+                results.append({'name': name, 'mode': mode, 'iterations': it,
+                                'failed': str(exc), 'logs': str(out / name)})
             bar.update(1)
-    _print_table(results)
+    done = [r for r in results if 'failed' not in r]
+    _print_table(done)
     if args.realtime:
-        _print_timing(results)
+        _print_timing(done)
+    for r in results:
+        if 'failed' in r:
+            print(f'{r["name"]:<12} failed: {r["failed"]} (logs: {r["logs"]})')
     png = out / 'fig3_vehicle.png'
-    _plot(results, png)
+    if done:
+        _plot(done, png)
     summary = out / 'summary.json'
     summary.write_text(json.dumps(results, indent=1))
-    print(f'wrote {png}, {summary}; bags under {out}/<strategy>/bag')
-    return 0
+    print(f'wrote {png if done else "no figure"}, {summary}; bags under {out}/<strategy>/bag')
+    return 1 if len(done) < len(results) else 0
 
 
 def _print_table(results: list[dict]) -> None:

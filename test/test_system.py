@@ -97,3 +97,58 @@ def test_run_refuses_fewer_than_one_iteration_in_an_iterative_mode(tmp_path, cap
     err = capsys.readouterr().err
     assert f'--iterations must be >= 1 for --mode {mode}, got 0' in err
     assert not any(tmp_path.iterdir())        # nothing was started or written
+
+
+def _fake_result(name, mode, cost):
+    t = [0.1 * k for k in range(5)]
+    return {'name': name, 'mode': mode, 't': t, 'V': [10, 10.5, 10.9, 11, 11],
+            'beta': [0.02, 0.015, 0.0125, 0.0125, 0.0125], 'samples': 5,
+            'yaw_rate': [0.7, 0.75, 0.77, 0.776, 0.776], 'closed_loop_cost': cost,
+            'settling_V_s': 0.3, 'settling_beta_s': None, 'settling_yaw_rate_s': 0.2,
+            'peak_torque_Nm': 400.0, 'solve_time_ms': {}, 'inter_node_msgs_per_sample': 0.0,
+            'inter_node_bytes_per_sample': 0.0}
+
+
+def test_run_goes_on_when_one_strategy_fails_and_exits_1(tmp_path, capsys, monkeypatch):
+    from dnc_mpc_ros import system_run
+    from dnc_mpc_ros.cli import main
+
+    def fake_run_one(spec, timeout):
+        if spec.name == 'dnc_iter1':
+            raise RuntimeError("dnc_iter1: ['wheel_front_left'] exited early; see x/*.log")
+        return _fake_result(spec.name, spec.mode, 1.0)
+    monkeypatch.setattr(system_run, 'run_one', fake_run_one)
+    out = tmp_path / 'out'
+    assert main(['run', '--cold', '--no-progress', '--out', str(out)]) == 1
+    text = capsys.readouterr().out
+    assert "dnc_iter1    failed: dnc_iter1: ['wheel_front_left'] exited early" in text
+    assert 'coop5' in text and (out / 'fig3_vehicle.png').is_file()
+    import json
+    rows = json.loads((out / 'summary.json').read_text())
+    assert [r['name'] for r in rows] == ['centralized', 'dnc', 'dnc_iter1', 'dnc_iter5',
+                                         'coop5'] and 'failed' in rows[2]
+
+
+@pytest.mark.parametrize('case', ['scenario', 'yaml', 'nonempty', 'unwritable'])
+def test_run_reports_bad_input_in_one_line_with_exit_code_2(tmp_path, capsys, case):
+    from dnc_mpc_ros.cli import main
+    out = tmp_path / 'out'
+    argv = ['run', '--cold', '--no-progress', '--out', str(out)]
+    if case == 'scenario':
+        argv += ['--scenario', 'no_such_scenario']
+        why = '--scenario no_such_scenario:'
+    elif case == 'yaml':
+        bad = tmp_path / 'bad.yaml'
+        bad.write_text('name: x\nduration: [1, 2\n')
+        argv += ['--scenario', str(bad)]
+        why = f'--scenario {bad}:'
+    elif case == 'nonempty':
+        out.mkdir()
+        (out / 'summary.json').write_text('{}')
+        why = 'exists and is not empty'
+    else:
+        out.write_text('a file, not a directory')
+        why = f'--out {out}'
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('dnc-mpc run: error: ') and why in err[0], err
