@@ -1,8 +1,9 @@
-# Parameters of the vehicle simulator node (vehicle_sim/node.py), a ROS 2 params file:
+# Parameters of the vehicle simulator node (vehicle_sim/node.py), a ROS 2 params file; the
+# wildcard key applies them to the node under any name or namespace (-r __ns:=/car1):
 #   python -m vehicle_sim.node --ros-args --params-file config/vehicle_sim.yaml
 # The values are the node's defaults (test_vehicle_sim_node.py keeps the two in step).
 # Wall time = the machine's steady clock; sim time = k * sample_time, published on /clock.
-vehicle_sim:
+/**:
   ros__parameters:
     # config/scenarios/<name>.yaml, or a path to a scenario file (initial offset, disturbances,
     # duration)

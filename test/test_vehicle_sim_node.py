@@ -181,9 +181,9 @@ def test_core_rejects_bad_settings():
 
 
 def test_params_file_matches_the_node_defaults():
-    from vehicle_sim.node import NODE_NAME, PARAMETERS
+    from vehicle_sim.node import PARAMETERS
     doc = yaml.safe_load(PARAMS_FILE.read_text(encoding='utf-8'))
-    values = doc[NODE_NAME]['ros__parameters']
+    values = doc['/**']['ros__parameters']   # applies under any namespace
     assert values == {name: default for name, (default, _) in PARAMETERS.items()}
 
 
