@@ -68,10 +68,11 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     if spec.mode == 'centralized':
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
-                                          *_ros_args({'timing': timing})]
+                                          *_ros_args({'timing': timing,
+                                                      'use_sim_time': True})]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
-        params = {'mode': spec.mode, 'timing': timing}
+        params = {'mode': spec.mode, 'timing': timing, 'use_sim_time': True}
         if spec.mode in ('dnc_iter', 'coop'):
             params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:

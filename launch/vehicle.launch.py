@@ -3,7 +3,8 @@ vehicle.launch.py [mode:=dnc|dnc_iter|coop|centralized] [iterations:=5] [scenari
 [realtime:=false] [record:=true] [bag:=runs/bag_<UTC time>] [namespace:=]``.
 
 Starts ``vehicle_sim``, the four ``wheel_controller`` nodes (or the ``centralized_controller``)
-and, with ``record``, the ``bag_recorder``, all with the shipped params files. The order of
+and, with ``record``, the ``bag_recorder``, all with the shipped params files; the
+controllers follow the simulator's ``/clock`` (``use_sim_time``). The order of
 start does not matter: the controllers are managed nodes that activate once the simulator's
 linear model is in, and the simulator publishes sample 0 only when every controller is active
 (and the recorder subscribed), so the bag holds the whole run. The launch ends when the
@@ -46,10 +47,12 @@ def _nodes(context):
     if arg['mode'] == 'centralized':
         controllers = ['centralized_controller']
         actions.append(Node(package=PACKAGE, executable='centralized_controller',
-                            parameters=[controller_yaml, {'timing': timing}], output='screen'))
+                            parameters=[controller_yaml, {'timing': timing,
+                                                          'use_sim_time': True}],
+                            output='screen'))
     else:
         controllers = [f'wheel_controller_{w}' for w in WHEELS]
-        params = {'mode': arg['mode'], 'timing': timing}
+        params = {'mode': arg['mode'], 'timing': timing, 'use_sim_time': True}
         if arg['mode'] != 'dnc':
             params['iterations'] = int(arg['iterations'])
         for w in WHEELS:

@@ -784,3 +784,18 @@ def test_child_process_pairs_by_stamp_and_a_rejected_member_costs_one_sample(ros
     assert c[2] == pytest.approx(core.step(_sample(xb, effort, 3 * TS_NS)).commands[0],
                                  abs=1e-9)
     assert 'rejected input: vehicle/velocity: twist.linear.x (V, m/s) = 1e+300' in proc.stderr
+
+
+def test_with_use_sim_time_the_node_clock_is_the_future_reference(ros, bus, ctrl):
+    """use_sim_time:=true (the runner's and the launch file's setting): the node's own ROS
+    clock follows /clock and no second /clock subscription is made."""
+    node = wheel_node(ros, ctrl, 'front_left', use_sim_time=True)
+    bus.connect([node])
+    assert node._clock_sub is None
+    effort = np.array(ctrl.lm.u_ss)
+    bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
+    ros.spin_until(lambda: node.get_clock().now().nanoseconds == TS_NS, 5.0, 'sim time')
+    bus.publish(measured(ctrl, 1), effort, 50 * TS_NS, clock=False)      # from the future
+    ros.spin_until(lambda: node.gate.future == 4, 5.0, 'future set ignored')
+    bus.step(measured(ctrl, 1), effort, 2 * TS_NS, ['front_left'])
+    assert bus.cmd_stamps['front_left'] == [TS_NS, 2 * TS_NS]

@@ -184,8 +184,13 @@ class ControllerNodeBase(LifecycleNode):
         self._lm_subs = [self.create_subscription(
             Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
             LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES]
-        self._clock_sub = self.create_subscription(ClockMsg, ifc.TOPIC_CLOCK, self._on_clock,
-                                                   CLOCK_SUB_QOS)
+        # The simulation clock (the reference of the gate's "from the future" check): the
+        # node's own ROS clock when it follows /clock (use_sim_time:=true, as the runner and
+        # the launch file set it), else a /clock subscription of its own; one either way.
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._clock_sub = None if self._sim_time else self.create_subscription(
+            ClockMsg, ifc.TOPIC_CLOCK, lambda msg: self._observe_clock(stamp_to_ns(msg.clock)),
+            CLOCK_SUB_QOS)
         self._t_start = time.monotonic()
         self._last_wait_log = -WAIT_LOG_PERIOD_S
         self._wall = _steady_clock()
@@ -367,8 +372,8 @@ class ControllerNodeBase(LifecycleNode):
             STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), SAMPLE_QOS)
             for t in ifc.STATE_TOPICS]
 
-    def _on_clock(self, msg: ClockMsg) -> None:
-        if self.gate is not None and self.gate.observe_clock(stamp_to_ns(msg.clock)):
+    def _observe_clock(self, ns: int) -> None:
+        if self.gate is not None and self.gate.observe_clock(ns):
             self.get_logger().warning('simulation time went backwards: a new run; forgetting '
                                       'the plans of the previous one')
             self.new_run()
@@ -391,6 +396,8 @@ class ControllerNodeBase(LifecycleNode):
             reason = None
         except InputRejected as exc:
             stamp, value, reason = stamp_to_ns(msg.header.stamp), None, str(exc)
+        if self._sim_time:
+            self._observe_clock(self.get_clock().now().nanoseconds)
         gate = self.gate
         ignored, rejected = gate.ignored, gate.rejected_inputs
         sample = gate.offer(topic, stamp, value, reason)
