@@ -21,13 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
     from vehicle_sim.linearize import linearize
     from vehicle_sim.model import TwoTrackModel
     from vehicle_sim.parameters import load_vehicle_parameters
     from vehicle_sim.steady_state import solve_steady_state
 
-    from .core.design_cache import cache_path
     from .vehicle.closed_loop import linear_model_from_vehicle
     from .vehicle.controller import VehicleController, load_controller_config
 
@@ -40,10 +38,7 @@ def run(args: argparse.Namespace) -> int:
     t1 = time.monotonic()
     ctrl = VehicleController(lm, cfg)
     t2 = time.monotonic()
-    d = ctrl.design
-    QL = [cfg.terminal_lqr_q * np.eye(n) for n in ctrl.problem.n_virtual]
-    path = cache_path(ctrl.problem, QL, [cfg.terminal_lqr_r] * ctrl.structure.M,
-                      method=cfg.terminal_design)
+    d, path = ctrl.design, ctrl.design_path
     cert = d.terminal.certificate
     print(f'linear model (Ts = {lm.Ts:g} s) in {t1 - t0:.1f} s; design in {t2 - t1:.1f} s '
           f'({d.terminal.method})')

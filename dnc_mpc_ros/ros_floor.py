@@ -93,14 +93,13 @@ def _role(name: str, n: int, rounds: int) -> None:
         while (any(s.get_publisher_count() == 0 for s in subs)
                or any(p.get_subscription_count() < len(WHEELS) for p in pubs)):
             rclpy.spin_once(node, timeout_sec=0.05)
-        time.sleep(1.0 + 0.5 * rounds)      # the wheels' plan topics match too
+        time.sleep(0.5)      # the wheels' command publishers match the sim's readers too
         publish()
         deadline = time.monotonic() + 900
         while k[0] < n and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=1.0)
         print(json.dumps({'floor': period_stats(times), 'rounds': rounds}), flush=True)
     else:
-        cmd_pub = node.create_publisher(WrenchStamped, torque_cmd_topic(name), SAMPLE_QOS)
         cmd = CommandMessage(name)
         plan_pub = node.create_publisher(JointTrajectory, plan_topic(name), SAMPLE_QOS)
         plan = PlanMessage(name, 8, TS_NS)
@@ -141,11 +140,17 @@ def _role(name: str, n: int, rounds: int) -> None:
                 advance()
         for t, topic in zip(types, STATE_TOPICS):
             node.create_subscription(t, topic, on_state(topic), SAMPLE_QOS)
-        if rounds:
-            for w in WHEELS:
-                if w != name:
-                    node.create_subscription(JointTrajectory, plan_topic(w), on_plan,
-                                             SAMPLE_QOS)
+        plan_subs = [node.create_subscription(JointTrajectory, plan_topic(w), on_plan,
+                                              SAMPLE_QOS) for w in WHEELS if w != name
+                     and rounds]
+        # ready only once the plan topics match: the command publisher is what the sim waits
+        # for, so it comes last (a round-0 plan sent before matching would be lost)
+        ready_by = time.monotonic() + 60
+        while rounds and time.monotonic() < ready_by and (
+                plan_pub.get_subscription_count() < 3
+                or any(sub.get_publisher_count() < 1 for sub in plan_subs)):
+            rclpy.spin_once(node, timeout_sec=0.05)
+        cmd_pub = node.create_publisher(WrenchStamped, torque_cmd_topic(name), SAMPLE_QOS)
         deadline = time.monotonic() + 900
         try:
             while time.monotonic() < deadline and os.getppid() != 1:

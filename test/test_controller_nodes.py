@@ -290,9 +290,29 @@ def test_gate_drops_a_set_whose_member_was_lost_and_resets_on_a_new_run():
     (s,) = _offer_all(g, 2 * TS_NS)
     assert s.stamp_ns == 2 * TS_NS and g.incomplete == 1
     assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None and g.stale == 1   # too late
-    assert g.observe_clock(0)               # sim time went back: a new run
+    assert g.observe_clock(0) == (True, [])  # sim time went back: a new run
     (s,) = _offer_all(g, 0)
     assert s.stamp_ns == 0
+
+
+def test_gate_keeps_a_new_runs_first_set_that_came_before_its_clock():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(5 * TS_NS)
+    (s,) = _offer_all(g, 5 * TS_NS)
+    assert _offer_all(g, 0) == [] and g.stale == 4     # the restarted simulator's sample 0
+    went_back, samples = g.observe_clock(0)            # ... and then its /clock
+    assert went_back and [x.stamp_ns for x in samples] == [0]
+
+
+def test_gate_flood_never_evicts_the_set_in_progress():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(TS_NS)
+    for t in ifc.STATE_TOPICS[:3]:                      # sample 1: wheel_states still to come
+        g.offer(t, TS_NS, GOOD[t])
+    for k in range(1, 30):                              # a flood of distinct future stamps
+        g.offer(ifc.TOPIC_VELOCITY, TS_NS + k * 1000, 11.0)
+    s = g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, WS)
+    assert s is not None and s.stamp_ns == TS_NS
 
 
 @pytest.mark.parametrize('topic, value, why', [
@@ -799,3 +819,44 @@ def test_with_use_sim_time_the_node_clock_is_the_future_reference(ros, bus, ctrl
     ros.spin_until(lambda: node.gate.future == 4, 5.0, 'future set ignored')
     bus.step(measured(ctrl, 1), effort, 2 * TS_NS, ['front_left'])
     assert bus.cmd_stamps['front_left'] == [TS_NS, 2 * TS_NS]
+
+
+def test_cut_applies_the_latest_iterate_and_counts_it(ctrl):
+    core = WheelControllerCore(ctrl, 'front_left', 'dnc_iter', 5)
+    x = measured(ctrl, 2)
+    core.begin_sample(_sample(x, ctrl.lm.u_ss, TS_NS))
+    zeros = [np.zeros((8, 1))] * 4
+    core.round(zeros)
+    latest = core.round(zeros).copy()            # two of five iterations done
+    core.cut('deadline')
+    res = core.finish()
+    assert res.cut and not res.degraded and res.iterations == 2 and core.cut_samples == 1
+    np.testing.assert_array_equal(res.info['plan'], latest)
+    assert res.commands[0] == pytest.approx(np.clip(core.u_ss_j + latest[0, 0], -LIMIT, LIMIT))
+    assert 'latest iterate after 2 of 5' in res.status
+    # coop: cut before any round keeps the shifted warm start (feasible), nothing is solved
+    coop = WheelControllerCore(ctrl, 'front_left', 'coop', 5)
+    coop.begin_sample(_sample(x, ctrl.lm.u_ss, TS_NS))
+    coop.cut('deadline')
+    coop.finish()
+    shifted = coop.begin_sample(_sample(measured(ctrl, 3), ctrl.lm.u_ss, 2 * TS_NS)).copy()
+    n_solves = len(coop._active.times)
+    coop.cut('deadline')
+    res = coop.finish()
+    assert res.cut and not res.degraded and res.iterations == 0 and n_solves == 0
+    np.testing.assert_array_equal(res.info['plan'], shifted)
+
+
+def test_coast_remembers_the_predicted_state_and_the_terminal_tail(ctrl):
+    core = WheelControllerCore(ctrl, 'rear_left', 'dnc')
+    x = measured(ctrl, 1)
+    core.step(_sample(x, ctrl.lm.u_ss, TS_NS))
+    qp, mem = core.node.qp, core.node.memory
+    x0, U0 = mem.xbar0[core.j].copy(), mem.U[core.j].copy()
+    X = qp.pred.trajectory(x0, U0)
+    U = core.node.coast()
+    np.testing.assert_allclose(mem.xbar0[core.j], X[1], atol=1e-12)   # xbar_j(1)
+    np.testing.assert_array_equal(U[:-1], U0[1:])                      # shifted
+    tail = np.clip(ctrl.design.terminal.K[core.j] @ X[-1], qp.design.problem.u_lower[core.j],
+                   qp.design.problem.u_upper[core.j])
+    np.testing.assert_allclose(U[-1], tail, atol=1e-12)                # K_j xbar_j(N)

@@ -405,3 +405,36 @@ def test_design_cache_reuses_only_certified_designs(tmp_path):
     # another problem, another key
     build_cached(random_problem(seed=3, N=5), [1.0] * 3, [1.0] * 3, cache_dir=tmp_path)
     assert len(list(tmp_path.glob('design_*.json'))) == 2
+
+
+def test_design_lock_waits_for_the_holder_and_gives_up_after_its_wait(tmp_path):
+    """Concurrent designers take turns on a per-design lock; a holder that never lets go
+    costs at most the wait, then the design goes on without the lock."""
+    import fcntl
+    import threading
+    import time
+
+    from dnc_mpc_ros.core.design_cache import _design_lock
+    path = tmp_path / 'design_x.json'
+    path.write_text('')
+    holder = open(path.with_suffix('.lock'), 'a+')  # noqa: SIM115
+    fcntl.flock(holder, fcntl.LOCK_EX)
+    t0 = time.monotonic()
+    with _design_lock(path, wait_s=0.3):
+        waited = time.monotonic() - t0
+    assert waited >= 0.3                      # it waited for the holder, then went on
+
+    entered = []
+
+    def second():
+        with _design_lock(path, wait_s=30.0):
+            entered.append(time.monotonic())
+    th = threading.Thread(target=second)
+    th.start()
+    time.sleep(0.3)
+    assert entered == []                       # still waiting for the holder
+    released = time.monotonic()
+    fcntl.flock(holder, fcntl.LOCK_UN)
+    holder.close()
+    th.join(10.0)
+    assert entered and entered[0] >= released  # got it once the holder let go

@@ -8,10 +8,10 @@ from dnc_mpc_ros.ros_floor import floor, period_stats
 
 
 def test_period_stats_skip_and_units():
-    t = [0.0, 1.0, 1.5, 2.5, 2.75]
-    assert period_stats(t, skip=1) == {'samples': 3, 'median_ms': 500.0, 'p99_ms':
-                                       period_stats(t, skip=1)['p99_ms'], 'mean_ms':
-                                       1e3 * 1.75 / 3}
+    t = [0.0, 1.0, 1.5, 2.5, 2.75]              # s; after skipping 1: 0.5, 1.0, 0.25 s
+    r = period_stats(t, skip=1)
+    assert r['samples'] == 3 and r['median_ms'] == 500.0
+    assert r['mean_ms'] == 1e3 * 1.75 / 3 and 500.0 < r['p99_ms'] <= 1000.0
     assert period_stats([1.0], skip=0)['samples'] == 0
     assert math.isnan(period_stats([], skip=0)['median_ms'])
 

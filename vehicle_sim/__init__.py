@@ -8,5 +8,10 @@
 * :mod:`vehicle_sim.scenario` -- initial offsets and disturbances of a closed-loop run;
 * :mod:`vehicle_sim.report` -- the ``dnc-mpc vehicle-model`` subcommand.
 
-Submodules are imported on demand (CasADi is heavy); this package imports nothing.
+Submodules are imported on demand (CasADi is heavy); this package imports nothing but sets
+the same one-BLAS-thread default as :mod:`dnc_mpc_ros` (before the node's message modules
+import numpy).
 """
+import os
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')

@@ -110,6 +110,8 @@ EXIT_TIMEOUTS = 5
 START_POLL_S = 0.02
 #: period of the lifecycle-state queries during start-up, s
 STATE_QUERY_S = 0.2
+#: longest wait for the DDS matching of the simulator's topics once everyone is there, s
+MATCH_GRACE_S = 2.0
 #: period of republishing the latched linear model until sample 0, s
 LM_REPUBLISH_S = 0.25
 #: a lifecycle-state query unanswered this long is asked again, s
@@ -241,7 +243,8 @@ class VehicleSimNode(Node):
         self._published_at = 0.0                 # monotonic s: when the current sample went out
         self._current_stamp_ns = -1
         self._previous_published_at, self._previous_stamp_ns = 0.0, -1
-        self._late_seen: set[str] = set()        # wheels whose late command was timed
+        self._late_timed: set[str] = set()       # see _publish_sample
+        self._unmatched_since: float | None = None
         self._integration_s = 0.0                # wall time of the last plant step, s
         self.latency = {w: TimingStats() for w in ifc.WHEELS}   # sample out -> command in, s
         self.wrong_stamp = dict.fromkeys(ifc.WHEELS, 0)        # commands for another sample
@@ -270,19 +273,22 @@ class VehicleSimNode(Node):
         self._lm_pubs[ifc.TOPIC_LM_U_SS].publish(array_to_msg(lm.u_ss, ('input',)))
         self._lm_pubs[ifc.TOPIC_LM_TS].publish(array_to_msg([lm.Ts], ('seconds',)))
 
-    def _publish_sample(self, out: SampleOutputs) -> None:
+    def _publish_sample(self, out: SampleOutputs, tick_at: float) -> None:
+        """Publish sample ``out``; ``tick_at`` (monotonic s) is when its sample began (the
+        real-time tick, or in lock-step the last command of the previous sample), the
+        reference of its commands' latency and margin."""
         m = self._msgs
         m.fill(out.sim_time_ns, out.V, out.beta, out.yaw_rate, out.wheel_speeds,
                out.applied_torques)
         self._clock_msg.clock = m.velocity.header.stamp
         self._previous_published_at, self._previous_stamp_ns = (self._published_at,
                                                                 self._current_stamp_ns)
-        self._late_seen = set(self.core.last_events.timed_out) ^ set(ifc.WHEELS)
+        # wheels whose command for the previous sample is in (on time) or was timed late
+        self._late_timed = set(ifc.WHEELS) - set(self.core.last_events.timed_out)
         self._current_stamp_ns = out.sim_time_ns
-        now = time.monotonic()
         if self._published_at:
-            self.period.add(now - self._published_at)
-        self._published_at = now
+            self.period.add(tick_at - self._published_at)
+        self._published_at = tick_at
         self._pub_clock.publish(self._clock_msg)
         self._pub_v.publish(m.velocity)
         self._pub_beta.publish(m.sideslip)
@@ -337,12 +343,12 @@ class VehicleSimNode(Node):
             return
         stamp_ns, value = command_of(msg)
         k = self.core.k
-        if stamp_ns != self.core.outputs().sim_time_ns:
+        if stamp_ns != self._current_stamp_ns:
             # a command for another sample (late, replayed or from the future) is never
             # applied to this one; a late one still counts in the latency (negative margin)
             self.wrong_stamp[wheel] += 1
-            if (stamp_ns == self._previous_stamp_ns and wheel not in self._late_seen):
-                self._late_seen.add(wheel)
+            if stamp_ns == self._previous_stamp_ns and wheel not in self._late_timed:
+                self._late_timed.add(wheel)
                 self.latency[wheel].add(time.monotonic() - self._previous_published_at)
             self.get_logger().warn(
                 f'{wheel}: command stamped {stamp_ns * 1e-9:.3f} s ignored at sample {k} '
@@ -364,19 +370,30 @@ class VehicleSimNode(Node):
             self._step()
 
     def _missing_subscribers(self) -> list[str]:
-        """Nodes that must subscribe but have not yet: the recorder on every per-sample topic,
-        the controllers on the state topics."""
+        """Nodes that must subscribe but have not yet: the recorder on every per-sample topic
+        of the contract (states, clock, commands, plans, diagnostics), the controllers on the
+        state topics."""
+        per_sample = (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK, ifc.TOPIC_DIAGNOSTICS,
+                      *(ifc.torque_cmd_topic(w) for w in ifc.WHEELS),
+                      *(ifc.plan_topic(w) for w in ifc.WHEELS))
         need: dict[str, tuple[str, ...]] = {}
         for name in self.wait_for_subscribers:
-            need[name] = (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK)
+            need[name] = per_sample
         for name in self._state_clients:
             need.setdefault(name, ifc.STATE_TOPICS)
         if not need:
             return []
+        topics = {t for ts in need.values() for t in ts}
         subscribed = {t: {i.node_name for i in self.get_subscriptions_info_by_topic(t)}
-                      for t in (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK)}
-        return sorted(n for n, topics in need.items()
-                      if any(n not in subscribed[t] for t in topics))
+                      for t in topics}
+        return sorted(n for n, ts in need.items() if any(n not in subscribed[t] for t in ts))
+
+    def _publishers_matched(self) -> bool:
+        """Every per-sample publisher of the simulator has matched every subscription the graph
+        lists for its topic: sample 0 reaches everyone (graph presence alone does not say
+        that the DDS endpoints have matched)."""
+        return all(p.get_subscription_count() >= len(self.get_subscriptions_info_by_topic(
+            p.topic_name)) for p in self._sample_pubs)
 
     def _query_controllers(self, now: float) -> None:
         """Ask every expected controller for its lifecycle state (one request in flight)."""
@@ -402,7 +419,21 @@ class VehicleSimNode(Node):
         missing = [f'{n} ({s})' for n, s in self._controller_state.items() if s != 'active']
         missing += [f'{n} (not subscribed)' for n in self._missing_subscribers()
                     if self._controller_state.get(n, 'active') == 'active']
-        return missing
+        if missing or self._publishers_matched():
+            self._unmatched_since = None
+            return missing
+        # everyone is there; the DDS matching of the simulator's own topics is the last step.
+        # A subscriber whose QoS can never match (e.g. one asking for transient local) must
+        # not keep the run from starting: after MATCH_GRACE_S, start and say so.
+        now = time.monotonic()
+        if self._unmatched_since is None:
+            self._unmatched_since = now
+        if now - self._unmatched_since < MATCH_GRACE_S:
+            return ['the matching of the simulator topics with their subscribers']
+        self.get_logger().warning(f'starting although not every subscriber of the simulator '
+                                  f'topics matched within {MATCH_GRACE_S:g} s (an incompatible '
+                                  'QoS?)', once=True)
+        return []
 
     def _on_start_poll(self) -> None:
         now = time.monotonic()
@@ -441,7 +472,7 @@ class VehicleSimNode(Node):
             self._run_timer = self.create_timer(self.core.Ts, self._step, clock=self._wall)
         self.get_logger().info(f'starting: sample 0 ({time.monotonic() - self._created_at:.1f} '
                                's after start-up)')
-        self._publish_sample(self.core.outputs())
+        self._publish_sample(self.core.outputs(), time.monotonic())
         self.publish_diagnostics(force=True)
 
     def _on_timeout_poll(self) -> None:
@@ -466,6 +497,7 @@ class VehicleSimNode(Node):
         """Integrate one sample and publish the next, or end the run."""
         if self.state != 'running':
             return
+        tick_at = time.monotonic()
         t0 = time.perf_counter()
         try:
             out = self.core.advance()
@@ -481,7 +513,7 @@ class VehicleSimNode(Node):
             self.get_logger().warn(f'sample {out.k - 1}: no command from '
                                    f'{", ".join(events.timed_out)} by the tick; holding the '
                                    'previous torque', throttle_duration_sec=WARN_THROTTLE_S)
-        self._publish_sample(out)
+        self._publish_sample(out, tick_at)
         if self._diag_throttle.due(self.level(), time.monotonic()):
             self.publish_diagnostics()
         if self.core.done:

@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -63,21 +64,41 @@ def cache_path(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: 
     return cache_dir / f'design_{design_key(problem, QL, RL, method, objective)}.json'
 
 
+#: longest wait for another process's design of the same problem, s; then design here too
+LOCK_WAIT_S = 300.0
+_LOCK_POLL_S = 0.05
+
+
 @contextlib.contextmanager
-def _design_lock(path: Path):
+def _design_lock(path: Path, wait_s: float = LOCK_WAIT_S):
     """An exclusive lock per design (``<path>.lock``, ``flock``): the first process designs,
-    the others wait and then load its stored design instead of repeating the SDP."""
+    the others wait and then load its stored design instead of repeating the SDP. The lock
+    dies with its process (no stale lock); a cache that cannot be locked (read-only, a file
+    system without locks) or a wait longer than ``wait_s`` means designing without it."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(path.with_suffix('.lock'), 'a+')  # noqa: SIM115
     except OSError:
-        yield   # a read-only cache: design without the lock
+        yield
         return
+    locked = False
     try:
-        fcntl.flock(fh, fcntl.LOCK_EX)
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                locked = True
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    break
+                time.sleep(_LOCK_POLL_S)
+            except OSError:   # no locks on this file system
+                break
         yield
     finally:
-        fcntl.flock(fh, fcntl.LOCK_UN)
+        if locked:
+            fcntl.flock(fh, fcntl.LOCK_UN)
         fh.close()
 
 
@@ -128,9 +149,13 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
                    'P': [p.tolist() for p in terminal.P],
                    'terminal_sets': [s.to_dict() for s in design.sets]}
         fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix='.tmp')
-        with os.fdopen(fd, 'w') as fh:
-            json.dump(payload, fh)
-        os.replace(tmp, path)   # atomic: concurrent nodes never read half a file
+        try:
+            with os.fdopen(fd, 'w') as fh:
+                json.dump(payload, fh)
+            os.replace(tmp, path)   # atomic: concurrent nodes never read half a file
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
     except OSError:
         pass  # a read-only home is no reason to fail a design
     return design

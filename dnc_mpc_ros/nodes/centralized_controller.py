@@ -38,6 +38,7 @@ class CentralizedControllerNode(ControllerNodeBase):
                  **kwargs) -> None:
         super().__init__(node_name, controller=controller, **kwargs)
         self.core: CentralizedControllerCore | None = None
+        self._pending = None
 
     def describe(self) -> str:
         return f'{self.get_name()}: centralized MPC for {", ".join(ifc.WHEELS)}, {self.timing}'
@@ -57,7 +58,17 @@ class CentralizedControllerNode(ControllerNodeBase):
         self.core.estimator.reset()
 
     def on_sample(self, sample: Sample, arrived: float) -> None:
-        result = self.core.step(sample)
+        self._pending = (sample, arrived)
+        self._publish(self.core.step(sample), arrived)
+
+    def answer_safely(self, why: str) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            sample, arrived = pending
+            self._publish(self.core._held(sample, f'internal error: {why}'), arrived)
+
+    def _publish(self, result, arrived: float) -> None:
+        self._pending = None
         for out, pub, cmd in zip(self._cmd_msgs, self._pub_cmd, result.commands):
             pub.publish(out.fill(result.stamp_ns, float(cmd)))
         self._record(result, arrived)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -149,6 +150,8 @@ class SampleGate:
         self.sample_time_ns = int(sample_time_ns)
         self.plausibility = plausibility
         self._pending: dict[int, dict[str, tuple[object, str | None]]] = {}
+        # the last stale messages, offered again if the clock shows a new run (observe_clock)
+        self._recent_stale: deque = deque(maxlen=2 * len(self.topics))
         self.clock_ns = 0                 # latest simulation time seen on /clock
         self.last_released: int | None = None
         self.samples = 0                  # complete sets released
@@ -168,17 +171,36 @@ class SampleGate:
     def reset(self) -> None:
         """Forget everything about the current run (the simulation clock went back)."""
         self._pending.clear()
+        self._recent_stale.clear()
         self.clock_ns = 0
         self.last_released = None
 
-    def observe_clock(self, ns: int) -> bool:
-        """The latest ``/clock``; True when it went backwards (a new run: the gate resets)."""
+    def future_horizon(self) -> int:
+        """The latest stamp accepted now: FUTURE_SAMPLES sample times past the simulation
+        clock (or the last sample answered, when that is later), ns."""
+        return (max(self.clock_ns, self.last_released or 0)
+                + FUTURE_SAMPLES * self.sample_time_ns)
+
+    def observe_clock(self, ns: int) -> tuple[bool, list[Sample]]:
+        """The latest ``/clock``: ``(went_back, samples)``. When the clock went backwards (the
+        simulator restarted: a new run) the gate resets, and the recent messages it had
+        ignored as stale are offered again: a new run's first messages may arrive before the
+        ``/clock`` that tells of it (separate topics are not ordered). ``samples`` are the
+        sets those complete."""
         ns = int(ns)
         went_back = ns < self.clock_ns
-        if went_back:
-            self.reset()
+        if not went_back:
+            self.clock_ns = ns
+            return False, []
+        recent = list(self._recent_stale)
+        self.reset()
         self.clock_ns = ns
-        return went_back
+        out = []
+        for topic, stamp_ns, value, reason in recent:
+            sample = self.offer(topic, stamp_ns, value, reason)
+            if sample is not None:
+                out.append(sample)
+        return True, out
 
     def offer(self, topic: str, stamp_ns: int, value=None, reason: str | None = None
               ) -> Sample | None:
@@ -195,12 +217,11 @@ class SampleGate:
         stamp_ns = int(stamp_ns)
         if self.last_released is not None and stamp_ns <= self.last_released:
             self.stale += 1
+            self._recent_stale.append((topic, stamp_ns, value, reason))
             self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s already answered '
                                  f'(latest {self.last_released * 1e-9:.3f} s)')
             return None
-        horizon = max(self.clock_ns, self.last_released or 0) \
-            + FUTURE_SAMPLES * self.sample_time_ns
-        if stamp_ns > horizon:
+        if stamp_ns > self.future_horizon():
             self.future += 1
             self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s is ahead of the '
                                  f'simulation clock ({self.clock_ns * 1e-9:.3f} s)')
@@ -208,8 +229,13 @@ class SampleGate:
         slots = self._pending.get(stamp_ns)
         if slots is None:
             if len(self._pending) >= MAX_PENDING:
-                del self._pending[min(self._pending)]
+                # full (a flood of stamps): drop the set farthest ahead, never the one the
+                # simulator is waiting for (the oldest)
+                farthest = max(self._pending)
                 self.incomplete += 1
+                if stamp_ns > farthest:
+                    return None
+                del self._pending[farthest]
             slots = self._pending[stamp_ns] = {}
         elif topic in slots:
             self.duplicates += 1
@@ -474,13 +500,12 @@ class WheelControllerCore:
         return a.U
 
     def cut(self, why: str = 'deadline') -> np.ndarray:
-        """Stop iterating (a deadline): keep the latest iterate, or the D&C plan when no
-        iteration has improved a shifted warm start yet (``'coop'``)."""
+        """Stop iterating (a deadline): keep the latest iterate. Every iterate is feasible,
+        the first one too (the D&C plan, or in ``'coop'`` the shifted previous plan, feasible
+        for the nominal model), and nothing more is solved after the deadline."""
         a = self._active
         if a is None:
             raise RuntimeError('cut: no active sample')
-        if a.init == 'shifted' and a.rounds == 0:
-            return self.degrade(why)
         if self.rounds_left > 0:
             a.status = f'{why}: latest iterate after {a.rounds} of {self.iterations} ' \
                        f'iterations ({a.status})'

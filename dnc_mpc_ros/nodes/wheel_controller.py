@@ -171,6 +171,7 @@ class ControllerNodeBase(LifecycleNode):
         self.solve_stats = TimingStats()
         self.latency_stats = TimingStats()   # sample arrival -> command out, s
         self.commands_sent = 0
+        self.internal_errors = 0         # unexpected exceptions in a per-sample callback
         self.rejected_models = 0
         self.last_result: CommandResult | None = None
         self.plant_lost = False
@@ -347,6 +348,12 @@ class ControllerNodeBase(LifecycleNode):
         self._wait_timer.cancel()
         self._problem = why
         self.publish_diagnostics(force=True, level=ERROR)
+        # not now: inside a lifecycle transition rclpy still publishes the transition event
+        # on this context; shut it down from the executor once the callback has returned
+        self._shutdown_timer = self.create_timer(0.0, self._shutdown_now, clock=self._wall)
+
+    def _shutdown_now(self) -> None:
+        self._shutdown_timer.cancel()
         self.context.try_shutdown()
 
     # ------------------------------------------------------------------ subclass hooks
@@ -373,10 +380,15 @@ class ControllerNodeBase(LifecycleNode):
             for t in ifc.STATE_TOPICS]
 
     def _observe_clock(self, ns: int) -> None:
-        if self.gate is not None and self.gate.observe_clock(ns):
+        if self.gate is None:
+            return
+        went_back, samples = self.gate.observe_clock(ns)
+        if went_back:
             self.get_logger().warning('simulation time went backwards: a new run; forgetting '
                                       'the plans of the previous one')
             self.new_run()
+            for sample in samples:       # the new run's first sets, come before its /clock
+                self.guarded(self.on_sample, sample, time.monotonic())
 
     def new_run(self) -> None:
         """The simulator restarted: forget per-run state (subclasses add theirs)."""
@@ -408,7 +420,22 @@ class ControllerNodeBase(LifecycleNode):
             self.get_logger().warning(f'ignored: {gate.last_ignored}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
         if sample is not None:
-            self.on_sample(sample, now)
+            self.guarded(self.on_sample, sample, now)
+
+    def guarded(self, fn, *args) -> None:
+        """Run a per-sample callback; an unexpected exception (a bug, a solver raising)
+        must not kill the node: it is logged and counted, and the sample in work is answered
+        with a safe command (:meth:`answer_safely`)."""
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
+            self.internal_errors += 1
+            self.get_logger().error(f'{type(exc).__name__} in {fn.__name__}: {exc}; answering '
+                                    'with a safe command', throttle_duration_sec=WARN_THROTTLE_S)
+            self.answer_safely(f'{type(exc).__name__}: {exc}')
+
+    def answer_safely(self, why: str) -> None:
+        """Answer the sample in work (if any) with a safe command (subclasses)."""
 
     def _check_plant(self) -> None:
         if (not self.commanding or self.plant_lost or self._last_state_at is None
@@ -463,7 +490,8 @@ class ControllerNodeBase(LifecycleNode):
                   ('inactive' if self.ctrl is not None else 'unconfigured'),
                   'timing': self.timing, 'commands_sent': self.commands_sent,
                   'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
-                  'rejected_models': self.rejected_models}
+                  'rejected_models': self.rejected_models,
+                  'internal_errors': self.internal_errors}
         if self.gate is not None:
             values.update(self.gate.counters())
         if self.ctrl is not None:
@@ -542,6 +570,7 @@ class WheelControllerNode(ControllerNodeBase):
         self.core: WheelControllerCore | None = None
         self.superseded_samples = 0
         self.rejected_plans = 0
+        self._pending_sample: Sample | None = None
 
     def _declare_config_parameters(self) -> None:
         super()._declare_config_parameters()
@@ -590,12 +619,14 @@ class WheelControllerNode(ControllerNodeBase):
             # Python objects point by point
             self._plan_subs = [self.create_subscription(
                 JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
-                lambda raw, l=l: self._on_peer_plan(l, raw), SAMPLE_QOS, raw=True)
-                for l in self.core.peers]
+                lambda raw, l=l: self.guarded(self._on_peer_plan, l, raw), SAMPLE_QOS,
+                raw=True) for l in self.core.peers]
+            self._plan_topics = {l: ifc.plan_topic(ifc.WHEELS[l]) for l in self.core.peers}
             # one one-shot timer: the real-time deadline, or the lock-step peer timeout
             wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
                     else self.peer_timeout)
-            self._round_timer = self.create_timer(wait, self._on_round_timer, clock=self._wall)
+            self._round_timer = self.create_timer(
+                wait, lambda: self.guarded(self._on_round_timer), clock=self._wall)
             self._round_timer.cancel()
         self._subscribe_inputs()
 
@@ -610,8 +641,9 @@ class WheelControllerNode(ControllerNodeBase):
             self.core.abandon('new run')
         self.core.node.reset()
         self.core.estimator.reset()
-        if self.iterative:
-            self.buffer.clear()
+        if self.iterative:   # the old run's plans (later stamps); the new run's may be in
+            horizon = self.gate.future_horizon()
+            self.buffer.discard(lambda tag: tag > horizon)
 
     # ------------------------------------------------------------------ per sample
     def on_sample(self, sample: Sample, arrived: float) -> None:
@@ -623,18 +655,29 @@ class WheelControllerNode(ControllerNodeBase):
                                       'finished: the previous one got its latest iterate',
                                       throttle_duration_sec=WARN_THROTTLE_S)
         self._arrived = arrived
+        self._pending_sample = sample        # answered safely should anything below raise
         if not sample.ok:
             self._publish(core.hold(sample))
             return
         if not self.iterative:
             self._publish(core.step(sample))
             return
+        if self.timing == 'realtime':
+            self._round_timer.reset()    # the deadline counts from the sample's arrival
         U = core.begin_sample(sample)
         self.buffer.begin(sample.stamp_ns)
         self._publish_plan(U)
-        if self.timing == 'realtime':
-            self._round_timer.reset()    # the deadline counts from the sample's arrival
         self._advance()
+
+    def answer_safely(self, why: str) -> None:
+        sample, self._pending_sample = self._pending_sample, None
+        if sample is None:
+            return
+        core = self.core
+        if core.active:
+            core.abandon(why)            # drop the half-done iterations
+        self._publish(core.hold(Sample(index=sample.index, stamp_ns=sample.stamp_ns,
+                                       rejected=(f'internal error: {why}',))))
 
     def _advance(self) -> None:
         """Run every round whose peers' plans are all in; finish after the last."""
@@ -660,9 +703,14 @@ class WheelControllerNode(ControllerNodeBase):
         if not self.commanding:
             return
         peer = ifc.WHEELS[l]
-        topic = ifc.plan_topic(peer)
+        topic = self._plan_topics[l]
         try:
             stamp_ns, r, torques = plan_of_raw(raw, peer, self.N, topic)
+            if r >= self.iterations:      # the last iterate is never sent: r < iterations
+                raise InputRejected(f'{topic}: iterate {r} beyond {self.iterations - 1}')
+            if stamp_ns > self.gate.future_horizon():
+                raise InputRejected(f'{topic}: stamp {stamp_ns * 1e-9:.3f} s is ahead of the '
+                                    'simulation clock')
             worst = float(np.max(np.abs(torques)))
             if worst > self.limit * (1.0 + 1e-9):
                 raise InputRejected(f'{topic}: planned torque {worst:g} N m beyond the torque '
@@ -695,6 +743,7 @@ class WheelControllerNode(ControllerNodeBase):
         self._publish(core.finish())
 
     def _publish(self, result: CommandResult) -> None:
+        self._pending_sample = None
         if self.iterative and not self.core.active:
             self._round_timer.cancel()
         self._pub_cmd.publish(self._cmd_msg.fill(result.stamp_ns, float(result.commands[0])))

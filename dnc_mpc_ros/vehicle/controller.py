@@ -32,7 +32,7 @@ import yaml
 from scipy.linalg import solve_discrete_are
 
 from ..core.design import DnCDesign
-from ..core.design_cache import build_cached
+from ..core.design_cache import build_cached, cache_path
 from ..core.errors import ModelError
 from ..paths import config_file
 from .structure import REALIZATION_TOL, VehicleStructure, output_matrix
@@ -213,6 +213,9 @@ class VehicleController:
         nbar = self.problem.n_virtual
         QL = [cfg.terminal_lqr_q * np.eye(n) for n in nbar]
         RL = [cfg.terminal_lqr_r] * st.M
+        #: where the design of this model is stored (design_cache)
+        self.design_path = cache_path(self.problem, QL, RL, method=cfg.terminal_design,
+                                      cache_dir=cache_dir)
         if use_cache:   # the SDP takes seconds; every node of a run designs the same thing
             self.design = build_cached(self.problem, QL, RL, method=cfg.terminal_design,
                                        cache_dir=cache_dir)
