@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, wait_for_subscribers
 from rosgraph_msgs.msg import Clock
@@ -860,3 +861,20 @@ def test_coast_remembers_the_predicted_state_and_the_terminal_tail(ctrl):
     tail = np.clip(ctrl.design.terminal.K[core.j] @ X[-1], qp.design.problem.u_lower[core.j],
                    qp.design.problem.u_upper[core.j])
     np.testing.assert_allclose(U[-1], tail, atol=1e-12)                # K_j xbar_j(N)
+
+
+def test_deactivate_stops_commanding_and_cleanup_is_refused(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'front_right')
+    bus.connect([node])
+    effort = np.array(ctrl.lm.u_ss)
+    bus.step(measured(ctrl, 0), effort, TS_NS, ['front_right'])
+    assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+    assert not node.ready
+    bus.publish(measured(ctrl, 1), effort, 2 * TS_NS)
+    ros.spin_for(0.3)
+    assert bus.n_cmds(['front_right']) == [1]          # inactive: no command
+    assert node.trigger_cleanup() != TransitionCallbackReturn.SUCCESS
+    assert node._state_machine.current_state[1] == 'inactive'
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    bus.step(measured(ctrl, 2), effort, 3 * TS_NS, ['front_right'])
+    assert bus.cmd_stamps['front_right'] == [TS_NS, 3 * TS_NS]

@@ -240,8 +240,8 @@ class ControllerNodeBase(LifecycleNode):
             self._log_waiting()
 
     def _on_linear_model(self, topic: str, msg: Float64MultiArray) -> None:
-        if self.ctrl is not None:
-            return  # configured once; a republished model is ignored
+        if self.ctrl is not None or self.exit_code:
+            return  # configured once (a republished model is ignored), or failed for good
         try:
             self._lm[topic] = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
         except ValueError as exc:
@@ -337,8 +337,19 @@ class ControllerNodeBase(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.commanding = False
+        self.stop_sample()
         self.get_logger().info('inactive: not commanding')
         return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Refused: the design, the core and the topics are made once per process; to use
+        another linear model or configuration, restart the node."""
+        self.get_logger().error('cleanup is not supported: restart the node to configure it '
+                                'anew')
+        return TransitionCallbackReturn.FAILURE
+
+    def stop_sample(self) -> None:
+        """Drop a sample in work without answering it (deactivation; subclasses)."""
 
     def _fail(self, why: str) -> None:
         """A fatal start-up error: log it, publish it, and end this node's process (shuts its
@@ -350,7 +361,7 @@ class ControllerNodeBase(LifecycleNode):
         self.publish_diagnostics(force=True, level=ERROR)
         # not now: inside a lifecycle transition rclpy still publishes the transition event
         # on this context; shut it down from the executor once the callback has returned
-        self._shutdown_timer = self.create_timer(0.0, self._shutdown_now, clock=self._wall)
+        self._shutdown_timer = self.create_timer(0.001, self._shutdown_now, clock=self._wall)
 
     def _shutdown_now(self) -> None:
         self._shutdown_timer.cancel()
@@ -668,6 +679,13 @@ class WheelControllerNode(ControllerNodeBase):
         self.buffer.begin(sample.stamp_ns)
         self._publish_plan(U)
         self._advance()
+
+    def stop_sample(self) -> None:
+        if self.core is not None and self.core.active:
+            self.core.abandon('deactivated')
+        if self.iterative and self.core is not None:
+            self._round_timer.cancel()
+        self._pending_sample = None
 
     def answer_safely(self, why: str) -> None:
         sample, self._pending_sample = self._pending_sample, None
