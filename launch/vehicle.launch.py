@@ -34,8 +34,7 @@ def _true(value: str) -> bool:
 
 
 def _nodes(context):
-    arg = {name: LaunchConfiguration(name).perform(context) for name in (
-        'mode', 'iterations', 'scenario', 'realtime', 'record', 'bag', 'namespace')}
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     if arg['mode'] not in MODES:
         raise ValueError(f"launch argument 'mode' must be one of {', '.join(MODES)}; got "
                          f"{arg['mode']!r}")
@@ -77,21 +76,21 @@ def _nodes(context):
     return actions
 
 
+#: launch argument -> (default, description)
+ARGUMENTS: dict[str, tuple[str, str]] = {
+    'mode': ('dnc', 'dnc, dnc_iter, coop or centralized'),
+    'iterations': ('5', 'cooperative iterations per sample (dnc_iter, coop)'),
+    'scenario': ('cornering', 'config/scenarios/<name>.yaml, or a scenario file'),
+    'realtime': ('false', 'simulator on a 1/Ts wall timer (else lock-step)'),
+    'record': ('true', 'record the run with bag_recorder'),
+    'bag': ('', "bag directory ('' = runs/bag_<UTC time>)"),
+    'namespace': ('', 'a namespace for every node and topic'),
+}
+
+
 def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
-        DeclareLaunchArgument('mode', default_value='dnc',
-                              description='dnc, dnc_iter, coop or centralized'),
-        DeclareLaunchArgument('iterations', default_value='5',
-                              description='cooperative iterations per sample (dnc_iter, coop)'),
-        DeclareLaunchArgument('scenario', default_value='cornering',
-                              description='config/scenarios/<name>.yaml, or a scenario file'),
-        DeclareLaunchArgument('realtime', default_value='false',
-                              description='simulator on a 1/Ts wall timer (else lock-step)'),
-        DeclareLaunchArgument('record', default_value='true',
-                              description='record the run with bag_recorder'),
-        DeclareLaunchArgument('bag', default_value='',
-                              description="bag directory ('' = runs/bag_<UTC time>)"),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='a namespace for every node and topic'),
+        *(DeclareLaunchArgument(name, default_value=default, description=description)
+          for name, (default, description) in ARGUMENTS.items()),
         OpaqueFunction(function=_nodes),
     ])

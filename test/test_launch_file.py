@@ -15,9 +15,11 @@ ARGUMENTS = {'mode', 'iterations', 'scenario', 'realtime', 'record', 'bag', 'nam
 
 def test_launch_file_declares_its_arguments_and_starts_the_executables():
     tree = ast.parse(LAUNCH.read_text(encoding='utf-8'))
-    declared = {node.args[0].value for node in ast.walk(tree) if isinstance(node, ast.Call)
-                and getattr(node.func, 'id', '') == 'DeclareLaunchArgument'}
-    assert declared == ARGUMENTS
+    (table,) = [node.value for node in ast.walk(tree) if isinstance(node, ast.AnnAssign)
+                and getattr(node.target, 'id', '') == 'ARGUMENTS']
+    assert {k.value for k in table.keys} == ARGUMENTS
+    assert any(isinstance(node, ast.Call) and getattr(node.func, 'id', '') ==
+               'DeclareLaunchArgument' for node in ast.walk(tree))
     executables = {kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
                    and getattr(node.func, 'id', '') == 'Node' for kw in node.keywords
                    if kw.arg == 'executable'}
