@@ -63,8 +63,10 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     """The child-process command lines of one run (python -m, so no install step needed)."""
     py = sys.executable
     timing = 'realtime' if spec.realtime else 'lockstep'
+    # the recorder subscribes /clock (which the simulator waits for) only once it has matched
+    # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
-                             *_ros_args({'output': str(bag_dir)})]}
+                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
     if spec.mode == 'centralized':
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',

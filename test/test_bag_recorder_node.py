@@ -172,6 +172,8 @@ def test_clock_followed_even_when_not_recorded(tmp_path: Path) -> None:
 def test_clock_qos_parameter(tmp_path: Path, best_effort: bool, reliability) -> None:
     with RosHarness() as ros:
         recorder = _recorder(ros, tmp_path / 'bag', clock_best_effort=best_effort)
+        ros.spin_until(lambda: '/clock' in recorder._subscriptions_by_topic, 5.0,
+                       '/clock subscribed once connected')
         assert recorder._subscriptions_by_topic['/clock'].qos_profile.reliability == reliability
         latched = recorder._subscriptions_by_topic[fq(ifc.TOPIC_LM_U_SS)].qos_profile
         assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
@@ -291,3 +293,19 @@ def test_spin_node_second_signal_forces_exit(tmp_path: Path) -> None:
     assert not proc.killed
     assert 'hook ran' in proc.stdout
     assert 'Traceback' not in proc.stderr, proc.stderr
+
+
+def test_with_wait_for_commands_clock_comes_only_after_the_command_publishers(tmp_path: Path):
+    """The simulator waits for the recorder's /clock subscription: with wait_for_commands the
+    recorder makes it only once it has matched a publisher on every torque command topic."""
+    from geometry_msgs.msg import WrenchStamped
+    with RosHarness() as ros:
+        recorder = _recorder(ros, tmp_path / 'bag', wait_for_commands=True)
+        ros.spin_for(0.6)
+        assert '/clock' not in recorder._subscriptions_by_topic
+        probe = ros.node('cmd_probe')
+        pubs = [probe.create_publisher(WrenchStamped, ifc.torque_cmd_topic(w), SAMPLE_QOS)
+                for w in ifc.WHEELS]
+        ros.spin_until(lambda: '/clock' in recorder._subscriptions_by_topic, 10.0,
+                       '/clock subscribed after the commands matched')
+        assert all(p.get_subscription_count() >= 1 for p in pubs)

@@ -878,3 +878,20 @@ def test_deactivate_stops_commanding_and_cleanup_is_refused(ros, bus, ctrl):
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
     bus.step(measured(ctrl, 2), effort, 3 * TS_NS, ['front_right'])
     assert bus.cmd_stamps['front_right'] == [TS_NS, 3 * TS_NS]
+
+
+def test_a_restarted_simulator_is_a_new_run_even_when_its_clock_comes_late(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'rear_right', mode='dnc_iter', iterations=2,
+                      peer_timeout=0.2)
+    bus.connect([node])
+    effort = np.array(ctrl.lm.u_ss)
+    bus.publish(measured(ctrl, 0), effort, 5 * TS_NS)
+    ros.spin_until(lambda: bus.n_cmds(['rear_right']) == [1], 5.0, 'sample of the old run')
+    # the restarted simulator's sample 0: its states arrive before its /clock
+    bus.publish(measured(ctrl, 1), effort, 0, clock=False)
+    ros.spin_until(lambda: node.gate.stale == 4, 5.0, 'taken as stale at first')
+    bus.pub_clock.publish(Clock(clock=time_msg(0)))
+    ros.spin_until(lambda: bus.n_cmds(['rear_right']) == [2], 5.0, 'sample 0 answered')
+    assert bus.cmd_stamps['rear_right'] == [5 * TS_NS, 0]
+    expected = reference(ctrl, DnCMPC(ctrl.design))(measured(ctrl, 1), effort)[3]
+    assert bus.cmds['rear_right'][1] == pytest.approx(expected, abs=1e-9)   # no old plans

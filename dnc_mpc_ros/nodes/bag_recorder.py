@@ -24,6 +24,7 @@ Run: ``python -m dnc_mpc_ros.nodes.bag_recorder --ros-args -p output:=runs/my_ba
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -42,6 +43,10 @@ from dnc_mpc_ros.nodes.ros_main import spin_node
 from dnc_mpc_ros.recording import BagWriter, message_class
 
 NODE_NAME = 'bag_recorder'
+#: readiness: poll period, how long the matching must hold, and the longest wait, s
+READY_POLL_S = 0.05
+READY_STABLE_S = 0.3
+READY_WAIT_S = 10.0
 NS_PER_S = 1_000_000_000
 
 LATCHED_TOPICS: tuple[str, ...] = ifc.LINEAR_MODEL_TOPICS
@@ -108,6 +113,7 @@ class BagRecorderNode(Node):
         output = self.declare_parameter('output', default_output()).value
         topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
         clock_best_effort = self.declare_parameter('clock_best_effort', False).value
+        self.wait_for_commands = bool(self.declare_parameter('wait_for_commands', False).value)
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
         if not topics:
@@ -136,11 +142,8 @@ class BagRecorderNode(Node):
         # first so that, when a /clock and a data message are ready in the same executor wait,
         # the executor (which serves ready subscriptions in creation order) advances the stamp
         # before recording the data of that sample.
-        self._subscriptions_by_topic: dict[str, Subscription] = {
-            self._clock_topic: self.create_subscription(
-                Clock, ifc.TOPIC_CLOCK, self._on_clock,
-                CLOCK_BEST_EFFORT_QOS if clock_best_effort else RECORD_QOS, raw=True,
-                event_callbacks=self._match_logger(self._clock_topic))}
+        self._clock_qos = CLOCK_BEST_EFFORT_QOS if clock_best_effort else RECORD_QOS
+        self._subscriptions_by_topic: dict[str, Subscription] = {}
         for name in names:
             if name == ifc.TOPIC_CLOCK:
                 continue
@@ -150,6 +153,44 @@ class BagRecorderNode(Node):
                 message_class(TOPIC_TYPES[name]), name, self._make_callback(topic), qos,
                 raw=True, event_callbacks=self._match_logger(topic))
         self.get_logger().info(f'recording {len(names)} topics to {self.bag_path}')
+        # /clock last, once connected: a simulator waiting for this recorder starts only when
+        # it has subscribed to every per-sample topic, /clock included (see _check_ready)
+        self._created_at = time.monotonic()
+        self._stable_since: float | None = None
+        self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready)
+        self._check_ready()
+
+    def connected(self) -> bool:
+        """Every subscription has matched every publisher the graph lists for its topic, and
+        (with ``wait_for_commands``) every torque command topic has a matched publisher."""
+        for topic, sub in self._subscriptions_by_topic.items():
+            if topic == self._clock_topic:
+                continue
+            if sub.get_publisher_count() < len(self.get_publishers_info_by_topic(topic)):
+                return False
+            if (self.wait_for_commands and topic.endswith('/torque_cmd')
+                    and sub.get_publisher_count() == 0):
+                return False
+        return True
+
+    def _check_ready(self) -> None:
+        if self._clock_topic in self._subscriptions_by_topic:
+            self._ready_timer.cancel()
+            return
+        now = time.monotonic()
+        self._stable_since = (self._stable_since or now) if self.connected() else None
+        waited = now - self._created_at
+        if not (self._stable_since is not None and now - self._stable_since >= READY_STABLE_S
+                or waited >= READY_WAIT_S):
+            return
+        if self._stable_since is None:
+            self.get_logger().warning(f'subscribing /clock although not every publisher '
+                                      f'matched within {READY_WAIT_S:g} s: the bag may miss '
+                                      'the first messages of a topic')
+        self._subscriptions_by_topic[self._clock_topic] = self.create_subscription(
+            Clock, ifc.TOPIC_CLOCK, self._on_clock, self._clock_qos, raw=True,
+            event_callbacks=self._match_logger(self._clock_topic))
+        self._ready_timer.cancel()
 
     @property
     def counts(self) -> dict[str, int]:

@@ -37,21 +37,19 @@ class _Reader:
     def _align(self, n: int) -> None:
         self.pos += (-self.pos) % n
 
-    def u32(self) -> int:
+    def _int(self, fmt: str) -> int:
         self._align(4)
         if self.pos + 4 > self.end:
             raise CdrError('truncated')
-        (v,) = struct.unpack_from(self.order + 'I', self.buf, self.pos)
+        (v,) = struct.unpack_from(self.order + fmt, self.buf, self.pos)
         self.pos += 4
         return v
 
+    def u32(self) -> int:
+        return self._int('I')
+
     def i32(self) -> int:
-        self._align(4)
-        if self.pos + 4 > self.end:
-            raise CdrError('truncated')
-        (v,) = struct.unpack_from(self.order + 'i', self.buf, self.pos)
-        self.pos += 4
-        return v
+        return self._int('i')
 
     def string(self) -> str:
         n = self.u32()

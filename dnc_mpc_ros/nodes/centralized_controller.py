@@ -54,8 +54,7 @@ class CentralizedControllerNode(ControllerNodeBase):
         return list(self._pub_cmd)
 
     def new_run(self) -> None:
-        self.core.mpc.reset()
-        self.core.estimator.reset()
+        self.core.new_run()
 
     def on_sample(self, sample: Sample, arrived: float) -> None:
         self._pending = (sample, arrived)
@@ -65,7 +64,7 @@ class CentralizedControllerNode(ControllerNodeBase):
         pending, self._pending = self._pending, None
         if pending is not None:
             sample, arrived = pending
-            self._publish(self.core._held(sample, f'internal error: {why}'), arrived)
+            self._publish(self.core.hold(sample, f'internal error: {why}'), arrived)
 
     def _publish(self, result, arrived: float) -> None:
         self._pending = None

@@ -551,6 +551,13 @@ class WheelControllerCore:
         the last command."""
         return self._held(sample, 'rejected input: ' + '; '.join(sample.rejected))
 
+    def new_run(self) -> None:
+        """The simulator restarted: drop the sample in work, the plan memory (warm starts,
+        fallbacks) and the estimator's state."""
+        self._active = None
+        self.node.reset()
+        self.estimator.reset()
+
     def abandon(self, why: str) -> CommandResult | None:
         """Finish an active sample with the best plan it has (e.g. superseded); None if idle."""
         if self._active is None:
@@ -609,6 +616,16 @@ class CentralizedControllerCore:
         return CommandResult(commands=cmds, status=res.status[0], solve_time=solve_time,
                              fallback=fb, stamp_ns=sample.stamp_ns, index=sample.index,
                              info={'step_time': time.perf_counter() - t0})
+
+    def new_run(self) -> None:
+        """The simulator restarted: forget the plan memory and the estimator's state."""
+        self.mpc.reset()
+        self.estimator.reset()
+
+    def hold(self, sample: Sample, why: str) -> CommandResult:
+        """A sample without a usable measurement: the shifted previous plans (feasible for
+        the nominal model), else the last commands."""
+        return self._held(sample, why)
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1

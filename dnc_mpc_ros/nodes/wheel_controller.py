@@ -648,10 +648,8 @@ class WheelControllerNode(ControllerNodeBase):
         return list(self._input_subs) + (list(self._plan_subs) if self.iterative else [])
 
     def new_run(self) -> None:
-        if self.core.active:
-            self.core.abandon('new run')
-        self.core.node.reset()
-        self.core.estimator.reset()
+        self.stop_sample()
+        self.core.new_run()
         if self.iterative:   # the old run's plans (later stamps); the new run's may be in
             horizon = self.gate.future_horizon()
             self.buffer.discard(lambda tag: tag > horizon)
