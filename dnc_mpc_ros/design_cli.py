@@ -21,18 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vehicle_sim.linearize import linearize
-    from vehicle_sim.model import TwoTrackModel
-    from vehicle_sim.parameters import load_vehicle_parameters
-    from vehicle_sim.steady_state import solve_steady_state
-
-    from .vehicle.closed_loop import linear_model_from_vehicle
     from .vehicle.controller import VehicleController, load_controller_config
+    from .vehicle.vehicle_cli import vehicle_linear_model
 
     t0 = time.monotonic()
-    model = TwoTrackModel(load_vehicle_parameters())
-    lm = linear_model_from_vehicle(linearize(model, solve_steady_state(model),
-                                             args.sample_time))
+    _, _, lm = vehicle_linear_model(args.sample_time)
     cfg = load_controller_config(args.config)
     lm.check_plausible(cfg)
     t1 = time.monotonic()

@@ -77,6 +77,13 @@ WHEEL_NODE_PREFIX = 'wheel_controller'
 RECORDER_NODE = 'bag_recorder'
 
 
+def check_wheel(wheel: str) -> str:
+    """Return ``wheel`` if it names one of :data:`WHEELS`, else raise ValueError naming it."""
+    if wheel not in WHEELS:
+        raise ValueError(f"parameter 'wheel' must be one of {', '.join(WHEELS)}; got {wheel!r}")
+    return wheel
+
+
 def torque_cmd_topic(wheel: str) -> str:
     """``wheel/<name>/torque_cmd`` (geometry_msgs/WrenchStamped, N m)."""
     check_wheel(wheel)
@@ -106,16 +113,13 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_SIDESLIP: TYPE_VECTOR3,
     TOPIC_YAW_RATE: TYPE_TWIST,
     TOPIC_WHEEL_STATES: TYPE_JOINT_STATE,
-    **{f'wheel/{w}/torque_cmd': TYPE_WRENCH for w in WHEELS},
-    **{f'wheel/{w}/plan': TYPE_TRAJECTORY for w in WHEELS},
+    **{torque_cmd_topic(w): TYPE_WRENCH for w in WHEELS},
+    **{plan_topic(w): TYPE_TRAJECTORY for w in WHEELS},
     **{t: TYPE_ARRAY for t in LINEAR_MODEL_TOPICS},
     TOPIC_CLOCK: TYPE_CLOCK,
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTICS,
 }
 
-
-def check_wheel(wheel: str) -> str:
-    """Return ``wheel`` if it names one of :data:`WHEELS`, else raise ValueError naming it."""
-    if wheel not in WHEELS:
-        raise ValueError(f"parameter 'wheel' must be one of {', '.join(WHEELS)}; got {wheel!r}")
-    return wheel
+#: Every topic that carries one message per sample (or per round), as a recorder needs them.
+PER_SAMPLE_TOPICS: tuple[str, ...] = tuple(t for t in TOPIC_TYPES
+                                           if t not in LINEAR_MODEL_TOPICS)

@@ -373,12 +373,9 @@ class VehicleSimNode(Node):
         """Nodes that must subscribe but have not yet: the recorder on every per-sample topic
         of the contract (states, clock, commands, plans, diagnostics), the controllers on the
         state topics."""
-        per_sample = (*ifc.STATE_TOPICS, ifc.TOPIC_CLOCK, ifc.TOPIC_DIAGNOSTICS,
-                      *(ifc.torque_cmd_topic(w) for w in ifc.WHEELS),
-                      *(ifc.plan_topic(w) for w in ifc.WHEELS))
         need: dict[str, tuple[str, ...]] = {}
         for name in self.wait_for_subscribers:
-            need[name] = per_sample
+            need[name] = ifc.PER_SAMPLE_TOPICS
         for name in self._state_clients:
             need.setdefault(name, ifc.STATE_TOPICS)
         if not need:

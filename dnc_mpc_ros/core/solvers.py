@@ -216,10 +216,17 @@ class LocalQP:
         Feasible for the nominal model: ``xbar_j(N)`` lies in the invariant terminal set, so
         ``K_j xbar_j(N) in U_j`` and ``Abar_Kj xbar_j(N)`` stays in the set. Clipped to the box.
         """
+        return self.shifted_with_trajectory(xbar_j0_prev, U_prev)[0]
+
+    def shifted_with_trajectory(self, xbar_j0_prev: np.ndarray, U_prev: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`shifted_plan` and the predicted trajectory ``X`` of the previous plan it was
+        built from (``X[1]`` is the state the shifted plan starts at)."""
         X = self.pred.trajectory(xbar_j0_prev, U_prev)
         tail = self.design.terminal.K[self.j] @ X[-1]
         U = np.vstack([np.asarray(U_prev)[1:], tail[None, :]])
-        return np.clip(U, self.design.problem.u_lower[self.j], self.design.problem.u_upper[self.j])
+        return (np.clip(U, self.design.problem.u_lower[self.j],
+                        self.design.problem.u_upper[self.j]), X)
 
     def terminal_controller_plan(self, xbar_j0: np.ndarray) -> np.ndarray:
         """``u(k) = K_j xbar_j(k)`` along the closed loop, clipped: the plan of last resort."""
@@ -364,8 +371,7 @@ class _PlanMemory:
         j = qp.j
         if self.U[j] is None:
             return None
-        X = qp.pred.trajectory(self.xbar0[j], self.U[j])
-        U = qp.shifted_plan(self.xbar0[j], self.U[j])
+        U, X = qp.shifted_with_trajectory(self.xbar0[j], self.U[j])
         self.remember(j, X[1], U)
         return U
 

@@ -354,6 +354,11 @@ class CommandResult:
     info: dict = field(default_factory=dict)
 
 
+def clip_command(u_ss, du, limit: float):
+    """The absolute torque command(s) ``clip(u_ss + du, +-limit)``, N m."""
+    return np.clip(np.asarray(u_ss, dtype=float) + du, -limit, limit)
+
+
 def deviations(ctrl: VehicleController, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
     """``dx = x - x_ss``, ``du_applied = effort - u_ss`` (the bus torques)."""
     return sample.x - ctrl.lm.x_ss, sample.u_applied - ctrl.lm.u_ss
@@ -410,7 +415,7 @@ class WheelControllerCore:
         self.limit = float(ctrl.config.torque_limit)
         self.u_ss_j = float(ctrl.lm.u_ss[self.j])
         #: the command held when nothing better exists: the steady-state torque at first
-        self.last_command = float(np.clip(self.u_ss_j, -self.limit, self.limit))
+        self.last_command = float(clip_command(self.u_ss_j, 0.0, self.limit))
         self.fallbacks = 0
         self.degraded_samples = 0
         self.held_samples = 0
@@ -526,7 +531,7 @@ class WheelControllerCore:
             res = self._held(sample, f'non-finite plan ({a.status})')
             res.solve_time = solve_time
             return res
-        cmd = float(np.clip(self.u_ss_j + U[0, 0], -self.limit, self.limit))
+        cmd = float(clip_command(self.u_ss_j, U[0, 0], self.limit))
         self.node.commit(a.parts[self.j], U)
         self.last_command = cmd
         self.fallbacks += int(fallback)
@@ -570,7 +575,7 @@ class WheelControllerCore:
         self.estimator.reset()   # a skipped sample breaks the Kalman prediction chain
         U = self.node.coast()
         if U is not None and np.all(np.isfinite(U)):
-            cmd = float(np.clip(self.u_ss_j + U[0, 0], -self.limit, self.limit))
+            cmd = float(clip_command(self.u_ss_j, U[0, 0], self.limit))
             self.last_command = cmd
             return CommandResult(commands=np.array([cmd]), held=True,
                                  status=f'shifted previous plan: {why}',
@@ -592,7 +597,7 @@ class CentralizedControllerCore:
         self.estimator = ctrl.make_estimator(attribution)
         self.limit = float(ctrl.config.torque_limit)
         self.u_ss = np.asarray(ctrl.lm.u_ss, dtype=float)
-        self.last_commands = np.clip(self.u_ss, -self.limit, self.limit)
+        self.last_commands = clip_command(self.u_ss, 0.0, self.limit)
         self.fallbacks = 0
         self.held_samples = 0
 
@@ -609,7 +614,7 @@ class CentralizedControllerCore:
             out = self._held(sample, f'non-finite plan ({res.status[0]})')
             out.solve_time = solve_time
             return out
-        cmds = np.clip(self.u_ss + u0, -self.limit, self.limit)
+        cmds = clip_command(self.u_ss, u0, self.limit)
         self.last_commands = cmds
         fb = bool(any(res.fallback))
         self.fallbacks += int(fb)
@@ -632,7 +637,7 @@ class CentralizedControllerCore:
         self.estimator.reset()
         U = self.mpc.coast()
         if U is not None and all(np.all(np.isfinite(u)) for u in U):
-            cmds = np.clip(self.u_ss + np.array([u[0, 0] for u in U]), -self.limit, self.limit)
+            cmds = clip_command(self.u_ss, np.array([u[0, 0] for u in U]), self.limit)
             self.last_commands = cmds
             return CommandResult(commands=cmds, held=True, status=f'shifted previous plan: '
                                  f'{why}', stamp_ns=sample.stamp_ns, index=sample.index)

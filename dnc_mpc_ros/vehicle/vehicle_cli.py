@@ -30,25 +30,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
-def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1):
-    """Model, steady state, linear model (ZOH at ``sample_time`` s), plant, scenario and
-    controller (once)."""
+def vehicle_linear_model(sample_time: float = 0.1):
+    """``(params, model, lm)``: the vehicle's parameters, its two-track model and the ZOH
+    linearization at the cornering steady state, as the simulator publishes it."""
     from vehicle_sim.linearize import linearize
     from vehicle_sim.model import TwoTrackModel
     from vehicle_sim.parameters import load_vehicle_parameters
-    from vehicle_sim.plant import Plant
-    from vehicle_sim.scenario import load_scenario
     from vehicle_sim.steady_state import solve_steady_state
 
     from .closed_loop import linear_model_from_vehicle
-    from .controller import VehicleController, load_controller_config
 
     params = load_vehicle_parameters()
     model = TwoTrackModel(params)
-    lm = linearize(model, solve_steady_state(model), sample_time)
+    lm = linear_model_from_vehicle(linearize(model, solve_steady_state(model), sample_time))
+    return params, model, lm
+
+
+def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1):
+    """Model, steady state, linear model (ZOH at ``sample_time`` s), plant, scenario and
+    controller (once)."""
+    from vehicle_sim.plant import Plant
+    from vehicle_sim.scenario import load_scenario
+
+    from .controller import VehicleController, load_controller_config
+
+    params, model, lm = vehicle_linear_model(sample_time)
     plant = Plant(model, lm.Ts)
     scenario = load_scenario(scenario_name)
-    ctrl = VehicleController(linear_model_from_vehicle(lm), load_controller_config(config_path))
+    ctrl = VehicleController(lm, load_controller_config(config_path))
 
     def p_of_t(t: float):
         return scenario.parameters_at(t, params.steering_angle)
