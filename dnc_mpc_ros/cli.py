@@ -25,6 +25,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '
                 'attributions)'),
+    'faults': ('dnc_mpc_ros.faults.cli',
+               'the fault-injection suite: every case, then a table (case, fault, expected, '
+               'observed, result)'),
 }
 
 

@@ -1,0 +1,122 @@
+"""``dnc-mpc faults [--quick] [--case NAME]... [--json FILE]``: run the fault-injection cases
+(:mod:`dnc_mpc_ros.faults.cases`) one after another, each in its own ROS domain, and print the
+table: case | fault | expected | observed | result. Exit code 1 if any case failed, 2 for bad
+arguments."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--quick', action='store_true',
+                        help='run the representative subset (the cases pytest runs in CI)')
+    parser.add_argument('--case', action='append', default=None, metavar='NAME',
+                        help='run only this case (repeatable); --list shows the names')
+    parser.add_argument('--list', action='store_true', help='list the cases and exit')
+    parser.add_argument('--json', default=None, metavar='FILE',
+                        help='also write the results as JSON to FILE')
+    parser.add_argument('--out', default=None,
+                        help='directory for the logs and bags of every case (default: a new '
+                             'runs/faults_<UTC time>)')
+    parser.add_argument('--domains', default=None, metavar='LO-HI',
+                        help='ROS domain ids for the cases, one per case in turn (default: '
+                             '$DNC_MPC_FAULT_DOMAINS, else 150-199)')
+    parser.add_argument('--markdown', action='store_true',
+                        help='print the table as Markdown (for the README)')
+
+
+def _select(args) -> list:
+    from .cases import BY_NAME, CASES
+    if args.case:
+        unknown = [n for n in args.case if n not in BY_NAME]
+        if unknown:
+            raise ValueError(f'unknown case {unknown[0]!r} (see dnc-mpc faults --list)')
+        return [BY_NAME[n] for n in args.case]
+    return [c for c in CASES if c.quick] if args.quick else list(CASES)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .harness import domain_range
+    try:
+        cases = _select(args)
+        domains = domain_range(args.domains)
+    except ValueError as exc:
+        print(f'dnc-mpc faults: error: {exc}', file=sys.stderr)
+        return 2
+    if args.list:
+        for c in cases:
+            flags = ' '.join(f for f, on in (('[quick]', c.quick), (f'[needs {c.needs}]',
+                                                                   bool(c.needs))) if on)
+            print(f'{c.name:<32} {c.fault} {flags}')
+        return 0
+    out = Path(args.out) if args.out else Path('runs') / (
+        'faults_' + datetime.now(UTC).strftime('%Y-%m-%dT%H-%M-%S'))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f'dnc-mpc faults: error: --out {out}: not writable ({exc.strerror or exc})',
+              file=sys.stderr)
+        return 2
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    outcomes = run_cases(cases, domains, out, progress=True)
+    print()
+    print(markdown_table(outcomes) if args.markdown else text_table(outcomes))
+    failed = [o for o in outcomes if not o.passed]
+    total = sum(o.seconds for o in outcomes)
+    print(f'\n{len(outcomes) - len(failed)} of {len(outcomes)} cases passed in {total:.0f} s; '
+          f'logs and bags under {out}')
+    if args.json:
+        Path(args.json).write_text(json.dumps([o.__dict__ for o in outcomes], indent=1))
+    return 1 if failed else 0
+
+
+def run_cases(cases, domains, out: Path, progress: bool = False) -> list:
+    """Warm the design store once, then run every case in turn (domain ids cycled)."""
+    from .harness import pick_domain, run_case, warm_design
+    if progress:
+        print('storing the controller design for the nodes (once) ...', flush=True)
+    warm_design()
+    outcomes = []
+    next_index = 0
+    for i, case in enumerate(cases):
+        domain = pick_domain(domains, next_index)
+        next_index = domains.index(domain) + 1
+        t0 = time.monotonic()
+        if progress:
+            print(f'[{i + 1}/{len(cases)}] {case.name} (domain {domain}) ...', end=' ',
+                  flush=True)
+        o = run_case(case, domain, out / case.name)
+        outcomes.append(o)
+        if progress:
+            print(f'{"pass" if o.passed else "FAIL"} ({time.monotonic() - t0:.1f} s)',
+                  flush=True)
+    return outcomes
+
+
+def _result(o) -> str:
+    return 'pass' if o.passed else 'FAIL'
+
+
+def markdown_table(outcomes) -> str:
+    def cell(text: str) -> str:
+        return text.replace('|', '\\|').replace('\n', ' ')
+    rows = ['| case | fault | expected | observed | result |', '|---|---|---|---|---|']
+    rows += [f'| `{o.name}` | {cell(o.fault)} | {cell(o.expected)} | {cell(o.observed)} | '
+             f'{_result(o)} |' for o in outcomes]
+    return '\n'.join(rows)
+
+
+def text_table(outcomes) -> str:
+    """A plain table: one block per case (the observed text is long)."""
+    lines = [f'{"case":<32} {"result":<6} fault / expected / observed']
+    for o in outcomes:
+        lines.append(f'{o.name:<32} {_result(o):<6} fault:    {o.fault}')
+        lines.append(f'{"":<39} expected: {o.expected}')
+        lines.append(f'{"":<39} observed: {o.observed}  ({o.seconds:.1f} s)')
+    return '\n'.join(lines)
