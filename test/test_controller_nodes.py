@@ -45,6 +45,7 @@ from dnc_mpc_ros.nodes.messages import (
     plan_of,
     time_msg,
 )
+from dnc_mpc_ros.nodes.diagnostics import ERROR
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle.closed_loop import linear_model_from_vehicle
 from dnc_mpc_ros.vehicle.controller import VehicleController, load_controller_config
@@ -87,7 +88,7 @@ class Bus:
 
     def __init__(self, ros: RosHarness, ctrl: VehicleController):
         self.ros, self.ctrl = ros, ctrl
-        n = self.node = ros.node('bus')
+        n = self.node = ros.node('vehicle_sim')   # it plays the simulator: the legitimate writer
         self.lm_pubs = {t: n.create_publisher(Float64MultiArray, t, LATCHED_QOS)
                         for t in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
                                   ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}
@@ -470,6 +471,84 @@ def test_an_implausible_linear_model_is_rejected_and_the_node_waits(ros, ctrl):
     assert not node.ready
     bus.publish_linear_model()               # the real one, later
     ros.spin_until(lambda: node.ready, 5.0, 'active with the plausible model')
+
+
+def _forged_model_publishers(ros, ctrl, name='forger'):
+    """A node not named vehicle_sim publishing a whole model with the sign of B flipped."""
+    forger = ros.node(name)
+    lm = ctrl.lm
+    pubs = {}
+    for topic, arr, labels in ((ifc.TOPIC_LM_A, lm.A_d, ('state', 'state')),
+                               (ifc.TOPIC_LM_B, -lm.B_d, ('state', 'input')),
+                               (ifc.TOPIC_LM_X_SS, lm.x_ss, ('state',)),
+                               (ifc.TOPIC_LM_U_SS, lm.u_ss, ('input',)),
+                               (ifc.TOPIC_LM_TS, [lm.Ts], ('seconds',))):
+        pubs[topic] = forger.create_publisher(Float64MultiArray, topic, LATCHED_QOS)
+        pubs[topic].publish(array_to_msg(arr, labels))
+    return forger
+
+
+def test_a_forged_linear_model_from_another_node_is_never_designed_on(ros, ctrl):
+    """A full forged model (B negated) from a node that is not vehicle_sim: refused while it
+    is on the topics, reported as an ERROR naming it; the real model is used once it goes."""
+    node = wheel_node(ros, ctrl, 'rear_right')
+    forger = _forged_model_publishers(ros, ctrl)
+    bus = Bus(ros, ctrl)
+    bus.publish_linear_model()
+    ros.spin_until(lambda: node.guard.refused > 0 and node.guard.foreign, 5.0, 'refused')
+    ros.spin_for(0.3)
+    assert not node.ready and node.ctrl is None
+    assert node.level() == ERROR
+    assert any('/forger' in names for names in node.guard.foreign.values())
+    diag = node.guard.status_values()
+    assert '/forger' in diag['foreign_publishers'] and int(diag['refused_messages']) >= 1
+    ros.remove(forger)
+    ros.spin_until(lambda: not node.guard.foreign, 5.0, 'the forger gone (graph refresh)')
+    bus.publish_linear_model()               # the simulator republishes until it starts
+    ros.spin_until(lambda: node.ready, 5.0, 'active with the real model')
+    np.testing.assert_array_equal(node.ctrl.lm.B_d, ctrl.lm.B_d)
+
+
+def test_a_foreign_state_publisher_is_refused_and_reported(ros, bus, ctrl):
+    node = wheel_node(ros, ctrl, 'front_left')
+    bus.connect([node])
+    effort = np.array(ctrl.lm.u_ss)
+    bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
+    rogue = ros.node('rogue_estimator')
+    pub = rogue.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+    ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0, 'rogue matched')
+    before = node.commands_sent
+    bus.publish(measured(ctrl, 1), effort, 2 * TS_NS)     # the real sample: refused as well
+    ros.spin_until(lambda: int(bus.diag.get('wheel_controller/front_left', {}).get(
+        'refused_messages', 0)) >= 1, 5.0, 'foreign publisher reported')
+    d = bus.diag['wheel_controller/front_left']
+    assert '/rogue_estimator' in d['foreign_publishers'] and int(d['refused_messages']) >= 1
+    assert d['message'].startswith('foreign publisher on /vehicle/velocity')
+    ros.spin_for(0.3)
+    assert node.commands_sent == before                  # nothing computed from it
+    ros.remove(rogue)
+    ros.spin_until(lambda: not node.guard.foreign, 5.0, 'the rogue gone')
+    bus.step(measured(ctrl, 2), effort, 3 * TS_NS, ['front_left'])
+    assert node.commands_sent == before + 1
+
+
+def test_a_plan_from_a_node_that_is_not_the_peer_is_refused(ros, bus, ctrl):
+    """A rogue on front_right's plan topic: front_left refuses every plan there, so its round
+    waits for the peer in vain and degrades to the D&C plan (never uses the forged plan)."""
+    node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=2, peer_timeout=0.3)
+    bus.connect([node])
+    rogue = ros.node('rogue_planner')
+    pub = rogue.create_publisher(JointTrajectory, ifc.plan_topic('front_right'), SAMPLE_QOS)
+    ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0, 'rogue matched')
+    x, effort = measured(ctrl, 1), np.array(ctrl.lm.u_ss)
+    bus.publish(x, effort, TS_NS)
+    pub.publish(plan_msg('front_right', TS_NS, 0, [399.0] * 8, TS_NS))
+    ros.spin_until(lambda: bus.n_cmds(['front_left']) == [1], 5.0, 'degraded command')
+    expected = reference(ctrl, DnCMPC(ctrl.design))(x, effort)[0]
+    assert bus.cmds['front_left'][0] == pytest.approx(expected, abs=1e-9)
+    assert node.core.degraded_samples == 1
+    assert node.guard.refused_on(node._plan_sub_of[1].topic_name) >= 1
+    assert node.level() == ERROR
 
 
 @pytest.mark.parametrize('attribution', ['value_optimal', 'kalman'])

@@ -281,6 +281,7 @@ def rig():
         probe = Probe(ros)
         overrides = [Parameter('start_delay', value=0.2),
                      Parameter('wait_for_controllers', value=False),
+                     Parameter('controllers', value=['sim_probe']),
                      Parameter('command_timeout', value=LONG_TIMEOUT),
                      Parameter('exit_on_done', value=False)]
         node = ros.add(VehicleSimNode(context=ros.context, parameter_overrides=overrides))
@@ -372,6 +373,35 @@ class TestNodeInProcess:
         assert not result.successful and 'read-only' in result.reason
         assert rig.node.command_timeout == LONG_TIMEOUT
 
+
+    def test_a_foreign_command_publisher_is_refused_and_its_wheel_held(self, rig):
+        """A second node on front_left's command topic: +400 N m from it after every sample is
+        never applied; the wheel is held at its last legitimate torque (not waited for), the
+        fault is an ERROR naming the rogue, and the wheel is commanded again once it is gone."""
+        probe, node, ros = rig.probe, rig.node, rig.ros
+        probe.step([-101.0, -102.0, 253.0, 254.0])
+        rogue = ros.node('rogue')
+        pub = rogue.create_publisher(WrenchStamped, ifc.torque_cmd_topic(FL), SAMPLE_QOS)
+        ros.spin_until(lambda: FL in node._tainted_wheels(), 5.0, what='the rogue refused')
+        _, before = probe.diag(node)
+        for _ in range(3):
+            stamp = _stamp_ns(probe.wheel_states[-1].header.stamp)
+            pub.publish(command_msg(FL, stamp, 400.0))
+            js = probe.step([77.0, -103.0, 255.0, 256.0])     # our FL command refused too
+            assert js.effort[0] == -101.0, 'front_left was not held'
+            np.testing.assert_allclose(js.effort[1:], [-103.0, 255.0, 256.0])
+        status, values = probe.diag(node)
+        assert status.level == DiagnosticStatus.ERROR and 'front_left' in status.message
+        assert '/rogue' in values['foreign_publishers']
+        assert int(values['refused_commands.front_left']) >= int(
+            before['refused_commands.front_left']) + 3
+        assert values['timeouts.front_left'] == before['timeouts.front_left']  # never waited
+        ros.remove(rogue)
+        ros.spin_until(lambda: not node._tainted_wheels(), 5.0, what='the rogue gone')
+        js = probe.step([78.0, -104.0, 257.0, 258.0])
+        np.testing.assert_allclose(js.effort, [78.0, -104.0, 257.0, 258.0])
+        status, values = probe.diag(node)
+        assert values['foreign_publishers'] == 'none'
 
     def test_timeout_holds_and_counts(self, rig):
         probe, node = rig.probe, rig.node
@@ -530,7 +560,8 @@ def test_executable_lockstep_with_a_controller_exits_by_itself_when_done(tmp_pat
     scenario = tmp_path / 'short.yaml'
     scenario.write_text('name: short\nduration: 0.5\ninitial_offset: {V: -1.0}\n')
     ros_args = ['--params-file', str(PARAMS_FILE), '-p', f'scenario:={scenario}',
-                '-p', 'start_delay:=3.0', '-p', 'wait_for_controllers:=false']
+                '-p', 'start_delay:=3.0', '-p', 'wait_for_controllers:=false',
+                '-p', 'controllers:=[sim_probe]']
     with RosHarness() as ros:
         probe = Probe(ros)
         probe.auto_command = [-210.0, -237.0, 346.0, 351.0]   # about u_ss, N m

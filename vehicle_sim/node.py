@@ -83,6 +83,7 @@ from dnc_mpc_ros.nodes.messages import (
 )
 from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import EXIT_OK, spin_node
+from dnc_mpc_ros.nodes.sources import SourceGuard
 
 from .parameters import load_vehicle_parameters
 from .plant import STIFF_METHODS, PlantError
@@ -151,7 +152,9 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'reltol': (DEFAULT_RELTOL, descriptor(
         'integrator relative tolerance', _D, low=1e-16, high=1e-2)),
     'controllers': ([ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
-        'node names that must be active (lifecycle) and subscribed before sample 0', _SA)),
+        'node names that must be active (lifecycle) and subscribed before sample 0, and the '
+        'only legitimate command publishers: wheel_controller_<w> for wheel w, any other name '
+        '(centralized_controller) for every wheel', _SA)),
     'wait_for_controllers': (True, descriptor(
         'hold sample 0 until every node of controllers is active; false: start after '
         'start_delay (open loop until commands come: for tests that play the controllers)',
@@ -231,6 +234,11 @@ class VehicleSimNode(Node):
                 WrenchStamped, ifc.torque_cmd_topic(wheel),
                 lambda msg, wheel=wheel: self._on_command(wheel, msg), SAMPLE_QOS)
             for wheel in ifc.WHEELS}
+        # one legitimate writer per command topic (see dnc_mpc_ros/nodes/sources.py)
+        self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
+        for wheel, sub in self._cmd_subs.items():
+            self.guard.watch(sub, command_sources(self.controllers, wheel))
+        self.refused_commands = dict.fromkeys(ifc.WHEELS, 0)   # samples held: foreign writer
         self._state_clients = {name: self.create_client(GetState, f'{name}/get_state')
                                for name in self.controllers} if self.wait_for_controllers else {}
         self._controller_state: dict[str, str] = dict.fromkeys(self._state_clients, 'unknown')
@@ -253,7 +261,7 @@ class VehicleSimNode(Node):
         self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll,
                                               clock=self._wall)
         self._diag_timer = self.create_timer(self._diag_throttle.period_s,
-                                             self.publish_diagnostics, clock=self._wall)
+                                             self._on_diagnostics_timer, clock=self._wall)
         self._run_timer = None
         self.publish_linear_model()
         self.get_logger().info(
@@ -301,10 +309,14 @@ class VehicleSimNode(Node):
         return dict(self.core.timeouts)
 
     def level(self) -> bytes:
-        if self.failed or self.exit_code == EXIT_START_TIMEOUT:
+        if self.failed or self.exit_code == EXIT_START_TIMEOUT or self.guard.foreign:
             return ERROR
         ev = self.core.last_events
         return WARN if (ev.timed_out or ev.rejected or self.state == 'waiting') else OK
+
+    def _on_diagnostics_timer(self) -> None:
+        self.guard.refresh()   # a foreign publisher that replaced one, the count unchanged
+        self.publish_diagnostics()
 
     def publish_diagnostics(self, force: bool = False, message: str | None = None) -> None:
         """The status of the simulator (rate-limited unless ``force``)."""
@@ -317,7 +329,9 @@ class VehicleSimNode(Node):
         if message is None:
             problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
                         (('timed out', ev.timed_out), ('rejected non-finite', ev.rejected),
-                         ('clamped', ev.clamped)) if wheels]
+                         ('clamped', ev.clamped),
+                         ('foreign command publisher, held', self._tainted_wheels()))
+                        if wheels]
             message = ('; '.join(problems) or 'ok') if self.state != 'waiting' else \
                 'waiting for: ' + ', '.join(self._missing()) if self._missing() else 'starting'
         values = {'state': self.state, 'sample': self.core.k, 'sim_time': self.core.sim_time,
@@ -327,8 +341,10 @@ class VehicleSimNode(Node):
         for kind, per_wheel in self.core.counters().items():
             for wheel, n in per_wheel.items():
                 values[f'{kind}.{wheel}'] = n
+        values.update(self.guard.status_values())
         for wheel in ifc.WHEELS:
             values[f'wrong_stamp.{wheel}'] = self.wrong_stamp[wheel]
+            values[f'refused_commands.{wheel}'] = self.refused_commands[wheel]
             stats = self.latency[wheel]
             values.update({f'{k}.{wheel}': v for k, v in stats.summary_ms('latency').items()})
             if self.mode == 'realtime':
@@ -338,8 +354,34 @@ class VehicleSimNode(Node):
                                           self.core.outputs().sim_time_ns))
 
     # ------------------------------------------------------------------ callbacks
+    def _tainted_wheels(self) -> tuple[str, ...]:
+        """Wheels whose command topic has a foreign publisher now."""
+        foreign = self.guard.foreign
+        return tuple(w for w, sub in self._cmd_subs.items() if sub.topic_name in foreign)
+
+    def _hold_tainted(self) -> None:
+        """A wheel whose command topic has a foreign publisher is held at its previous
+        torque for the current sample (counted), instead of being waited for or driven by
+        the forged commands."""
+        if self.state != 'running':
+            return
+        for wheel in self._tainted_wheels():
+            if wheel in self.core.missing_commands():
+                i = ifc.WHEELS.index(wheel)
+                self.core.accept_command(wheel, float(self.core.held[i]), self.core.k)
+                self.refused_commands[wheel] += 1
+
+    def _on_foreign(self) -> None:
+        """A command topic got or lost a foreign publisher: say so at once."""
+        self.publish_diagnostics(force=True)
+
     def _on_command(self, wheel: str, msg: WrenchStamped) -> None:
         if self.state != 'running':
+            return
+        if not self.guard.allows(self._cmd_subs[wheel]):
+            self._hold_tainted()
+            if self.mode == 'lockstep' and self.core.all_commands_in():
+                self._step()
             return
         stamp_ns, value = command_of(msg)
         k = self.core.k
@@ -473,7 +515,13 @@ class VehicleSimNode(Node):
         self.publish_diagnostics(force=True)
 
     def _on_timeout_poll(self) -> None:
-        if self.state != 'running' or time.monotonic() - self._published_at < self.command_timeout:
+        if self.state != 'running':
+            return
+        self._hold_tainted()
+        if self.core.all_commands_in():
+            self._step()
+            return
+        if time.monotonic() - self._published_at < self.command_timeout:
             return
         self.get_logger().warn(
             f'sample {self.core.k}: no command from {", ".join(self.core.missing_commands())} '
@@ -495,6 +543,7 @@ class VehicleSimNode(Node):
         if self.state != 'running':
             return
         tick_at = time.monotonic()
+        self._hold_tainted()
         t0 = time.perf_counter()
         try:
             out = self.core.advance()
@@ -545,6 +594,20 @@ class VehicleSimNode(Node):
                 if left <= 0.0 or not p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
                     break
             self.context.try_shutdown()
+
+
+def command_sources(controllers: Sequence[str], wheel: str) -> list[str]:
+    """The nodes of ``controllers`` that may publish ``wheel``'s torque command: its own
+    wheel controller, and any node that is not a wheel controller (the centralized one, or a
+    test playing the controllers)."""
+    wheel_nodes = {ifc.wheel_node_name(w) for w in ifc.WHEELS}
+    names = [c for c in controllers
+             if c.rsplit('/', 1)[-1] == ifc.wheel_node_name(wheel)
+             or c.rsplit('/', 1)[-1] not in wheel_nodes]
+    if not names:
+        raise ValueError(f"parameter 'controllers': no node may command {wheel} (expected "
+                         f'{ifc.wheel_node_name(wheel)} or a centralized controller)')
+    return names
 
 
 def _one_of(name: str, value: str, choices: Sequence[str]) -> str:

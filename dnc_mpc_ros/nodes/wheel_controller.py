@@ -84,6 +84,7 @@ from dnc_mpc_ros.nodes.messages import (
 )
 from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import spin_node
+from dnc_mpc_ros.nodes.sources import SourceGuard
 from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
 
 NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
@@ -125,6 +126,9 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'autostart': (True, descriptor(
         'configure and activate by itself once the linear model is in (else wait for a '
         'lifecycle manager)', _B)),
+    'plant_node': (ifc.SIMULATOR_NODE, descriptor(
+        'the only node whose state and linear-model messages are accepted (a message on a '
+        'topic that another node also publishes on is refused)', _S)),
 }
 
 
@@ -164,6 +168,9 @@ class ControllerNodeBase(LifecycleNode):
         self.linear_model_timeout = float(p['linear_model_timeout'])
         self.plant_timeout = float(p['plant_timeout'])
         self.autostart = bool(p['autostart'])
+        self.plant_node = str(p['plant_node'])
+        # one legitimate writer per input topic (see dnc_mpc_ros/nodes/sources.py)
+        self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
         self.ctrl: VehicleController | None = None
         self.exit_code = 0
         self.commanding = False          # lifecycle state 'active'
@@ -182,9 +189,11 @@ class ControllerNodeBase(LifecycleNode):
         self._problem = ''               # the current fault, for diagnostics
         self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
         self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, 10)
-        self._lm_subs = [self.create_subscription(
+        self._lm_subs = {topic: self.create_subscription(
             Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
-            LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES]
+            LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES}
+        for sub in self._lm_subs.values():
+            self.guard.watch(sub, [self.plant_node])
         # The simulation clock (the reference of the gate's "from the future" check): the
         # node's own ROS clock when it follows /clock (use_sim_time:=true, as the runner and
         # the launch file set it), else a /clock subscription of its own; one either way.
@@ -240,6 +249,11 @@ class ControllerNodeBase(LifecycleNode):
             self._log_waiting()
 
     def _on_linear_model(self, topic: str, msg: Float64MultiArray) -> None:
+        if not self.guard.allows(self._lm_subs[topic]):
+            # a forged model and the real one cannot be told apart: wait until the foreign
+            # publisher is gone (the simulator republishes its model until it starts)
+            self._lm.pop(topic, None)
+            return
         if self.ctrl is not None or self.exit_code:
             return  # configured once (a republished model is ignored), or failed for good
         try:
@@ -389,6 +403,13 @@ class ControllerNodeBase(LifecycleNode):
         self._input_subs = [self.create_subscription(
             STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), SAMPLE_QOS)
             for t in ifc.STATE_TOPICS]
+        self._input_sub_of = dict(zip(ifc.STATE_TOPICS, self._input_subs))
+        for sub in self._input_subs:
+            self.guard.watch(sub, [self.plant_node])
+
+    def _on_foreign(self) -> None:
+        """An input topic got or lost a foreign publisher: say so at once."""
+        self.publish_diagnostics(force=True)
 
     def _observe_clock(self, ns: int) -> None:
         if self.gate is None:
@@ -405,6 +426,8 @@ class ControllerNodeBase(LifecycleNode):
         """The simulator restarted: forget per-run state (subclasses add theirs)."""
 
     def _on_state(self, topic: str, msg) -> None:
+        if not self.guard.allows(self._input_sub_of[topic]):
+            return   # refused (counted): the sample goes unanswered, the plant holds
         now = time.monotonic()
         self._last_state_at = now
         if self.plant_lost:
@@ -473,7 +496,7 @@ class ControllerNodeBase(LifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def level(self) -> bytes:
-        if self.exit_code or self.plant_lost:
+        if self.exit_code or self.plant_lost or self.guard.foreign:
             return ERROR
         if not self.commanding:
             return WARN
@@ -481,6 +504,7 @@ class ControllerNodeBase(LifecycleNode):
         return WARN if (r is not None and (r.held or r.fallback or r.degraded)) else OK
 
     def _diagnostics_tick(self) -> None:
+        self.guard.refresh()   # a foreign publisher that replaced one, the count unchanged
         self.publish_diagnostics()
 
     def publish_diagnostics(self, force: bool = False, level: bytes | None = None) -> None:
@@ -491,7 +515,11 @@ class ControllerNodeBase(LifecycleNode):
             return
         self._diag_throttle.sent(level, now)
         r = self.last_result
-        if self._problem:
+        foreign = self.guard.foreign
+        if foreign:
+            message = 'foreign publisher on ' + '; '.join(
+                f'{t} ({", ".join(n)})' for t, n in sorted(foreign.items()))
+        elif self._problem:
             message = self._problem
         elif not self.commanding:
             message = 'waiting for the linear model' if self.ctrl is None else 'inactive'
@@ -502,7 +530,7 @@ class ControllerNodeBase(LifecycleNode):
                   'timing': self.timing, 'commands_sent': self.commands_sent,
                   'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
                   'rejected_models': self.rejected_models,
-                  'internal_errors': self.internal_errors}
+                  'internal_errors': self.internal_errors, **self.guard.status_values()}
         if self.gate is not None:
             values.update(self.gate.counters())
         if self.ctrl is not None:
@@ -632,6 +660,9 @@ class WheelControllerNode(ControllerNodeBase):
                 JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
                 lambda raw, l=l: self.guarded(self._on_peer_plan, l, raw), SAMPLE_QOS,
                 raw=True) for l in self.core.peers]
+            self._plan_sub_of = dict(zip(self.core.peers, self._plan_subs))
+            for l, sub in self._plan_sub_of.items():
+                self.guard.watch(sub, [ifc.wheel_node_name(ifc.WHEELS[l])])
             self._plan_topics = {l: ifc.plan_topic(ifc.WHEELS[l]) for l in self.core.peers}
             # one one-shot timer: the real-time deadline, or the lock-step peer timeout
             wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
@@ -716,8 +747,8 @@ class WheelControllerNode(ControllerNodeBase):
             self._round_timer.reset()
 
     def _on_peer_plan(self, l: int, raw: bytes) -> None:
-        if not self.commanding:
-            return
+        if not self.commanding or not self.guard.allows(self._plan_sub_of[l]):
+            return   # refused plans are missing ones: the round times out, degrades
         peer = ifc.WHEELS[l]
         topic = self._plan_topics[l]
         try:
