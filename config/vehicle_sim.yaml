@@ -28,7 +28,10 @@
     abstol: 1.0e-10
     reltol: 1.0e-8
     # the controller nodes that must be active (lifecycle state) and subscribed to the state
-    # topics before sample 0; the centralized run names [centralized_controller]
+    # topics before sample 0; the centralized run names [centralized_controller]. They are
+    # also the only accepted command publishers: wheel_controller_<w> for wheel w, another
+    # name (centralized_controller) for all four; a wheel whose topic has any other
+    # publisher is held at its previous torque (an ERROR naming it)
     controllers: [wheel_controller_front_left, wheel_controller_front_right,
                   wheel_controller_rear_left, wheel_controller_rear_right]
     # false: do not wait for them (start after start_delay: open loop until commands come)
@@ -36,6 +39,15 @@
     # comma-separated node names that must subscribe to every per-sample topic before sample 0
     # (e.g. "bag_recorder", so that the bag holds the whole run)
     wait_for_subscribers: ""
+    # lock-step: a recorder node (e.g. "bag_recorder") that the simulator never runs more than
+    # max_recorder_lag samples ahead of, by the recorder's recording/progress topic; ""= none
+    paced_by: ""
+    max_recorder_lag: 20
+    # longest wait for a lagging recorder; then the run goes on unpaced until it catches up
+    # (warned and counted; the recorder reports what its bag misses), s. A recorder stopped
+    # for 3 s needs about 5 s: after it resumes, DDS re-sends what it missed on its next
+    # heartbeat
+    recorder_timeout: 10.0
     # longest wait for all of the above; then the node exits with code 4 naming what is
     # missing (a design on a machine without a stored one takes about 15 s), s
     start_timeout: 60.0

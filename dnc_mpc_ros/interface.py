@@ -38,6 +38,9 @@ TOPIC_YAW_RATE = 'vehicle/yaw_rate'          # geometry_msgs/TwistStamped, rad/s
 TOPIC_WHEEL_STATES = 'vehicle/wheel_states'  # sensor_msgs/JointState
 TOPIC_CLOCK = '/clock'                       # rosgraph_msgs/Clock
 TOPIC_DIAGNOSTICS = '/diagnostics'           # diagnostic_msgs/DiagnosticArray
+#: bag_recorder -> vehicle_sim: the latest /clock the recorder has recorded (rosgraph_msgs/Clock);
+#: a lock-step simulator with ``paced_by`` waits for it (not recorded itself)
+TOPIC_RECORDER_PROGRESS = 'recording/progress'
 
 LINEAR_MODEL_PREFIX = 'vehicle/linear_model/'
 TOPIC_LM_A = LINEAR_MODEL_PREFIX + 'a_d'                  # Float64MultiArray, 7 x 7

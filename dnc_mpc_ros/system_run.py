@@ -84,8 +84,10 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                            *_ros_args({'scenario': spec.scenario, 'mode': timing,
                                        'sample_time': float(spec.sample_time),
                                        'controllers': '[' + ','.join(controllers) + ']',
-                                       # the bag must hold every sample from sample 0 on
+                                       # the bag must hold every sample from sample 0 on,
+                                       # and the simulator never runs far ahead of it
                                        'wait_for_subscribers': 'bag_recorder',
+                                       'paced_by': 'bag_recorder',
                                        'tolerate_timeouts': spec.tolerate_timeouts})]
     return cmds
 
@@ -135,12 +137,29 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
         for fh in logs.values():
             fh.close()
     procs.pop('cpu_hog', None)
+    recorder = procs['bag_recorder']
+    if recorder.returncode != 0:
+        from .nodes.bag_recorder import EXIT_INCOMPLETE
+        why = ('the bag misses messages its publishers reported'
+               if recorder.returncode == EXIT_INCOMPLETE else
+               f'bag_recorder exited with {recorder.returncode}')
+        raise RuntimeError(f'{spec.name}: {why}; see {run_dir}/bag_recorder.log')
+    gaps = delivery_gaps(bag_dir)
+    if gaps:
+        raise RuntimeError(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
     metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
     metrics.update(timing_metrics(metrics['diagnostics']))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
                     'bag': str(bag_dir), 'wall_time_s': wall,
                     'exit_codes': {n: p.returncode for n, p in procs.items()}})
     return metrics
+
+
+def delivery_gaps(bag_dir: Path) -> list:
+    """What the publishers reported publishing that the bag does not hold (delivery.py)."""
+    from .delivery import check_messages
+    from .recording import read_bag, summarize_bag
+    return check_messages(read_bag(bag_dir), summarize_bag(bag_dir))
 
 
 def timing_metrics(last_status: dict[str, dict[str, str]]) -> dict:

@@ -68,7 +68,8 @@ def _nodes(context):
                parameters=[os.path.join(config, 'vehicle_sim.yaml'),
                            {'scenario': arg['scenario'], 'mode': timing,
                             'controllers': controllers,
-                            'wait_for_subscribers': 'bag_recorder' if record else ''}],
+                            'wait_for_subscribers': 'bag_recorder' if record else '',
+                            'paced_by': 'bag_recorder' if record else ''}],
                output='screen')
     actions.append(sim)
     # the run is over when the simulator is: stop the controllers and close the bag

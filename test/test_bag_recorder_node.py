@@ -309,3 +309,49 @@ def test_with_wait_for_commands_clock_comes_only_after_the_command_publishers(tm
         ros.spin_until(lambda: '/clock' in recorder._subscriptions_by_topic, 10.0,
                        '/clock subscribed after the commands matched')
         assert all(p.get_subscription_count() >= 1 for p in pubs)
+
+
+def _counts_status(name: str, counts: dict[str, int]) -> DiagnosticArray:
+    from diagnostic_msgs.msg import KeyValue
+
+    from dnc_mpc_ros.delivery import published_values
+    values = [KeyValue(key=k, value=str(v)) for k, v in published_values(counts).items()]
+    return DiagnosticArray(status=[DiagnosticStatus(name=name, message='ok', values=values)])
+
+
+@pytest.mark.parametrize('sent, code', [(5, 0), (3, 6)], ids=['complete', 'two_lost'])
+def test_recorder_process_compares_counts_with_what_publishers_reported(
+        tmp_path: Path, sent: int, code: int) -> None:
+    """A publisher reports in /diagnostics that it published 5 velocities since its first
+    status; when the bag holds fewer the recorder logs the gap and exits 6 (else 0). It also
+    echoes every /clock on recording/progress (the simulator's pacing)."""
+    with RosHarness() as ros, NodeProcess.module(
+            'dnc_mpc_ros.nodes.bag_recorder', tmp_path,
+            ros_args=['-p', f'output:={tmp_path / "bag"}']) as recorder:
+        recorder.wait_for_output('recording 19 topics')
+        probe = ros.node('probe')
+        progress: list[Clock] = []
+        probe.create_subscription(Clock, ifc.TOPIC_RECORDER_PROGRESS, progress.append,
+                                  SAMPLE_QOS)
+        clock_pub = probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10)
+        velocity_pub = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+        diag_pub = probe.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, SAMPLE_QOS)
+        wait_for_subscribers(ros, [clock_pub, velocity_pub, diag_pub])
+        diag_pub.publish(_counts_status('probe', {fq(ifc.TOPIC_VELOCITY): 0,
+                                                  ifc.TOPIC_DIAGNOSTICS: 1}))
+        for k in range(1, sent + 1):
+            clock_pub.publish(_clock(k * TS_NS))
+            velocity_pub.publish(_twist(float(k)))
+        diag_pub.publish(_counts_status('probe', {fq(ifc.TOPIC_VELOCITY): 5,
+                                                  ifc.TOPIC_DIAGNOSTICS: 2}))
+        for pub in (clock_pub, velocity_pub, diag_pub):
+            assert pub.wait_for_all_acked(ACK_TIMEOUT)
+        ros.spin_until(lambda: len(progress) == sent, 5.0, what='progress of every clock')
+        rc = recorder.stop(signal.SIGINT)
+    assert rc == code, recorder.stderr
+    assert [p.clock.nanosec for p in progress] == [k * TS_NS for k in range(1, sent + 1)]
+    if code:
+        assert ('incomplete recording: /vehicle/velocity: recorded 3 of 5 published by probe '
+                '(2 lost)') in recorder.stderr
+    else:
+        assert 'complete: every topic holds what its publishers reported' in recorder.stderr

@@ -152,3 +152,53 @@ def test_run_reports_bad_input_in_one_line_with_exit_code_2(tmp_path, capsys, ca
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('dnc-mpc run: error: ') and why in err[0], err
+
+
+def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_path, reference):
+    """SIGSTOP of bag_recorder for 3 s in the middle of a lock-step run (SIGCONT after): the
+    simulator waits for it (at most max_recorder_lag samples ahead) instead of running on, so
+    the bag holds every sample and the delivery check finds no gap."""
+    import signal
+    import subprocess
+    import time
+
+    from dnc_mpc_ros.recording import read_bag
+    from dnc_mpc_ros.system_run import _stop_all, commands, delivery_gaps, ros_env
+
+    spec = RunSpec(name='stalled', mode='dnc', iterations=0, scenario='cornering_long',
+                   out_dir=tmp_path)
+    bag = tmp_path / 'bag'
+    env = ros_env()
+    procs, logs = {}, {}
+    try:
+        for name, cmd in commands(spec, bag).items():
+            logs[name] = tmp_path / f'{name}.log'
+            procs[name] = subprocess.Popen(cmd, env=env, stdout=open(logs[name], 'w'),
+                                           stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while 'starting: sample 0' not in logs['vehicle_sim'].read_text():
+            assert time.monotonic() < deadline and procs['vehicle_sim'].poll() is None, \
+                logs['vehicle_sim'].read_text()
+            time.sleep(0.05)
+        time.sleep(0.5)
+        procs['bag_recorder'].send_signal(signal.SIGSTOP)
+        time.sleep(3.0)
+        stalled_sim_alive = procs['vehicle_sim'].poll() is None
+        procs['bag_recorder'].send_signal(signal.SIGCONT)
+        procs['vehicle_sim'].wait(timeout=180)
+    finally:
+        procs['bag_recorder'].send_signal(signal.SIGCONT)
+        _stop_all(procs)
+    assert stalled_sim_alive, 'the run was over before the stall ended: not a test of pacing'
+    assert {n: p.returncode for n, p in procs.items()} == dict.fromkeys(procs, 0), \
+        logs['bag_recorder'].read_text()[-2000:]
+    assert delivery_gaps(bag) == []
+    msgs = read_bag(bag)
+    assert sum(m.topic == '/vehicle/wheel_states' for m in msgs) == 601
+    assert sum(m.topic == '/wheel/front_left/torque_cmd' for m in msgs) == 601
+    sim = [{kv.key: kv.value for kv in s.values} for m in msgs if m.topic == '/diagnostics'
+           for s in m.msg.status if s.name == 'vehicle_sim'][-1]
+    assert int(sim['recorder_waits']) >= 1 and int(sim['recorder_stalls']) == 0
+    assert int(sim['recorder_lag_max']) <= 20
+    assert sum(int(sim[f'timeouts.{w}']) for w in ('front_left', 'front_right', 'rear_left',
+                                                    'rear_right')) == 0

@@ -66,6 +66,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.delivery import published_values
 from dnc_mpc_ros.nodes.diagnostics import (
     ERROR,
     OK,
@@ -76,6 +77,7 @@ from dnc_mpc_ros.nodes.diagnostics import (
 )
 from dnc_mpc_ros.nodes.messages import (
     LATCHED_QOS,
+    PUBLISH_QOS,
     SAMPLE_QOS,
     StateMessages,
     array_to_msg,
@@ -130,6 +132,7 @@ _S = ParameterType.PARAMETER_STRING
 _D = ParameterType.PARAMETER_DOUBLE
 _B = ParameterType.PARAMETER_BOOL
 _SA = ParameterType.PARAMETER_STRING_ARRAY
+_I = ParameterType.PARAMETER_INTEGER
 
 #: name -> (default, descriptor); the defaults are also in config/vehicle_sim.yaml
 PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
@@ -162,6 +165,15 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'wait_for_subscribers': ('', descriptor(
         'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
         'per-sample topic before sample 0', _S)),
+    'paced_by': ('', descriptor(
+        "lock-step: a recorder node (e.g. bag_recorder) the simulator never runs more than "
+        "max_recorder_lag samples ahead of (its recording/progress); '' = not paced", _S)),
+    'max_recorder_lag': (20, descriptor(
+        'lock-step with paced_by: samples the recorder may lag behind before the simulator '
+        'waits for it', _I)),
+    'recorder_timeout': (10.0, descriptor(
+        'lock-step with paced_by: longest wait for a lagging recorder (then the run goes on '
+        'unpaced until it catches up, warned and counted), s', _D, low=0.01, high=3600.0)),
     'start_timeout': (60.0, descriptor(
         'longest wait for the controllers and subscribers; then exit with code 4, naming '
         'what is missing, s', _D, low=0.0, high=3600.0)),
@@ -210,23 +222,32 @@ class VehicleSimNode(Node):
         self.exit_on_done = bool(p['exit_on_done'])
         self.wait_for_subscribers = [n.strip() for n in str(p['wait_for_subscribers']).split(',')
                                      if n.strip()]
+        self.paced_by = str(p['paced_by']).strip()
+        self.max_recorder_lag = int(p['max_recorder_lag'])
+        if self.max_recorder_lag < 1:
+            raise ValueError(f"parameter 'max_recorder_lag' must be >= 1; got "
+                             f'{self.max_recorder_lag}')
+        self.recorder_timeout = float(p['recorder_timeout'])
         self.core = _build_core(p)
+        self._ts_ns = round(self.core.Ts * 1e9)
         self.state = 'waiting'
         self.failed = False
         self.exit_code = EXIT_OK
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         pub = self.create_publisher
-        self._pub_clock = pub(ClockMsg, ifc.TOPIC_CLOCK, SAMPLE_QOS)
-        self._pub_v = pub(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
-        self._pub_beta = pub(Vector3Stamped, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
-        self._pub_r = pub(TwistStamped, ifc.TOPIC_YAW_RATE, SAMPLE_QOS)
-        self._pub_wheels = pub(JointState, ifc.TOPIC_WHEEL_STATES, SAMPLE_QOS)
-        self._pub_diag = pub(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, SAMPLE_QOS)
+        self._pub_clock = pub(ClockMsg, ifc.TOPIC_CLOCK, PUBLISH_QOS)
+        self._pub_v = pub(TwistStamped, ifc.TOPIC_VELOCITY, PUBLISH_QOS)
+        self._pub_beta = pub(Vector3Stamped, ifc.TOPIC_SIDESLIP, PUBLISH_QOS)
+        self._pub_r = pub(TwistStamped, ifc.TOPIC_YAW_RATE, PUBLISH_QOS)
+        self._pub_wheels = pub(JointState, ifc.TOPIC_WHEEL_STATES, PUBLISH_QOS)
+        self._pub_diag = pub(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, PUBLISH_QOS)
         self._sample_pubs = (self._pub_clock, self._pub_v, self._pub_beta, self._pub_r,
                              self._pub_wheels, self._pub_diag)
         self._msgs = StateMessages()
         self._clock_msg = ClockMsg()
+        self.samples_published = 0       # each sample: one message on every state topic
+        self.diagnostics_published = 0
         self._lm_pubs = {topic: pub(Float64MultiArray, topic, LATCHED_QOS)
                          for topic in ifc.LINEAR_MODEL_TOPICS}
         self._cmd_subs = {
@@ -239,6 +260,18 @@ class VehicleSimNode(Node):
         for wheel, sub in self._cmd_subs.items():
             self.guard.watch(sub, command_sources(self.controllers, wheel))
         self.refused_commands = dict.fromkeys(ifc.WHEELS, 0)   # samples held: foreign writer
+        # pacing by the recorder: the latest sample it has recorded, and a sample held back
+        self.recorder_k = -1
+        self.recorder_waits = 0          # samples held back for the recorder
+        self.recorder_stalls = 0         # waits that ran out (the run went on unpaced)
+        self.recorder_lag_max = 0        # samples, the most the recorder was behind
+        self._paced: tuple[SampleOutputs, float] | None = None
+        self._paced_since = 0.0
+        self._unpaced = False            # after a stall, until the recorder catches up
+        if self.paced_by:
+            self._progress_sub = self.create_subscription(
+                ClockMsg, ifc.TOPIC_RECORDER_PROGRESS, self._on_recorder_progress, SAMPLE_QOS)
+            self.guard.watch(self._progress_sub, [self.paced_by])
         self._state_clients = {name: self.create_client(GetState, f'{name}/get_state')
                                for name in self.controllers} if self.wait_for_controllers else {}
         self._controller_state: dict[str, str] = dict.fromkeys(self._state_clients, 'unknown')
@@ -297,6 +330,7 @@ class VehicleSimNode(Node):
         if self._published_at:
             self.period.add(tick_at - self._published_at)
         self._published_at = tick_at
+        self.samples_published += 1
         self._pub_clock.publish(self._clock_msg)
         self._pub_v.publish(m.velocity)
         self._pub_beta.publish(m.sideslip)
@@ -325,6 +359,7 @@ class VehicleSimNode(Node):
         if not force and not self._diag_throttle.due(level, now):
             return
         self._diag_throttle.sent(level, now)
+        self.diagnostics_published += 1
         ev = self.core.last_events
         if message is None:
             problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
@@ -342,6 +377,14 @@ class VehicleSimNode(Node):
             for wheel, n in per_wheel.items():
                 values[f'{kind}.{wheel}'] = n
         values.update(self.guard.status_values())
+        if self.paced_by:
+            values.update({'recorder_sample': self.recorder_k,
+                           'recorder_lag_max': self.recorder_lag_max,
+                           'recorder_waits': self.recorder_waits,
+                           'recorder_stalls': self.recorder_stalls})
+        values.update(published_values(
+            {p.topic_name: (self.diagnostics_published if p is self._pub_diag
+                            else self.samples_published) for p in self._sample_pubs}))
         for wheel in ifc.WHEELS:
             values[f'wrong_stamp.{wheel}'] = self.wrong_stamp[wheel]
             values[f'refused_commands.{wheel}'] = self.refused_commands[wheel]
@@ -377,6 +420,11 @@ class VehicleSimNode(Node):
 
     def _on_command(self, wheel: str, msg: WrenchStamped) -> None:
         if self.state != 'running':
+            return
+        if self._paced is not None:
+            # the integrated sample is held back for the recorder: nobody has seen it, so a
+            # command now is for an earlier sample
+            self.wrong_stamp[wheel] += 1
             return
         if not self.guard.allows(self._cmd_subs[wheel]):
             self._hold_tainted()
@@ -458,6 +506,8 @@ class VehicleSimNode(Node):
         missing = [f'{n} ({s})' for n, s in self._controller_state.items() if s != 'active']
         missing += [f'{n} (not subscribed)' for n in self._missing_subscribers()
                     if self._controller_state.get(n, 'active') == 'active']
+        if not missing and not self.guard.settled():
+            missing = ['the graph to name every command publisher']
         if missing or self._publishers_matched():
             self._unmatched_since = None
             return missing
@@ -517,6 +567,9 @@ class VehicleSimNode(Node):
     def _on_timeout_poll(self) -> None:
         if self.state != 'running':
             return
+        if self._paced is not None:
+            self._release_paced()
+            return
         self._hold_tainted()
         if self.core.all_commands_in():
             self._step()
@@ -559,6 +612,49 @@ class VehicleSimNode(Node):
             self.get_logger().warn(f'sample {out.k - 1}: no command from '
                                    f'{", ".join(events.timed_out)} by the tick; holding the '
                                    'previous torque', throttle_duration_sec=WARN_THROTTLE_S)
+        lag = out.k - self.recorder_k
+        if self.paced_by:
+            self.recorder_lag_max = max(self.recorder_lag_max, lag - 1)
+        if self.paced_by and self.mode == 'lockstep' and lag > self.max_recorder_lag \
+                and not self._unpaced:
+            self._paced, self._paced_since = (out, tick_at), time.monotonic()
+            self.recorder_waits += 1
+            return      # published by _release_paced once the recorder has caught up
+        self._emit(out, tick_at)
+
+    def _on_recorder_progress(self, msg: ClockMsg) -> None:
+        if not self.guard.allows(self._progress_sub):
+            return
+        k = (msg.clock.sec * NS_PER_S + msg.clock.nanosec) // self._ts_ns
+        self.recorder_k = max(self.recorder_k, int(k))
+        if self._paced is not None:
+            self._release_paced()
+        elif self._unpaced and self.core.k - self.recorder_k <= self.max_recorder_lag:
+            self._unpaced = False
+            self.get_logger().info(f'the recorder caught up (sample {self.recorder_k}): '
+                                   'paced by it again')
+
+    def _release_paced(self) -> None:
+        """Publish the sample held back for the recorder once it is within the lag, or once
+        ``recorder_timeout`` has passed (then unpaced until it catches up)."""
+        out, tick_at = self._paced
+        if out.k - self.recorder_k > self.max_recorder_lag:
+            waited = time.monotonic() - self._paced_since
+            if waited < self.recorder_timeout:
+                return
+            self.recorder_stalls += 1
+            self._unpaced = True
+            self.get_logger().warning(
+                f'{self.paced_by} is {out.k - self.recorder_k} samples behind and did not '
+                f'catch up within {self.recorder_timeout:g} s: going on unpaced (its bag may '
+                'miss messages; it reports them)')
+        self._paced = None
+        # the wait is the recorder's, not the controllers': the sample starts now
+        self._emit(out, time.monotonic())
+
+    def _emit(self, out: SampleOutputs, tick_at: float) -> None:
+        """Publish an integrated sample, the status when due, and end the run after the
+        last."""
         self._publish_sample(out, tick_at)
         if self._diag_throttle.due(self.level(), time.monotonic()):
             self.publish_diagnostics()

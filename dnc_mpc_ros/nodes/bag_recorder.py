@@ -33,11 +33,13 @@ from typing import Any
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.delivery import DeliveryLedger
 from dnc_mpc_ros.nodes.messages import LATCHED_QOS
 from dnc_mpc_ros.nodes.ros_main import spin_node
 from dnc_mpc_ros.recording import BagWriter, message_class
@@ -55,11 +57,18 @@ LATCHED_TOPICS: tuple[str, ...] = ifc.LINEAR_MODEL_TOPICS
 #: order.
 TOPIC_TYPES: dict[str, str] = dict(ifc.TOPIC_TYPES)
 
-#: Per-sample topics: reliable volatile like ``SAMPLE_QOS``, with a deeper queue so a busy
-#: recorder does not drop samples (depth does not affect QoS matching).
-RECORD_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+#: Per-sample topics: reliable volatile like ``SAMPLE_QOS``, keep-all: a message delivered to
+#: the recorder is never overwritten by a newer one before it is written (history does not
+#: affect QoS matching). What a publisher's own queue drops is caught by the delivery check.
+RECORD_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_ALL,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: ``recording/progress``: the latest /clock recorded, for a simulator paced by the recorder
+PROGRESS_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: exit code of a recording that misses messages its publishers reported (see delivery.py)
+EXIT_INCOMPLETE = 6
 #: ``/clock`` with ``clock_best_effort``: matches any clock publisher, but a best-effort reader
 #: drops what arrives before it has discovered the writer (and under load).
 CLOCK_BEST_EFFORT_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
@@ -122,11 +131,17 @@ class BagRecorderNode(Node):
 
         self.stamp_ns = 0
         self.errors = 0
+        self.exit_code = 0
+        self.ledger = DeliveryLedger()
+        self.gaps: list = []           # filled at close: what the publishers sent, not here
         self._counts: dict[str, int] = {}
         self._clock_backwards_warned = False
         # Contract name -> fully qualified name (namespace and remapping applied).
         resolved = {name: self.resolve_topic_name(name) for name in names}
         self._clock_topic = self.resolve_topic_name(ifc.TOPIC_CLOCK)
+        self._diagnostics_topic = self.resolve_topic_name(ifc.TOPIC_DIAGNOSTICS)
+        self._pub_progress = self.create_publisher(Clock, ifc.TOPIC_RECORDER_PROGRESS,
+                                                   PROGRESS_QOS)
         self._record_clock = ifc.TOPIC_CLOCK in resolved
         self.bag_path = Path(output)
         try:
@@ -227,6 +242,7 @@ class BagRecorderNode(Node):
                 'ns; holding stamps at the latest time so the bag stays monotone')
         if self._record_clock:
             self._record(self._clock_topic, raw)
+        self._pub_progress.publish(raw)   # a paced simulator goes on (same bytes: a Clock)
 
     def _record(self, topic: str, raw: bytes) -> None:
         """Write one raw message at the current sim time; log, never raise, on failure. A
@@ -237,6 +253,10 @@ class BagRecorderNode(Node):
                 return
             self._latched_last[topic] = raw
         self._counts[topic] += 1
+        if topic not in self._latched_last:
+            self.ledger.recorded(topic)
+        if topic == self._diagnostics_topic:
+            self._account_diagnostics(raw)
         if self.bag.closed:
             return
         try:
@@ -246,14 +266,42 @@ class BagRecorderNode(Node):
             self.get_logger().error(f'{topic}: message not recorded: {exc}',
                                     throttle_duration_sec=5.0)
 
+    def _account_diagnostics(self, raw: bytes) -> None:
+        """Note the publishers' own counts (``published.*`` values) of a status."""
+        try:
+            msg = deserialize_message(raw, DiagnosticArray)
+        except Exception as exc:  # noqa: BLE001 - recorded anyway; only not accounted
+            self.get_logger().warning(f'{self._diagnostics_topic}: undecodable status: {exc}',
+                                      throttle_duration_sec=5.0)
+            return
+        for status in msg.status:
+            self.ledger.status(status.name, {kv.key: kv.value for kv in status.values})
+
+    def check_delivery(self) -> list:
+        """Compare what was recorded with what the publishers reported; log one error line
+        per gap and set :attr:`exit_code` to :data:`EXIT_INCOMPLETE` if there is one."""
+        recorded = [t for t in self._counts if t not in self._latched_last]
+        self.gaps = self.ledger.gaps(recorded)
+        for gap in self.gaps:
+            self.get_logger().error(f'incomplete recording: {gap.line()}')
+        if self.gaps:
+            self.exit_code = EXIT_INCOMPLETE
+        return self.gaps
+
     def on_process_exit(self) -> None:
-        """Flush and close the bag (idempotent); called by ``spin_node`` on SIGINT/SIGTERM."""
+        """Flush and close the bag (idempotent), then check it holds everything the
+        publishers reported; called by ``spin_node`` on SIGINT/SIGTERM."""
         if getattr(self, 'bag', None) is None or self.bag.closed:
             return
         self.bag.close()
         total = sum(self.bag.counts.values())
         self.get_logger().info(f'wrote {total} messages on {len(self.bag.counts)} topics to '
                                f'{self.bag_path}')
+        if not self.check_delivery():
+            reported = sorted(self.ledger.reported)
+            self.get_logger().info(
+                'complete: every topic holds what its publishers reported'
+                + (f' ({", ".join(reported)})' if reported else ' (no publisher reported)'))
 
     def destroy_node(self) -> None:
         """Close the bag before the node goes, even when ``on_process_exit`` was not called."""
@@ -262,8 +310,17 @@ class BagRecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run dnc_mpc_ros bag_recorder``."""
-    return spin_node(BagRecorderNode, args)
+    """Entry point of ``ros2 run dnc_mpc_ros bag_recorder``: exit code 0, or
+    :data:`EXIT_INCOMPLETE` when the bag misses messages its publishers reported."""
+    built: list[BagRecorderNode] = []
+
+    def build() -> BagRecorderNode:
+        built.append(BagRecorderNode())
+        return built[-1]
+
+    build.__name__ = NODE_NAME  # for spin_node's one-line configuration errors
+    code = spin_node(build, args)
+    return code or (built[-1].exit_code if built else 0)
 
 
 if __name__ == '__main__':

@@ -15,7 +15,7 @@ from geometry_msgs.msg import WrenchStamped
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
-from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, CommandMessage
+from dnc_mpc_ros.nodes.messages import PUBLISH_QOS, CommandMessage
 from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase, _main_with
 from dnc_mpc_ros.vehicle.controller import VehicleController
 
@@ -46,7 +46,7 @@ class CentralizedControllerNode(ControllerNodeBase):
     def _start(self, ctrl: VehicleController) -> None:
         self.core = CentralizedControllerCore(ctrl, attribution=self.config.attribution)
         self._pub_cmd = [self.create_lifecycle_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
-                                                         SAMPLE_QOS) for w in ifc.WHEELS]
+                                                         PUBLISH_QOS) for w in ifc.WHEELS]
         self._cmd_msgs = [CommandMessage(w) for w in ifc.WHEELS]
         self._subscribe_inputs()
 
@@ -70,6 +70,7 @@ class CentralizedControllerNode(ControllerNodeBase):
         self._pending = None
         for out, pub, cmd in zip(self._cmd_msgs, self._pub_cmd, result.commands):
             pub.publish(out.fill(result.stamp_ns, float(cmd)))
+            self._count(pub.topic_name)
         self._record(result, arrived)
 
     def status_values(self) -> dict:

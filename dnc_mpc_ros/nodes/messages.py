@@ -31,6 +31,13 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 SAMPLE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: Per-sample publishers: ``SAMPLE_QOS`` with a deep history, so a reliable subscriber that is
+#: behind (a recorder that lags up to ``max_recorder_lag`` samples, each with up to
+#: ``iterations`` plans per topic) still gets every message re-sent instead of overwritten.
+#: Depth is not part of QoS matching.
+PUBLISH_QOS = QoSProfile(depth=500, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 #: Subscriptions to ``/clock``: best effort, newest only (ROS's clock QoS); it matches reliable
 #: and best-effort clock publishers alike.
 CLOCK_SUB_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,

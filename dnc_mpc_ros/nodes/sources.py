@@ -9,8 +9,14 @@ forged ones. Each message costs one ``get_publisher_count()`` call; the graph is
 when that count changes (and on :meth:`SourceGuard.refresh`, which the nodes call about once a
 second, for a publisher that replaced another one with the count unchanged).
 
-What this does not stop: a process that names its node like the expected one (impersonation)
-and a publisher that the graph has not listed yet for longer than :data:`GRAPH_LAG_S`. DDS
+A publisher that has matched but that the graph does not list yet, or lists without its node
+name (``_NODE_NAME_UNKNOWN_``: the endpoint is discovered before its node's name), is
+*unverified*: its topic's messages are refused, without an alarm, until the graph knows it;
+the nodes wait for :meth:`SourceGuard.settled` before they start, so this costs nothing at
+start-up and a sample or two when a node restarts mid-run.
+
+What this does not stop: a process that names its node like the expected one
+(impersonation). DDS
 security (SROS2 enclaves with a governance and permissions file per node) closes both on a
 real ROS install; the README's "Security" section says how.
 """
@@ -25,6 +31,10 @@ from rclpy.node import Node
 #: longest wait (s) inside a callback for the graph to list a publisher that has matched
 GRAPH_LAG_S = 0.02
 GRAPH_POLL_S = 0.002
+#: the name the graph (rmw_fastrtps) gives an endpoint whose node it has not discovered yet
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: a publisher still unknown by name after this long (s) is foreign (a non-ROS DDS writer)
+UNKNOWN_GRACE_S = 2.0
 
 
 def qualified(name: str, namespace: str) -> str:
@@ -43,7 +53,8 @@ class _TopicState:
     matched: int = -1               # publisher count at the last verification
     foreign: tuple[str, ...] = ()   # foreign publishers (node names) at the last verification
     refused: int = 0                # messages refused on this topic
-    unverified: bool = False        # the graph listed fewer publishers than had matched
+    unverified: bool = False        # a publisher the graph does not know by name (yet)
+    unknown_since: float | None = None
     subs: list = field(default_factory=list)
 
 
@@ -79,31 +90,55 @@ class SourceGuard:
         """True if a message just received on ``subscription`` may be used; a refused one is
         counted."""
         state = self._topics[subscription.topic_name]
-        if subscription.get_publisher_count() != state.matched or state.unverified:
-            self._verify(subscription.topic_name, state, subscription.get_publisher_count())
+        matched = subscription.get_publisher_count()
+        if matched != state.matched:
+            self._verify(subscription.topic_name, state, matched, wait=True)
+        elif state.unverified:     # ask the graph again, without waiting in the callback
+            self._verify(subscription.topic_name, state, matched, wait=False)
         if state.foreign or state.unverified:
             state.refused += 1
             return False
         return True
 
+    @property
+    def unverified(self) -> tuple[str, ...]:
+        """Topics with a publisher the graph does not know by name yet."""
+        return tuple(t for t, s in self._topics.items() if s.unverified)
+
     def refresh(self) -> None:
         """Read the graph again for every watched topic (a foreign node that came or went
         without changing the matched count)."""
         for topic, state in self._topics.items():
-            self._verify(topic, state, max(s.get_publisher_count() for s in state.subs))
+            self._verify(topic, state, max(s.get_publisher_count() for s in state.subs),
+                         wait=False)
 
-    def _verify(self, topic: str, state: _TopicState, matched: int) -> None:
-        deadline = time.monotonic() + GRAPH_LAG_S
+    def settled(self) -> bool:
+        """The graph knows, by node name, every publisher of every watched topic (read now;
+        foreign ones included: they are refused, not waited for)."""
+        self.refresh()
+        return not any(s.unverified for s in self._topics.values())
+
+    def _verify(self, topic: str, state: _TopicState, matched: int, wait: bool = True) -> None:
+        deadline = time.monotonic() + (GRAPH_LAG_S if wait else 0.0)
         while True:
             infos = self._node.get_publishers_info_by_topic(topic)
-            if len(infos) >= matched or time.monotonic() >= deadline:
+            unknown = sum(1 for i in infos if i.node_name == UNKNOWN_NODE)
+            unverified = unknown > 0 or len(infos) < matched
+            if not unverified or time.monotonic() >= deadline:
                 break
             time.sleep(GRAPH_POLL_S)
-        names = [qualified(i.node_name, i.node_namespace) for i in infos]
+        names = [qualified(i.node_name, i.node_namespace) for i in infos
+                 if i.node_name != UNKNOWN_NODE]
         foreign = tuple(sorted({n for n in names if n not in state.expected}))
-        unverified = len(infos) < matched
-        if unverified:
-            foreign = foreign or ('<a publisher not yet in the graph>',)
+        now = time.monotonic()
+        if not unverified:
+            state.unknown_since = None
+        elif state.unknown_since is None:
+            state.unknown_since = now
+        elif now - state.unknown_since > UNKNOWN_GRACE_S:
+            # never named: not a ROS node (or one the graph cannot see): foreign
+            foreign = (*foreign, '<a publisher the graph never named>')
+            unverified = False
         changed = foreign != state.foreign
         state.matched, state.foreign, state.unverified = matched, foreign, unverified
         if not changed:

@@ -51,6 +51,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.delivery import published_values
 from dnc_mpc_ros.nodes.controller_core import (
     ITERATIVE_MODES,
     MODES,
@@ -73,6 +74,7 @@ from dnc_mpc_ros.nodes.diagnostics import (
 from dnc_mpc_ros.nodes.messages import (
     CLOCK_SUB_QOS,
     LATCHED_QOS,
+    PUBLISH_QOS,
     SAMPLE_QOS,
     STATE_PARSERS,
     STATE_TYPES,
@@ -178,6 +180,7 @@ class ControllerNodeBase(LifecycleNode):
         self.solve_stats = TimingStats()
         self.latency_stats = TimingStats()   # sample arrival -> command out, s
         self.commands_sent = 0
+        self.published: dict[str, int] = {}   # topic -> messages published (diagnostics too)
         self.internal_errors = 0         # unexpected exceptions in a per-sample callback
         self.rejected_models = 0
         self.last_result: CommandResult | None = None
@@ -188,7 +191,8 @@ class ControllerNodeBase(LifecycleNode):
         self._lm: dict[str, np.ndarray] = {}
         self._problem = ''               # the current fault, for diagnostics
         self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
-        self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
+                                               PUBLISH_QOS)
         self._lm_subs = {topic: self.create_subscription(
             Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
             LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES}
@@ -271,8 +275,9 @@ class ControllerNodeBase(LifecycleNode):
 
     def connected(self) -> bool:
         """Every per-sample publisher of this node has matched every subscription the graph
-        lists for its topic, and every per-sample subscription every publisher: a sample or a
-        command sent now reaches everyone that asked for it (the recorder included)."""
+        lists for its topic, and every per-sample subscription every publisher, which the
+        graph knows by node name: a sample or a command sent now reaches everyone that asked
+        for it (the recorder included), and the legitimate inputs are not refused."""
         for pub in self._sample_publishers():
             if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(
                     pub.topic_name)):
@@ -281,7 +286,7 @@ class ControllerNodeBase(LifecycleNode):
             if sub.get_publisher_count() < len(self.get_publishers_info_by_topic(
                     sub.topic_name)):
                 return False
-        return True
+        return self.guard.settled()   # every input's publisher known by name
 
     def _try_activate(self) -> None:
         waited = time.monotonic() - self._configured_at
@@ -514,6 +519,7 @@ class ControllerNodeBase(LifecycleNode):
         if not force and not self._diag_throttle.due(level, now):
             return
         self._diag_throttle.sent(level, now)
+        self._count(self._pub_diag.topic_name)
         r = self.last_result
         foreign = self.guard.foreign
         if foreign:
@@ -530,7 +536,8 @@ class ControllerNodeBase(LifecycleNode):
                   'timing': self.timing, 'commands_sent': self.commands_sent,
                   'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
                   'rejected_models': self.rejected_models,
-                  'internal_errors': self.internal_errors, **self.guard.status_values()}
+                  'internal_errors': self.internal_errors, **self.guard.status_values(),
+                  **published_values(self.published)}
         if self.gate is not None:
             values.update(self.gate.counters())
         if self.ctrl is not None:
@@ -544,6 +551,11 @@ class ControllerNodeBase(LifecycleNode):
             values['last_sample_stamp'] = r.stamp_ns * 1e-9
         self._pub_diag.publish(status_msg(self.diag_name, self.hardware_id, level, message,
                                           values, r.stamp_ns if r is not None else None))
+
+    def _count(self, topic: str, n: int = 1) -> None:
+        """``n`` messages published on ``topic`` (reported in the status: a recorder checks
+        that it holds them all)."""
+        self.published[topic] = self.published.get(topic, 0) + n
 
     def on_process_exit(self) -> None:
         """Last status before the process ends (spin_node's hook), while the context lives."""
@@ -647,12 +659,12 @@ class WheelControllerNode(ControllerNodeBase):
         self.N = ctrl.design.N
         self.limit = float(self.config.torque_limit)
         self._pub_cmd = self.create_lifecycle_publisher(
-            WrenchStamped, ifc.torque_cmd_topic(self.wheel), SAMPLE_QOS)
+            WrenchStamped, ifc.torque_cmd_topic(self.wheel), PUBLISH_QOS)
         self._cmd_msg = CommandMessage(self.wheel)
         if self.iterative:
             self.buffer = PlanBuffer(self.core.peers)
             self._pub_plan = self.create_lifecycle_publisher(
-                JointTrajectory, ifc.plan_topic(self.wheel), SAMPLE_QOS)
+                JointTrajectory, ifc.plan_topic(self.wheel), PUBLISH_QOS)
             self._plan_out = PlanMessage(self.wheel, self.N, self.Ts_ns)
             # raw: the plans are read from their bytes (messages.plan_of_raw), not rebuilt as
             # Python objects point by point
@@ -743,6 +755,7 @@ class WheelControllerNode(ControllerNodeBase):
         core = self.core
         self._pub_plan.publish(self._plan_out.fill(core.stamp_ns, core.rounds_done,
                                                    core.u_ss_j + U[:, 0]))
+        self._count(self._pub_plan.topic_name)
         if self.timing == 'lockstep':
             self._round_timer.reset()
 
@@ -794,6 +807,7 @@ class WheelControllerNode(ControllerNodeBase):
         if self.iterative and not self.core.active:
             self._round_timer.cancel()
         self._pub_cmd.publish(self._cmd_msg.fill(result.stamp_ns, float(result.commands[0])))
+        self._count(self._pub_cmd.topic_name)
         self._record(result, self._arrived)
 
     def status_values(self) -> dict:

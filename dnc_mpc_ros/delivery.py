@@ -1,0 +1,137 @@
+"""Did every published message reach the bag? Publisher counts against recorded counts.
+
+Every node of the contract reports, in each of its ``/diagnostics`` statuses, how many
+messages it has published on each per-sample topic: a value ``published.<topic>`` per topic
+(fully qualified topic names; ``/diagnostics`` counts that node's statuses, the one carrying
+the value included). What a publisher sent before the recording began is not expected in it,
+so the reference is the publisher's *first* status in the recording: a recording is complete
+when, at its end, every topic holds at least as many messages as its publisher's last status
+says were published since its first one (messages published before the first or after the
+last status may be in the bag too, so "at least"); for ``/diagnostics`` the count is per
+status name and exact (``last - first + 1``). Anything less is a gap: named, counted, and an
+error (the recorder exits non-zero, ``dnc-mpc run`` marks the strategy failed).
+
+A run whose publishers start after the recorder (``dnc-mpc run``, the launch file: the
+simulator waits for the recorder, and its first status says 0 samples) is so checked from its
+first message on.
+
+This module holds no ROS code: the recorder feeds a :class:`DeliveryLedger` as messages come
+in, :func:`check_messages` feeds one from a bag read back.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+#: prefix of the diagnostics values that carry a publisher's own counts
+PUBLISHED_PREFIX = 'published.'
+#: the diagnostics topic, counted per status name
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+
+def published_values(counts: Mapping[str, int]) -> dict[str, int]:
+    """``{'published.<topic>': n}`` for a diagnostics status, from topic -> count."""
+    return {f'{PUBLISHED_PREFIX}{topic}': int(n) for topic, n in counts.items()}
+
+
+@dataclass(frozen=True)
+class Gap:
+    """Messages a publisher sent on a topic that the recording does not hold."""
+
+    topic: str
+    source: str          # the diagnostics status name of the publisher(s)
+    published: int
+    recorded: int
+
+    @property
+    def lost(self) -> int:
+        return self.published - self.recorded
+
+    def line(self) -> str:
+        """One line for the log and the run table."""
+        return (f'{self.topic}: recorded {self.recorded} of {self.published} published by '
+                f'{self.source} ({self.lost} lost)')
+
+
+class DeliveryLedger:
+    """Recorded counts per topic, and the publishers' last reported counts.
+
+    Feed it every recorded message with :meth:`recorded`, and every recorded
+    ``/diagnostics`` status with :meth:`status`; :meth:`gaps` compares.
+    """
+
+    def __init__(self) -> None:
+        self.counts: Counter[str] = Counter()              # topic -> messages recorded
+        self.statuses: Counter[str] = Counter()            # status name -> diagnostics recorded
+        self.reported: dict[str, dict[str, int]] = {}      # status name -> topic -> published
+        self.first: dict[str, dict[str, int]] = {}         # the same, at the first status
+        self.carry: dict[str, dict[str, int]] = {}         # earlier lives of a restarted node
+        self.restarts: Counter[str] = Counter()
+
+    def recorded(self, topic: str, n: int = 1) -> None:
+        """``n`` messages on ``topic`` reached the recording."""
+        self.counts[topic] += n
+
+    def status(self, name: str, values: Mapping[str, str]) -> None:
+        """A recorded diagnostics status of ``name`` with its key/value pairs (strings); its
+        ``published.*`` values (unparsable ones are ignored) replace the earlier ones."""
+        self.statuses[name] += 1
+        reported = {}
+        for key, value in values.items():
+            if not key.startswith(PUBLISHED_PREFIX):
+                continue
+            try:
+                reported[key[len(PUBLISHED_PREFIX):]] = int(value)
+            except (TypeError, ValueError):
+                continue
+        if reported:
+            previous = self.reported.get(name, {})
+            if reported.get(DIAGNOSTICS_TOPIC, 1) <= previous.get(DIAGNOSTICS_TOPIC, 0):
+                # its own status count went back: the node restarted, its counts begin anew
+                self.restarts[name] += 1
+                carry = self.carry.setdefault(name, {})
+                for topic, n in previous.items():
+                    carry[topic] = carry.get(topic, 0) + n
+            self.reported[name] = reported
+            base = self.first.setdefault(name, dict(reported))
+            for topic, n in reported.items():
+                base.setdefault(topic, 0 if topic != DIAGNOSTICS_TOPIC else n)
+
+    def gaps(self, topics: Iterable[str] | None = None) -> list[Gap]:
+        """Every topic (of ``topics``, default every topic a publisher reported) whose
+        recording holds fewer messages than its publishers reported."""
+        wanted = None if topics is None else set(topics)
+        per_topic: dict[str, list[tuple[str, int]]] = {}
+        for name, counts in self.reported.items():
+            first, carry = self.first[name], self.carry.get(name, {})
+            for topic in counts.keys() | carry.keys():
+                if wanted is None or topic in wanted:
+                    since = (carry.get(topic, 0) + counts.get(topic, 0) - first.get(topic, 0)
+                             + (1 if topic == DIAGNOSTICS_TOPIC else 0))
+                    per_topic.setdefault(topic, []).append((name, since))
+        out = []
+        for topic, sources in sorted(per_topic.items()):
+            if topic == DIAGNOSTICS_TOPIC:
+                for name, n in sources:
+                    if self.statuses[name] < n:
+                        out.append(Gap(topic, name, n, self.statuses[name]))
+                continue
+            published = sum(n for _, n in sources)
+            if self.counts[topic] < published:
+                out.append(Gap(topic, ', '.join(sorted(name for name, _ in sources)),
+                               published, self.counts[topic]))
+        return out
+
+
+def check_messages(messages: Iterable, topics: Iterable[str]) -> list[Gap]:
+    """The gaps of a recording read back: ``messages`` as ``recording.read_bag`` returns them
+    (``.topic`` and ``.msg``; DiagnosticArray messages on ``/diagnostics``), ``topics`` the
+    topics the recording was made of (a publisher's counts for other topics are ignored)."""
+    ledger = DeliveryLedger()
+    for m in messages:
+        ledger.recorded(m.topic)
+        if m.topic == DIAGNOSTICS_TOPIC:
+            for status in m.msg.status:
+                ledger.status(status.name, {kv.key: kv.value for kv in status.values})
+    return ledger.gaps(topics)

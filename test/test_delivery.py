@@ -1,0 +1,82 @@
+"""The delivery check (dnc_mpc_ros/delivery.py): publisher counts against recorded counts."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from dnc_mpc_ros.delivery import DeliveryLedger, Gap, check_messages, published_values
+
+V, D = '/vehicle/velocity', '/diagnostics'
+
+
+def _status(ledger: DeliveryLedger, name: str, **counts: int) -> None:
+    topics = {'v': V, 'd': D}
+    ledger.status(name, {k: str(v) for k, v in
+                         published_values({topics[t]: n for t, n in counts.items()}).items()})
+
+
+def test_a_complete_recording_has_no_gap_and_later_messages_are_allowed():
+    ledger = DeliveryLedger()
+    _status(ledger, 'sim', v=0, d=1)
+    ledger.recorded(D)
+    ledger.recorded(V, 10)
+    _status(ledger, 'sim', v=10, d=2)
+    ledger.recorded(D)
+    ledger.recorded(V, 3)            # published after the last status: fine
+    assert ledger.gaps([V, D]) == []
+
+
+def test_missing_messages_are_a_gap_naming_topic_publisher_and_counts():
+    ledger = DeliveryLedger()
+    _status(ledger, 'sim', v=0, d=1)
+    ledger.recorded(V, 912)
+    _status(ledger, 'sim', v=1201, d=2)
+    (gap,) = ledger.gaps([V, D])
+    assert gap == Gap(V, 'sim', 1201, 912) and gap.lost == 289
+    assert gap.line() == '/vehicle/velocity: recorded 912 of 1201 published by sim (289 lost)'
+
+
+def test_statuses_before_the_recording_began_are_not_expected_but_later_ones_are():
+    ledger = DeliveryLedger()
+    _status(ledger, 'sim', v=0, d=5)      # its 5th status is the first one recorded
+    _status(ledger, 'sim', v=0, d=6)
+    assert ledger.gaps([D]) == []
+    _status(ledger, 'sim', v=0, d=9)      # 7 and 8 never arrived
+    (gap,) = ledger.gaps([D])
+    assert (gap.topic, gap.source, gap.published, gap.recorded) == (D, 'sim', 5, 3)
+
+
+def test_a_restarted_publisher_counts_from_zero_again_without_a_false_gap_or_a_hidden_one():
+    ledger = DeliveryLedger()
+    _status(ledger, 'wheel', v=0, d=1)
+    ledger.recorded(V, 50)
+    _status(ledger, 'wheel', v=50, d=2)
+    _status(ledger, 'wheel', v=0, d=1)    # restarted
+    ledger.recorded(V, 20)
+    _status(ledger, 'wheel', v=20, d=2)
+    assert ledger.restarts['wheel'] == 1 and ledger.gaps([V, D]) == []
+    _status(ledger, 'wheel', v=40, d=3)   # 20 more published, none recorded
+    (gap,) = ledger.gaps([V, D])
+    assert (gap.published, gap.recorded) == (90, 70)
+
+
+def test_only_the_recorded_topics_are_checked_and_bad_values_are_ignored():
+    ledger = DeliveryLedger()
+    ledger.status('sim', {'published./vehicle/velocity': 'many', 'published./other': '7',
+                          'published./diagnostics': '1'})
+    ledger.status('sim', {'published./vehicle/velocity': 'many', 'published./other': '9',
+                          'published./diagnostics': '2'})
+    ledger.recorded(D, 2)
+    assert ledger.gaps([V, D]) == []
+    assert [(g.topic, g.published) for g in ledger.gaps()] == [('/other', 2)]
+
+
+def test_check_messages_reads_what_a_bag_reader_returns():
+    def diag(n_v, n_d):
+        kv = [SimpleNamespace(key=k, value=str(v)) for k, v in
+              published_values({V: n_v, D: n_d}).items()]
+        return SimpleNamespace(topic=D, msg=SimpleNamespace(status=[
+            SimpleNamespace(name='sim', values=kv)]))
+    msgs = [diag(0, 1)] + [SimpleNamespace(topic=V, msg=None)] * 4 + [diag(5, 2)]
+    (gap,) = check_messages(msgs, [V, D])
+    assert (gap.published, gap.recorded) == (5, 4)
+    assert check_messages(msgs, [D]) == []
