@@ -29,6 +29,10 @@ DEVIATIONS = np.array([[0.3, 0.01, 0.05, 1.0, -1.0, 0.5, -0.5],
                        [-0.2, 0.0, 0.02, 0.1, 0.2, -0.1, 0.0]])
 
 
+#: vehicle_sim republishes its latched model this often until sample 0, s
+LM_REPUBLISH_S = 0.25
+
+
 def stamp(k: int) -> int:
     return k * TS_NS
 
@@ -84,6 +88,8 @@ class FakeSim:
             n.create_subscription(WrenchStamped, ifc.torque_cmd_topic(w),
                                   lambda m, w=w: self._on_cmd(w, m), SAMPLE_QOS)
         self.effort = np.array(self.lm.u_ss, dtype=float)
+        self._republish = None
+        self._model_kw: dict = {}
 
     def _on_cmd(self, wheel: str, msg) -> None:
         from dnc_mpc_ros.nodes.messages import command_of
@@ -99,12 +105,26 @@ class FakeSim:
                 ifc.TOPIC_LM_U_SS: array_to_msg(lm.u_ss if u_ss is None else u_ss, ('input',)),
                 ifc.TOPIC_LM_TS: array_to_msg([lm.Ts if Ts is None else Ts], ('seconds',))}
 
-    def publish_model(self, replace: dict | None = None, **kw) -> None:
-        """The five latched topics (the real model unless replaced)."""
+    def publish_model(self, replace: dict | None = None, repeat: bool = True, **kw) -> None:
+        """The five latched topics (the real model unless changed by ``kw``), and, like
+        vehicle_sim, again every :data:`LM_REPUBLISH_S` until the first sample (a
+        transient-local message that reaches a node before its graph names the publisher is
+        refused by the node's source check; the republished one is taken)."""
         msgs = self.model_msgs(**kw)
         msgs.update(replace or {})
         for topic, msg in msgs.items():
             self.lm_pubs[topic].publish(msg)
+        if repeat and not replace:
+            self._model_kw = kw
+            if self._republish is None:
+                self._republish = self.node.create_timer(
+                    LM_REPUBLISH_S, lambda: self.publish_model(repeat=False, **self._model_kw))
+
+    def stop_republishing(self) -> None:
+        if self._republish is not None:
+            self._republish.cancel()
+            self.node.destroy_timer(self._republish)
+            self._republish = None
 
     # ---------------------------------------------------------------- samples
     def x(self, k: int) -> np.ndarray:
@@ -131,6 +151,7 @@ class FakeSim:
                 m.header.stamp = time_msg(stamp_ns)
         if mutate is not None:
             mutate(msgs)
+        self.stop_republishing()          # the run has started
         if clock:
             self.pub_clock.publish(Clock(clock=time_msg(stamp(k))))
         for t in ifc.STATE_TOPICS:

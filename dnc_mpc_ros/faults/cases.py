@@ -39,6 +39,7 @@ from .harness import (
     RECORDER_MODULE,
     SIM_MODULE,
     TORQUE_LIMIT,
+    PROBE_NODE,
     TS_NS,
     WHEEL_MODULE,
     Case,
@@ -47,12 +48,12 @@ from .harness import (
     Probe,
     check_alive,
     check_bag,
-    linear_model,
     log_has,
     no_traceback,
     read_back,
     report_status,
     torques_ok,
+    ros_args,
     write_scenario,
 )
 
@@ -60,15 +61,39 @@ W = 'front_left'                       # the wheel whose inputs the controller c
 DIAG_W = f'wheel_controller/{W}'
 SIM_DIAG = 'vehicle_sim'
 CENTRAL_DIAG = 'centralized_controller'
+#: the simulator waits for the recorder (as dnc-mpc run) and for the harness's probe, so the
+#: probe hears every sample from sample 0 on
+WAIT_FOR = 'bag_recorder,' + PROBE_NODE
 NEW_WRITER = 'single legitimate writer (main)'
 NEW_RECORDING = 'recording without silent loss (main)'
 NEW_CRASH_SAFE = 'crash-safe bags and dnc-mpc bag repair (main)'
 
 
 # ====================================================================== rigs
+def run_commands(ctx: CaseContext, *, mode: str = 'dnc', iterations: int = 0,
+                 duration: float = 3.0, realtime: bool = False, bag: str = 'bag') -> dict:
+    """The command lines of the processes exactly as ``dnc-mpc run`` starts them
+    (:func:`dnc_mpc_ros.system_run.commands`), for a scenario of ``duration`` s, keyed by
+    node name; cases append their own ``-p`` (the last one given wins)."""
+    from dnc_mpc_ros.system_run import RunSpec, commands
+    scen = write_scenario(ctx, duration)
+    spec = RunSpec(name=ctx.case.name, mode=mode, iterations=iterations, scenario=str(scen),
+                   realtime=realtime, tolerate_timeouts=realtime, out_dir=ctx.workdir)
+    out = {}
+    for key, argv in commands(spec, ctx.workdir / bag).items():
+        name = ifc.wheel_node_name(key[len('wheel_'):]) if key.startswith('wheel_') else key
+        out[name] = list(argv)
+    return out
+
+
+def _p(**params) -> list[str]:
+    """Extra ``-p name:=value`` arguments (after an argv's ``--ros-args``)."""
+    return ros_args(params)[1:]
+
+
 def _recorder(ctx: CaseContext, output: str = 'bag', **params):
-    return ctx.start('bag_recorder', RECORDER_MODULE,
-                     {'output': str(ctx.workdir / output), **params})
+    argv = run_commands(ctx, bag=output)['bag_recorder']
+    return ctx.start_argv('bag_recorder', argv + _p(**params))
 
 
 def _stop_recorder(ctx: CaseContext, ev: Evidence, rec, expect_code: int | None = 0):
@@ -97,14 +122,17 @@ def _controller_rig(ctx: CaseContext, *, mode: str = 'dnc', params: dict | None 
     probe = Probe(ctx)
     if model:
         sim.publish_model()
-    rec = _recorder(ctx) if record else None
+    # a plain recorder: with wait_for_commands it would wait for all four command topics
+    rec = _recorder(ctx, wait_for_commands=False) if record else None
+    extra = _p(**(params or {}))
     if centralized:
         name, diag = ifc.CENTRALIZED_NODE, CENTRAL_DIAG
-        ctrl = ctx.start(name, CENTRALIZED_MODULE, {'use_sim_time': True, **(params or {})})
+        argv = run_commands(ctx, mode='centralized')[name]
     else:
         name, diag = ifc.wheel_node_name(W), DIAG_W
-        ctrl = ctx.start(name, WHEEL_MODULE, {'wheel': W, 'mode': mode, 'use_sim_time': True,
-                                              **(params or {})})
+        iterations = int((params or {}).get('iterations', 2 if mode != 'dnc' else 0))
+        argv = run_commands(ctx, mode=mode, iterations=iterations)[name]
+    ctrl = ctx.start_argv(name, argv + extra)
     if model:
         ctx.wait_log(ctrl, 'active: ', 40.0)
         ctx.wait(lambda: sim.connected([name], recorder=record), 20.0,
@@ -331,17 +359,22 @@ def _model_body(ctx: CaseContext, ev: Evidence) -> None:
     sim, ctrl = rig.sim, rig.ctrl
     bad = _bad_model_msgs(sim)
     good = sim.model_msgs()
-    for i, (label, msgs, kind) in enumerate(bad, 1):
+    ctx.sleep(1.0)           # the node's graph names us (else it refuses unverified input)
+    for label, msgs, kind in bad:
         if kind == 'full':
             out = msgs
         elif kind == 'rest':
             out = {t: m for t, m in good.items() if t not in msgs} | msgs
         else:
             out = msgs
-        for t, m in out.items():
-            sim.lm_pubs[t].publish(m)
-        if not ctx.wait(lambda i=i: ctrl.log().count('rejected linear model') >= i, 10.0,
+        n0 = ctrl.log().count('rejected linear model')
+        for _ in range(4):           # again if it was not taken (the graph lagging)
+            for t, m in out.items():
+                sim.lm_pubs[t].publish(m)
+            if ctx.wait(lambda n0=n0: ctrl.log().count('rejected linear model') > n0, 2.5,
                         f'rejection of {label}', fail=False):
+                break
+        else:
             ev.check(False, f'{label} not rejected')
             break
         if 'active: ' in ctrl.log():
@@ -349,9 +382,9 @@ def _model_body(ctx: CaseContext, ev: Evidence) -> None:
             break
     ctx.sleep(0.3)
     rejected = ctrl.log().count('rejected linear model')
-    ev.check(rejected == len(bad) and 'active: ' not in ctrl.log(),
-             f'{rejected} of {len(bad)} bad models rejected (log \'rejected linear model\'), '
-             'still unconfigured')
+    ev.check(rejected >= len(bad) and 'active: ' not in ctrl.log(),
+             f'each of {len(bad)} bad models rejected ({rejected} log lines \'rejected linear '
+             "model'), still unconfigured")
     rig.probe.wait_value(DIAG_W, 'rejected_models', len(bad), 3.0)
     report_status(ev, rig.probe, DIAG_W, ['rejected_models'], level=1)
     sim.publish_model()                  # the real one, at last
@@ -459,8 +492,9 @@ def _truncated(peers, peer, s, r):
 
 
 MALFORMED_PLANS = [
-    ('joint_names of another wheel', lambda p, w, s, r: _plan(p, w, s, r, joint=['rear_left'
-                                                                                 if w != 'rear_left' else 'front_right']), False),
+    ('joint_names of another wheel',
+     lambda p, w, s, r: _plan(p, w, s, r, joint=['rear_left' if w != 'rear_left'
+                                                 else 'front_right']), False),
     ('7 points', lambda p, w, s, r: _plan(p, w, s, r, n=7), False),
     ("frame_id 'map'", lambda p, w, s, r: _plan(p, w, s, r, frame='map'), False),
     ('iterate:-1', lambda p, w, s, r: _plan(p, w, s, r, frame='iterate:-1'), False),
@@ -492,15 +526,13 @@ def _sim_rig(ctx: CaseContext, duration: float = 3.0, realtime: bool = False,
              params: dict | None = None, before_start=None) -> SimRig:
     """The real simulator and recorder; the harness plays the four wheel controllers."""
     wheels = FakeWheels(ctx)
-    probe = Probe(ctx)
+    probe = Probe(ctx, every_topic=True)
     if before_start is not None:
         before_start(wheels, probe)
-    scen = write_scenario(ctx, duration)
-    rec = _recorder(ctx, wait_for_commands=True)
-    sim = ctx.start('vehicle_sim', SIM_MODULE, {
-        'scenario': str(scen), 'mode': 'realtime' if realtime else 'lockstep',
-        'wait_for_subscribers': 'bag_recorder', 'command_timeout': 0.3,
-        'tolerate_timeouts': realtime, **(params or {})})
+    cmds = run_commands(ctx, duration=duration, realtime=realtime)
+    rec = ctx.start_argv('bag_recorder', cmds['bag_recorder'])
+    sim = ctx.start_argv('vehicle_sim', cmds['vehicle_sim'] + _p(
+        command_timeout=0.3, wait_for_subscribers=WAIT_FOR, **(params or {})))
     ctx.wait(lambda: wheels.seen, 60.0, 'sample 0 from vehicle_sim')
     return SimRig(wheels, probe, sim, rec, round(duration / 0.1))
 
@@ -718,25 +750,31 @@ def _rogue_states_body(ctx: CaseContext, ev: Evidence) -> None:
     pub = rogue.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
     ctx.wait(lambda: pub.get_subscription_count() >= 2, 10.0, 'the rogue matched')
     ctx.sleep(0.5)
+    forged = {}
 
     def first_the_rogue(msgs):
         fake = TwistStamped()
         fake.header = msgs[ifc.TOPIC_VELOCITY].header
         fake.twist.linear.x = msgs[ifc.TOPIC_VELOCITY].twist.linear.x + 3.0
         pub.publish(fake)
-    for k in range(3, 9):
-        sim.step(k, [W], mutate=first_the_rogue)
+    during = range(3, 9)
+    for k in during:                     # a refused sample may go unanswered (the plant holds)
+        forged[k] = sim.step(k, [W], mutate=first_the_rogue, timeout=1.5, fail=False)
     ctx.ros.remove(rogue)
     ctx.sleep(1.0)
     n_held = rig.probe.value(DIAG_W, 'held_samples', 0.0)
-    for k in range(9, 13):
+    after = range(9, 13)
+    for k in after:
         sim.step(k, [W])
-    _answered_once(ev, sim, [W], range(13))
+    answered = [k for k, c in forged.items() if c is not None]
+    ev.note(f'while rogue_sensor published: {len(answered)} of {len(during)} samples answered')
+    _answered_once(ev, sim, [W], [*range(3), *answered, *after])
     _commands_ok(ev, sim.all_commands([W]))
     ctx.sleep(1.2)
     n_held2 = rig.probe.value(DIAG_W, 'held_samples', 0.0)
-    ev.check(n_held2 == n_held, 'normal again after the rogue left' if n_held2 == n_held
-             else f'still held after the rogue left ({n_held:g} -> {n_held2:g})')
+    ev.check(n_held2 == n_held, 'answered normally again after the rogue left'
+             if n_held2 == n_held else f'still held after the rogue left ({n_held:g} -> '
+             f'{n_held2:g})')
     _rogue_report(ev, rig.probe, rig.ctrl, DIAG_W, 'rogue_sensor', 'refused_messages')
     _finish_controller(ctx, ev, rig)
 
@@ -758,8 +796,13 @@ def _rogue_model_body(ctx: CaseContext, ev: Evidence) -> None:
     forged[0] += 1.5                          # plausible, same design, wrong operating point
     for t, m in sim.model_msgs(x_ss=forged).items():
         pubs[t].publish(m)
-    ctx.sleep(1.0)
-    sim.publish_model()
+    sim.publish_model()   # like vehicle_sim: republished every 0.25 s until the run starts
+    ctx.sleep(2.0)
+    early = 'active: ' in rig.ctrl.log()
+    ev.note('configured while rogue_model was there' if early
+            else 'not configured while rogue_model was there')
+    report_at_presence = rig.ctrl.log()
+    ctx.ros.remove(rogue)
     ctx.wait_log(rig.ctrl, 'active: ', 40.0)
     ctx.wait(lambda: sim.connected([rig.name]), 20.0, 'topics matched')
     sim.publish(0, x=np.array(lm.x_ss, dtype=float), effort=np.array(lm.u_ss, dtype=float))
@@ -770,6 +813,10 @@ def _rogue_model_body(ctx: CaseContext, ev: Evidence) -> None:
                  f' = u_ss)' if ok else f'configured with the forged model (command {u:.3f} '
                  f'at the steady state, u_ss {float(lm.u_ss[0]):.3f})')
     _commands_ok(ev, sim.all_commands([W]))
+    ev.check('foreign publisher' in report_at_presence,
+             "log has 'foreign publisher' while the rogue was there"
+             if 'foreign publisher' in report_at_presence else
+             "log lacks 'foreign publisher' while the rogue was there")
     _rogue_report(ev, rig.probe, rig.ctrl, DIAG_W, 'rogue_model', 'refused_messages')
     _finish_controller(ctx, ev, rig)
 
@@ -822,28 +869,22 @@ class SystemRig:
 
 
 def _system_rig(ctx: CaseContext, *, centralized: bool = False, duration: float = 30.0,
-                realtime: bool = False, wait_start: bool = True) -> SystemRig:
+                realtime: bool = False, wait_start: bool = True,
+                sim_params: dict | None = None) -> SystemRig:
     """The real system as ``dnc-mpc run`` starts it (D&C wheel controllers or the
     centralized one), a scenario of ``duration`` s, command_timeout 0.2 s."""
-    probe = Probe(ctx, wheel_states=True, commands=True)
-    scen = write_scenario(ctx, duration)
-    timing = 'realtime' if realtime else 'lockstep'
-    rec = _recorder(ctx, wait_for_commands=True)
+    probe = Probe(ctx, wheel_states=True, commands=True, every_topic=True)
+    cmds = run_commands(ctx, mode='centralized' if centralized else 'dnc', duration=duration,
+                        realtime=realtime)
+    rec = ctx.start_argv('bag_recorder', cmds.pop('bag_recorder'))
+    sim_argv = cmds.pop('vehicle_sim') + _p(command_timeout=0.2, wait_for_subscribers=WAIT_FOR,
+                                            **(sim_params or {}))
     ctrls = {}
-    if centralized:
-        names = [ifc.CENTRALIZED_NODE]
-        ctrls['centralized'] = ctx.start(ifc.CENTRALIZED_NODE, CENTRALIZED_MODULE,
-                                         {'timing': timing, 'use_sim_time': True})
-    else:
-        names = [ifc.wheel_node_name(w) for w in ifc.WHEELS]
-        for w in ifc.WHEELS:
-            ctrls[w] = ctx.start(ifc.wheel_node_name(w), WHEEL_MODULE,
-                                 {'wheel': w, 'mode': 'dnc', 'timing': timing,
-                                  'use_sim_time': True})
-    sim = ctx.start('vehicle_sim', SIM_MODULE, {
-        'scenario': str(scen), 'mode': timing, 'controllers': names,
-        'wait_for_subscribers': 'bag_recorder', 'command_timeout': 0.2,
-        'tolerate_timeouts': realtime})
+    for name, argv in cmds.items():
+        key = 'centralized' if name == ifc.CENTRALIZED_NODE else name[len('wheel_controller_'):]
+        ctrls[key] = ctx.start_argv(name, argv)
+    names = list(cmds)
+    sim = ctx.start_argv('vehicle_sim', sim_argv)
     if wait_start:
         ctx.wait(lambda: probe.states, 60.0, 'sample 0 from vehicle_sim')
     return SystemRig(probe, sim, rec, ctrls, round(duration / 0.1), names)
@@ -865,24 +906,15 @@ def _process_body(victim: str, sig: str, centralized: bool = False):
             proc.kill()
             ev.note(f'SIGKILL {proc.name} at sample {at}')
             ctx.sleep(1.0)
-            n_cmd = {w: len(rig.probe.commands[w]) for w in wheels}
             proc.start()
             ctx.wait_log(proc, 'active: ', 40.0)
         else:
             proc.send(signal.SIGSTOP)
             ev.note(f'SIGSTOP {proc.name} at sample {at} for 3 s')
             ctx.sleep(3.0)
-            n_cmd = {w: len(rig.probe.commands[w]) for w in wheels}
             proc.send(signal.SIGCONT)
-        ctx.wait(lambda: all(len(rig.probe.commands[w]) > n_cmd[w] + 2 for w in wheels),
-                 30.0, f'commands from {proc.name} again')
         code = ctx.wait_exit(rig.sim, 120.0)
         ev.check(code == 5, f'vehicle_sim ran to the end, exit {code} (5: timeouts, counted)')
-        last = {w: max((s for s, _ in rig.probe.commands[w]), default=-1) for w in wheels}
-        ok = all(v >= stamp(rig.n - 1) for v in last.values())
-        ev.check(ok, f'{proc.name} {"restarted, rejoined" if sig == "kill" else "resumed"} '
-                     'and commanded to the end' if ok else f'{proc.name} did not command to '
-                     f'the end (last {[v / TS_NS for v in last.values()]})')
         check_alive(ev, *rig.ctrls.values())
         t_out = {w: rig.probe.value(SIM_DIAG, f'timeouts.{w}', 0.0) for w in ifc.WHEELS}
         # other wheels may time out too on a loaded machine (a wall-clock effect: not checked)
@@ -893,7 +925,16 @@ def _process_body(victim: str, sig: str, centralized: bool = False):
         no_traceback(ev, rig.sim, *rig.ctrls.values())
         _stop_others(ctx, rig)
         _stop_recorder(ctx, ev, rig.rec)
-        check_bag(ev, ctx.workdir / 'bag', samples=rig.n + 1)
+        rep = check_bag(ev, ctx.workdir / 'bag', samples=rig.n + 1)
+        # the victim's commands after the fault, from the bag (the recorder hears every
+        # publisher; the harness's probe may match a restarted one late)
+        late = {w: sorted(s for s, _ in rep.commands.get(w, []) if s > stamp(at)) for w in wheels}
+        ok = all(v and v[-1] >= stamp(rig.n - 1) for v in late.values())
+        n_after = min(len(v) for v in late.values())
+        ev.check(ok, f'{proc.name} {"restarted, rejoined" if sig == "kill" else "resumed"} and '
+                     f'commanded to the end ({n_after} commands after the fault)' if ok else
+                     f'{proc.name} did not command to the end ({n_after} commands after the '
+                     'fault)')
     return body
 
 
@@ -933,8 +974,8 @@ def _sim_process_body(sig: str):
             rig.sim.send(signal.SIGCONT)
             expect = (0, 5)
         code = ctx.wait_exit(rig.sim, 120.0)
-        ev.check(code in expect, f'vehicle_sim {"restarted, a new run" if sig == "kill" else "continued"}'
-                 f' to its end, exit {code}')
+        what = 'restarted, a new run' if sig == 'kill' else 'continued'
+        ev.check(code in expect, f'vehicle_sim {what} to its end, exit {code}')
         back = ctx.wait(lambda: all('plant is back' in c.log() for c in ctrls), 5.0,
                         "'plant is back'", fail=False)
         ev.check(back, "every controller logged 'plant is back'" if back
@@ -1020,36 +1061,72 @@ def _recorder_kill_body(point: str):
     return body
 
 
-def _recorder_stop_body(realtime: bool):
+def _published(probe: Probe, topic: str) -> float:
+    """What vehicle_sim says it published on ``topic`` (its own count, heard by the probe,
+    not through the recorder)."""
+    return probe.value(SIM_DIAG, f'published./{topic.lstrip("/")}', float('nan'))
+
+
+def _recorder_stop_body(kind: str):
+    """SIGSTOP of the recorder: 'lockstep' (paced: nothing may be lost), 'realtime' (3 s:
+    whatever is lost must be reported), 'unpaced' (a lock-step run with paced_by '' and the
+    recorder stopped until the run ended: more than the publishers keep, so a loss that must
+    be reported)."""
     def body(ctx: CaseContext, ev: Evidence) -> None:
-        rig = _system_rig(ctx, duration=8.0 if realtime else 20.0, realtime=realtime)
+        realtime = kind == 'realtime'
+        duration = {'lockstep': 20.0, 'realtime': 8.0, 'unpaced': 60.0}[kind]
+        rig = _system_rig(ctx, duration=duration, realtime=realtime,
+                          sim_params={'paced_by': ''} if kind == 'unpaced' else None)
         at = _wait_sample(ctx, rig, 20)
         rig.rec.send(signal.SIGSTOP)
-        ctx.sleep(3.0)
+        if kind == 'unpaced':
+            code = ctx.wait_exit(rig.sim, 90.0)
+            ctx.sleep(0.5)
+        else:
+            ctx.sleep(3.0)
         during = rig.probe.last_stamp // TS_NS - at
         rig.rec.send(signal.SIGCONT)
-        ev.note(f'SIGSTOP bag_recorder at sample {at} for 3 s ({during} samples meanwhile)')
-        code = ctx.wait_exit(rig.sim, 90.0)
+        ev.note(f'SIGSTOP bag_recorder at sample {at} for '
+                + ('the rest of the run' if kind == 'unpaced' else '3 s')
+                + f' ({during} samples meanwhile)')
+        if kind != 'unpaced':
+            code = ctx.wait_exit(rig.sim, 90.0)
+        else:
+            ctx.sleep(3.0)       # time to take what the publishers still hold
         ev.check(code == 0, f'vehicle_sim ran to the end, exit {code}')
         _stop_others(ctx, rig)
         check_alive(ev, rig.rec)
         rcode = rig.rec.stop()
-        log = rig.rec.log()
-        if realtime:
-            lost_lines = [ln for ln in log.splitlines() if 'lost' in ln]
-            ev.check(bool(lost_lines), f"recorder logged {len(lost_lines)} 'lost' line(s)")
-            ev.check(rcode == 6, f'bag_recorder exit {rcode} (6: messages lost)')
-            check_bag(ev, ctx.workdir / 'bag')
-        else:
-            ev.check(rcode == 0 and 'lost' not in log,
-                     f'bag_recorder exit {rcode}, ' + ("no 'lost'" if 'lost' not in log
-                                                       else "logged 'lost'"))
-            rep = check_bag(ev, ctx.workdir / 'bag', samples=rig.n + 1)
-            per = [t for t in ('/vehicle/velocity', '/clock', '/wheel/front_left/torque_cmd',
-                               '/wheel/rear_right/torque_cmd')
+        lost_lines = [ln for ln in rig.rec.log().splitlines() if 'lost' in ln]
+        rep = check_bag(ev, ctx.workdir / 'bag')
+        topic = '/' + ifc.TOPIC_WHEEL_STATES
+        published, recorded = _published(rig.probe, topic), rep.counts.get(topic, 0)
+        complete = recorded >= published
+        ev.note(f'{topic}: {recorded} in the bag, vehicle_sim published {published:g}')
+        if kind == 'lockstep':
+            ev.check(rcode == 0 and not lost_lines, f'bag_recorder exit {rcode}, '
+                     + ("no 'lost'" if not lost_lines else "logged 'lost'"))
+            per = [t for t in ('/vehicle/velocity', '/clock', '/vehicle/wheel_states',
+                               '/wheel/front_left/torque_cmd', '/wheel/rear_right/torque_cmd')
                    if rep.counts.get(t, 0) < rig.n + 1]
-            ev.check(not per, 'every per-sample topic complete' if not per
-                     else f'incomplete: {", ".join(per)}')
+            ev.check(not per, f'every per-sample topic holds all {rig.n + 1} samples'
+                     if not per else f'incomplete: {", ".join(per)}')
+        elif kind == 'unpaced':
+            ev.check(not complete, 'messages lost (more than the publishers keep)'
+                     if not complete else 'nothing lost (the case did not provoke a loss)')
+            named = any(topic + ':' in ln for ln in lost_lines)
+            which = sorted({ln.split('incomplete recording: ')[-1].split(':')[0]
+                            for ln in lost_lines})
+            ev.check(rcode == 6 and named, f'bag_recorder exit {rcode}, {len(lost_lines)} '
+                     f"'lost' line(s) ({', '.join(which) or 'none'})"
+                     + ('' if named else f': the loss on {topic} is silent'))
+        else:
+            # either nothing was lost (exit 0), or what was lost is reported (exit 6)
+            said = bool(lost_lines) and rcode == 6
+            ok = (complete and rcode == 0 and not lost_lines) or (not complete and said)
+            ev.check(ok, ('complete, ' if complete else 'incomplete, ')
+                     + f'bag_recorder exit {rcode}, {len(lost_lines)} \'lost\' line(s): '
+                     + ('no silent loss' if ok else 'not consistent'))
     return body
 
 
@@ -1069,7 +1146,7 @@ def _truncated_bag_body(ctx: CaseContext, ev: Evidence) -> None:
     data = mcap.read_bytes()
     mcap.write_bytes(data[:int(len(data) * 0.6)])
     (bag / 'metadata.yaml').unlink()
-    ev.note(f'a 300-message bag cut to 60 % of its MCAP, metadata.yaml removed')
+    ev.note('a 300-message bag cut to 60 % of its MCAP, metadata.yaml removed')
     rep = read_back(bag)
     ev.note(f'before repair: {"opens" if rep.ok else "does not open"}')
     _repair(ctx, ev, bag)
@@ -1123,19 +1200,35 @@ BAD_NODE_PARAMS = [
 ]
 
 
-def _node_params_body(ctx: CaseContext, ev: Evidence) -> None:
-    procs = [(ctx.start(name, module, params), why) for name, module, params, why
-             in BAD_NODE_PARAMS]
+MALFORMED_ROS_ARGS = [
+    ('sim_no_value', SIM_MODULE, ['-p', 'scenario'], 'scenario'),
+    ('sim_empty_value', SIM_MODULE, ['-p', 'paced_by:='], 'paced_by'),
+    ('wheel_no_value', WHEEL_MODULE, ['-p', 'wheel'], 'wheel'),
+    ('recorder_params_file', RECORDER_MODULE, ['--params-file', '/nonexistent/params.yaml'],
+     'params'),
+]
+
+
+def _node_params_body(ctx: CaseContext, ev: Evidence, table=None, malformed: bool = False
+                      ) -> None:
+    if malformed:
+        procs = [(ctx.start_argv(name, [sys.executable, '-m', module, '--ros-args', *args]),
+                  why) for name, module, args, why in MALFORMED_ROS_ARGS]
+    else:
+        procs = [(ctx.start(name, module, params), why) for name, module, params, why
+                 in BAD_NODE_PARAMS]
     bad = []
     for proc, why in procs:
         code = ctx.wait_exit(proc, 60.0)
         lines = [ln for ln in proc.log().splitlines() if ln.strip()]
         if not (code == 2 and len(lines) == 1 and why in lines[0]
                 and 'Traceback' not in proc.log()):
-            bad.append(f'{proc.name}: exit {code}, {len(lines)} lines'
-                       + (f' ({lines[-1][:80]})' if lines else ''))
-    ev.check(not bad, f'{len(procs)} bad start-up parameters: each one line naming it, exit 2,'
-                      ' no traceback' if not bad else '; '.join(bad))
+            tb = ', a traceback' if 'Traceback' in proc.log() else ''
+            bad.append(f'{proc.name}: exit {code}, {len(lines)} lines{tb}'
+                       + (f' ({lines[-1][:70]})' if lines else ''))
+    what = 'malformed command lines' if malformed else 'bad start-up parameters'
+    ev.check(not bad, f'{len(procs)} {what}: each one line naming it, exit 2, no traceback'
+             if not bad else f'{len(bad)} of {len(procs)} {what} wrong: ' + '; '.join(bad))
 
 
 def _set_params(ctx, node, target: str, params: dict) -> list[tuple[bool, str]]:
@@ -1264,8 +1357,9 @@ CASES: list[Case] = [
           'future (1 and 1e6 samples ahead)', 'never applied, counted (wrong_stamp), log',
           _wrong_stamp_body),
     _case('commands_flood', 'the legitimate publisher sends 150 junk commands per sample '
-          '(replayed 1e9 and NaN, -1e9 for 1000 samples ahead) before its command', 'the run goes on, only the command stamped for the sample '
-          'applied, counted', _legit_flood_body),
+          '(replayed 1e9 and NaN, -1e9 for 1000 samples ahead) before its command',
+          'the run goes on, only the command stamped for the sample applied, counted',
+          _legit_flood_body),
     _case('commands_missing', 'wheel_controller_front_left silent for 5 samples',
           'held after command_timeout, counted (timeouts), WARN, log; exit code 5 at the end',
           _silent_body),
@@ -1278,10 +1372,12 @@ CASES: list[Case] = [
           '-inf, 1e9, random, 4000/s) for 1.2 s', 'the same; the run goes on',
           _rogue_commands_body(flood=True), needs=NEW_WRITER),
     _case('rogue_states', 'node rogue_sensor publishes vehicle/velocity (V + 3 m/s) first',
-          "refused; log 'foreign publisher', ERROR, refused_messages, foreign_publishers",
+          "refused while it is there (unanswered or held: the plant holds); log 'foreign "
+          "publisher', ERROR, refused_messages, foreign_publishers; normal after it left",
           _rogue_states_body, quick=True, needs=NEW_WRITER),
     _case('rogue_linear_model', 'node rogue_model publishes a forged plausible linear model '
-          '(V_ss + 1.5 m/s) first', "refused; configured from vehicle_sim's model; reported",
+          '(V_ss + 1.5 m/s) first', "refused (reported: log, ERROR, foreign_publishers); "
+          "configured from vehicle_sim's model once the rogue left",
           _rogue_model_body, needs=NEW_WRITER),
     _case('rogue_plans', 'node rogue_planner publishes valid-looking plans on '
           'wheel/front_right/plan first', "refused; reported (foreign publisher, ERROR)",
@@ -1319,11 +1415,15 @@ CASES: list[Case] = [
           _recorder_kill_body('after_run'), timeout=120.0, needs=NEW_CRASH_SAFE),
     _case('sigstop_recorder_lockstep', 'SIGSTOP bag_recorder 3 s during a lock-step run',
           "the simulator waits for it: the bag holds every sample, recorder exit 0, no 'lost'",
-          _recorder_stop_body(realtime=False), quick=True, timeout=150.0,
-          needs=NEW_RECORDING),
+          _recorder_stop_body('lockstep'), quick=True, timeout=150.0, needs=NEW_RECORDING),
     _case('sigstop_recorder_realtime', 'SIGSTOP bag_recorder 3 s during a real-time run',
-          "the loss is not silent: 'lost' logged per topic, recorder exit 6; the bag opens",
-          _recorder_stop_body(realtime=True), timeout=150.0, needs=NEW_RECORDING),
+          "no silent loss: the bag holds what vehicle_sim published (exit 0), or each gap is "
+          "logged ('lost', exit 6)", _recorder_stop_body('realtime'), timeout=150.0,
+          needs=NEW_RECORDING),
+    _case('recorder_loss_reported', 'SIGSTOP bag_recorder for the rest of an unpaced '
+          '(paced_by \'\') 600-sample lock-step run', "the loss is reported: 'lost' lines "
+          'naming the topics, recorder exit 6; the bag opens', _recorder_stop_body('unpaced'),
+          timeout=150.0, needs=NEW_RECORDING),
     _case('bag_truncated_repair', 'a bag cut to 60 % of its MCAP, no metadata.yaml',
           'dnc-mpc bag repair rebuilds it; it opens with the messages before the cut',
           _truncated_bag_body, timeout=60.0, needs=NEW_CRASH_SAFE),
@@ -1348,6 +1448,10 @@ CASES: list[Case] = [
           'iterations 0, sim mode fast, Ts -1, no scenario, timing fast, topic nope',
           'each node: one line naming the parameter, exit 2, no traceback',
           _node_params_body, timeout=90.0),
+    _case('node_malformed_ros_args', "malformed --ros-args: '-p scenario' (no :=), "
+          "'-p paced_by:=' (no value), '-p wheel', a missing --params-file",
+          'each node: one line naming the argument, exit 2, no traceback',
+          lambda ctx, ev: _node_params_body(ctx, ev, malformed=True), timeout=90.0),
     _case('set_param_vehicle_sim', 'SetParameters on vehicle_sim: command_timeout 0.001, '
           'torque_limit 1e5', 'refused with a reason; values and behaviour kept (1000 N m '
           'still clamped to 400)', _set_param_sim_body, quick=True),

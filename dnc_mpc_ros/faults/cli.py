@@ -112,11 +112,20 @@ def markdown_table(outcomes) -> str:
     return '\n'.join(rows)
 
 
-def text_table(outcomes) -> str:
-    """A plain table: one block per case (the observed text is long)."""
-    lines = [f'{"case":<32} {"result":<6} fault / expected / observed']
+def text_table(outcomes, widths=(30, 34, 34, 64, 6)) -> str:
+    """The table as text: columns case | fault | expected | observed | result, every cell
+    wrapped to its column."""
+    import textwrap
+    head = ('case', 'fault', 'expected', 'observed', 'result')
+    sep = '-+-'.join('-' * w for w in widths)
+
+    def row(cells) -> list[str]:
+        wrapped = [textwrap.wrap(c, w) or [''] for c, w in zip(cells, widths)]
+        return [' | '.join((col[i] if i < len(col) else '').ljust(w)
+                           for col, w in zip(wrapped, widths)).rstrip()
+                for i in range(max(len(col) for col in wrapped))]
+    lines = row(head) + [sep]
     for o in outcomes:
-        lines.append(f'{o.name:<32} {_result(o):<6} fault:    {o.fault}')
-        lines.append(f'{"":<39} expected: {o.expected}')
-        lines.append(f'{"":<39} observed: {o.observed}  ({o.seconds:.1f} s)')
+        lines += row((o.name, o.fault, o.expected, f'{o.observed} ({o.seconds:.0f} s)',
+                      _result(o))) + [sep]
     return '\n'.join(lines)

@@ -43,6 +43,8 @@ SIM_MODULE = 'vehicle_sim.node'
 WHEEL_MODULE = 'dnc_mpc_ros.nodes.wheel_controller'
 CENTRALIZED_MODULE = 'dnc_mpc_ros.nodes.centralized_controller'
 RECORDER_MODULE = 'dnc_mpc_ros.nodes.bag_recorder'
+#: The harness's listening node (never a publisher on a contract topic).
+PROBE_NODE = 'fault_probe'
 
 
 class CaseTimeout(Exception):
@@ -286,6 +288,8 @@ def ros_args(params: dict) -> list[str]:
             v = 'true' if v else 'false'
         elif isinstance(v, list | tuple):
             v = '[' + ','.join(str(x) for x in v) + ']'
+        elif v == '':
+            v = "''"                     # `-p name:=` alone does not parse
         out += ['-p', f'{k}:={v}']
     return out
 
@@ -490,8 +494,8 @@ class Probe:
     """Listens, never publishes on a contract topic: ``/diagnostics`` (every status),
     optionally the applied torques (``vehicle/wheel_states``) and the torque commands."""
 
-    def __init__(self, ctx: CaseContext, name: str = 'fault_probe', wheel_states: bool = False,
-                 commands: bool = False) -> None:
+    def __init__(self, ctx: CaseContext, name: str = PROBE_NODE, wheel_states: bool = False,
+                 commands: bool = False, every_topic: bool = False) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
@@ -512,6 +516,17 @@ class Probe:
                 self.node.create_subscription(
                     WrenchStamped, ifc.torque_cmd_topic(w),
                     lambda m, w=w: self._on_cmd(w, m), SAMPLE_QOS)
+        if every_topic:
+            # every other per-sample topic too (raw, not read): a simulator told to wait for
+            # this node (wait_for_subscribers) then starts only when the probe hears it all
+            from dnc_mpc_ros.recording import message_class
+            taken = {ifc.TOPIC_DIAGNOSTICS} | ({ifc.TOPIC_WHEEL_STATES} if wheel_states
+                                              else set())
+            taken |= {ifc.torque_cmd_topic(w) for w in ifc.WHEELS} if commands else set()
+            for t in ifc.PER_SAMPLE_TOPICS:
+                if t not in taken:
+                    self.node.create_subscription(message_class(ifc.TOPIC_TYPES[t]), t,
+                                                  lambda raw: None, SAMPLE_QOS, raw=True)
 
     def _on_diag(self, msg) -> None:
         now = time.monotonic()
@@ -644,6 +659,7 @@ class BagReport:
     counts: dict[str, int] = field(default_factory=dict)
     efforts: list[list[float]] = field(default_factory=list)
     stamps: list[int] = field(default_factory=list)      # wheel_states header stamps
+    commands: dict[str, list[tuple[int, float]]] = field(default_factory=dict)  # wheel ->
 
 
 def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
@@ -662,6 +678,8 @@ def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
                                 f'{str(exc).splitlines()[0] if str(exc) else ""}'[:200])
     counts = {t: s['count'] for t, s in summary.items()}
     efforts, stamps, undecodable = [], [], 0
+    commands: dict[str, list[tuple[int, float]]] = {w: [] for w in ifc.WHEELS}
+    cmd_topics = {'/' + ifc.torque_cmd_topic(w): w for w in ifc.WHEELS}
     try:
         with Reader(bag) as reader:
             classes = {c.msgtype: message_class(c.msgtype) for c in reader.connections}
@@ -674,6 +692,9 @@ def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
                 if conn.topic == '/' + ifc.TOPIC_WHEEL_STATES:
                     efforts.append(list(msg.effort))
                     stamps.append(stamp_to_ns(msg.header.stamp))
+                elif conn.topic in cmd_topics:
+                    commands[cmd_topics[conn.topic]].append(
+                        (stamp_to_ns(msg.header.stamp), float(msg.wrench.torque.y)))
     except Exception as exc:  # noqa: BLE001
         return BagReport(False, f'bag messages unreadable: {type(exc).__name__}: {exc}'[:200],
                          counts)
@@ -683,7 +704,7 @@ def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
     text = (f'bag opens ({total} msgs, {counts.get("/" + ifc.TOPIC_WHEEL_STATES, 0)} '
             f'wheel_states)' + ('' if monotone else ', stamps not monotone')
             + (f', {undecodable} undecodable' if undecodable else ''))
-    return BagReport(ok, text, counts, efforts, stamps)
+    return BagReport(ok, text, counts, efforts, stamps, commands)
 
 
 def check_bag(ev: Evidence, bag: Path, applied: bool = True, samples: int | None = None,

@@ -1,0 +1,40 @@
+"""The fault-injection suite (``dnc_mpc_ros/faults``), one test per case.
+
+Each case is multi-process and launch-free: the nodes under test are child processes in the
+case's own ROS domain (``DNC_MPC_FAULT_DOMAINS``, default 150-199, a domain whose ports are
+taken is skipped), on loopback, every wait bounded by the case's timeout, every process
+stopped (SIGINT, then SIGKILL) when the case ends. What each case injects and expects, and
+the table of a full run, are in the README ("Fault injection") and ``dnc-mpc faults --list``.
+
+By default the representative subset runs (the cases marked ``quick``, about 3 minutes; the
+same set as ``dnc-mpc faults --quick``); ``DNC_MPC_FAULTS=all`` runs every case (as
+``dnc-mpc faults`` does).
+"""
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from dnc_mpc_ros.faults.cases import CASES
+from dnc_mpc_ros.faults.harness import domain_range, pick_domain, run_case, warm_design
+
+SELECTED = list(CASES) if os.environ.get('DNC_MPC_FAULTS') == 'all' else [
+    c for c in CASES if c.quick]
+_NEXT = {'index': 0}
+
+
+@pytest.fixture(scope='module', autouse=True)
+def stored_design():
+    """The controller design in this session's store (test/conftest.py's cache dir), once:
+    the nodes of every case then configure in about a second."""
+    warm_design()
+
+
+@pytest.mark.parametrize('case', SELECTED, ids=[c.name for c in SELECTED])
+def test_fault(case, tmp_path):
+    domains = domain_range()
+    domain = pick_domain(domains, _NEXT['index'])
+    _NEXT['index'] = domains.index(domain) + 1
+    outcome = run_case(case, domain, tmp_path / case.name)
+    assert outcome.passed, f'{case.name} ({case.fault}): {outcome.observed}'
