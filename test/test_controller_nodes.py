@@ -10,6 +10,7 @@ attributed ``xbar``, computed from exactly the numbers the messages carry.
 from __future__ import annotations
 
 import math
+import signal
 import statistics
 import sys
 
@@ -45,7 +46,7 @@ from dnc_mpc_ros.nodes.messages import (
     plan_of,
     time_msg,
 )
-from dnc_mpc_ros.nodes.diagnostics import ERROR
+from dnc_mpc_ros.nodes.diagnostics import ERROR, WARN
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle.closed_loop import linear_model_from_vehicle
 from dnc_mpc_ros.vehicle.controller import VehicleController, load_controller_config
@@ -698,6 +699,22 @@ def test_plant_loss_is_reported_and_the_node_resumes(ros, bus, ctrl):
     assert not node.plant_lost and node.plant_losses == 1
 
 
+def test_a_different_model_after_configure_is_reported_not_ignored(ros, bus, ctrl):
+    """A restarted simulator with another linear model: the node keeps its design (it cannot
+    swap it mid-run) and says so at ERROR until the designed model is published again."""
+    node = wheel_node(ros, ctrl, 'rear_left')
+    bus.connect([node])
+    lm = ctrl.lm
+    bus.lm_pubs[ifc.TOPIC_LM_B].publish(array_to_msg(lm.B_d * 1.1, ('state', 'input')))
+    ros.spin_until(lambda: node.model_mismatch, 5.0, 'mismatch noticed')
+    assert node.level() == ERROR and node.ready
+    ros.spin_until(lambda: 'differs' in bus.diag.get('wheel_controller/rear_left', {}).get(
+        'message', ''), 3.0, 'mismatch reported')
+    assert bus.diag['wheel_controller/rear_left']['model_mismatch'] == ifc.TOPIC_LM_B
+    bus.publish_linear_model()
+    ros.spin_until(lambda: not node.model_mismatch, 5.0, 'the designed model again')
+
+
 # ====================================================================== iterative modes
 def test_missing_peers_degrade_to_the_dnc_command(ros, bus, ctrl):
     node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=3, peer_timeout=0.3)
@@ -974,3 +991,28 @@ def test_a_restarted_simulator_is_a_new_run_even_when_its_clock_comes_late(ros, 
     assert bus.cmd_stamps['rear_right'] == [5 * TS_NS, 0]
     expected = reference(ctrl, DnCMPC(ctrl.design))(measured(ctrl, 1), effort)[3]
     assert bus.cmds['rear_right'][1] == pytest.approx(expected, abs=1e-9)   # no old plans
+
+
+def test_a_peer_that_leaves_the_graph_is_reported_lost_and_back(ros, bus, ctrl, tmp_path):
+    """rear_right runs as its own process (an in-process LifecycleNode stays in the graph after
+    destroy_node with the rclpy wheels): when it exits, front_left reports it lost (WARN);
+    when a new one starts, back."""
+    fl = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=2, diagnostics_period=0.1)
+    bus.connect([fl])
+
+    def peer() -> NodeProcess:
+        return NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path, ros_args=[
+            '-p', 'wheel:=rear_right', '-p', 'mode:=coop', '-p', 'iterations:=2'])
+
+    with peer() as rr:
+        rr.wait_for_output('active:', timeout=60.0)
+        ros.spin_until(lambda: set(fl.peers_lost) == {'front_right', 'rear_left'}, 5.0,
+                       'only the two absent peers lost')
+        rr.stop(signal.SIGINT)                   # a clean exit leaves the graph at once
+    ros.spin_until(lambda: 'rear_right' in fl.peers_lost, 5.0, 'peer lost')
+    assert fl.level() == WARN and fl.peer_losses == 3
+    ros.spin_until(lambda: 'rear_right' in bus.diag.get('wheel_controller/front_left', {}).get(
+        'peers_lost', ''), 3.0, 'loss reported')
+    with peer() as rr:
+        rr.wait_for_output('active:', timeout=60.0)
+        ros.spin_until(lambda: 'rear_right' not in fl.peers_lost, 5.0, 'peer back')

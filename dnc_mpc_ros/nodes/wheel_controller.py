@@ -86,7 +86,7 @@ from dnc_mpc_ros.nodes.messages import (
 )
 from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import spin_node
-from dnc_mpc_ros.nodes.sources import SourceGuard
+from dnc_mpc_ros.nodes.sources import SourceGuard, qualified
 from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
 
 NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
@@ -183,6 +183,7 @@ class ControllerNodeBase(LifecycleNode):
         self.published: dict[str, int] = {}   # topic -> messages published (diagnostics too)
         self.internal_errors = 0         # unexpected exceptions in a per-sample callback
         self.rejected_models = 0
+        self.model_mismatch: set[str] = set()   # linear-model topics that differ from the design
         self.last_result: CommandResult | None = None
         self.plant_lost = False
         self.plant_losses = 0
@@ -258,8 +259,11 @@ class ControllerNodeBase(LifecycleNode):
             # publisher is gone (the simulator republishes its model until it starts)
             self._lm.pop(topic, None)
             return
-        if self.ctrl is not None or self.exit_code:
-            return  # configured once (a republished model is ignored), or failed for good
+        if self.exit_code:
+            return  # failed for good
+        if self.ctrl is not None:
+            self._compare_model(topic, msg)   # configured once; a republished model is checked
+            return
         try:
             self._lm[topic] = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
         except ValueError as exc:
@@ -272,6 +276,28 @@ class ControllerNodeBase(LifecycleNode):
                 self._configured_at = time.monotonic()
                 self._activate_timer = self.create_timer(0.02, self._try_activate,
                                                          clock=self._wall)
+
+    def _compare_model(self, topic: str, msg: Float64MultiArray) -> None:
+        """A model published after configure must be the one designed on: a restarted
+        simulator with another model is reported (ERROR), never silently ignored."""
+        try:
+            value = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
+        except ValueError:
+            value = None
+        lm = self.ctrl.lm
+        current = {ifc.TOPIC_LM_A: lm.A_d, ifc.TOPIC_LM_B: lm.B_d, ifc.TOPIC_LM_X_SS: lm.x_ss,
+                   ifc.TOPIC_LM_U_SS: lm.u_ss, ifc.TOPIC_LM_TS: np.array([lm.Ts])}[topic]
+        same = value is not None and np.array_equal(value, current)
+        if same and topic in self.model_mismatch:
+            self.model_mismatch.discard(topic)
+            self.get_logger().info(f'{topic}: the published model is the designed one again')
+            self.publish_diagnostics(force=True)
+        elif not same and topic not in self.model_mismatch:
+            self.model_mismatch.add(topic)
+            self.get_logger().error(f'{topic}: the simulator now publishes another linear model '
+                                    'than the one this node was designed on; it keeps the old '
+                                    'design: restart the node to use the new model')
+            self.publish_diagnostics(force=True)
 
     def connected(self) -> bool:
         """Every per-sample publisher of this node has matched every subscription the graph
@@ -350,6 +376,7 @@ class ControllerNodeBase(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.commanding = True
+        self._active_since = time.monotonic()
         self.get_logger().info(f'active: {self.describe()}')
         self.publish_diagnostics(force=True)
         return super().on_activate(state)
@@ -501,7 +528,7 @@ class ControllerNodeBase(LifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def level(self) -> bytes:
-        if self.exit_code or self.plant_lost or self.guard.foreign:
+        if self.exit_code or self.plant_lost or self.guard.foreign or self.model_mismatch:
             return ERROR
         if not self.commanding:
             return WARN
@@ -525,6 +552,9 @@ class ControllerNodeBase(LifecycleNode):
         if foreign:
             message = 'foreign publisher on ' + '; '.join(
                 f'{t} ({", ".join(n)})' for t, n in sorted(foreign.items()))
+        elif self.model_mismatch:
+            message = ('the published linear model differs from the designed one: restart the '
+                       'node to use it')
         elif self._problem:
             message = self._problem
         elif not self.commanding:
@@ -536,6 +566,7 @@ class ControllerNodeBase(LifecycleNode):
                   'timing': self.timing, 'commands_sent': self.commands_sent,
                   'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
                   'rejected_models': self.rejected_models,
+                  'model_mismatch': ','.join(sorted(self.model_mismatch)) or 'none',
                   'internal_errors': self.internal_errors, **self.guard.status_values(),
                   **published_values(self.published)}
         if self.gate is not None:
@@ -551,6 +582,15 @@ class ControllerNodeBase(LifecycleNode):
             values['last_sample_stamp'] = r.stamp_ns * 1e-9
         self._pub_diag.publish(status_msg(self.diag_name, self.hardware_id, level, message,
                                           values, r.stamp_ns if r is not None else None))
+
+    def destroy_node(self) -> None:
+        """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode (Jazzy)
+        does not destroy the latter, which holds the node handle, so the node would stay in
+        the ROS graph (and its endpoints on the wire) until the process ends."""
+        super().destroy_node()
+        machine = getattr(self, '_state_machine', None)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
 
     def _count(self, topic: str, n: int = 1) -> None:
         """``n`` messages published on ``topic`` (reported in the status: a recorder checks
@@ -621,6 +661,9 @@ class WheelControllerNode(ControllerNodeBase):
         self.core: WheelControllerCore | None = None
         self.superseded_samples = 0
         self.rejected_plans = 0
+        self.peers_lost: tuple[str, ...] = ()
+        self.peer_losses = 0
+        self._last_plan_at: dict[int, float] = {}
         self._pending_sample: Sample | None = None
 
     def _declare_config_parameters(self) -> None:
@@ -644,6 +687,10 @@ class WheelControllerNode(ControllerNodeBase):
         self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5, descriptor(
             'lockstep: wall s to wait for the peers plans of a round before degrading the '
             'sample to the D&C plan', _D, low=1e-3, high=3600.0)).value)
+        self.peer_lost_timeout = float(self.declare_parameter('peer_lost_timeout', 2.0,
+            descriptor('wall s after which a peer counts as lost: gone from the ROS graph, or '
+                       '(dnc_iter, coop) no plan from it while samples come', _D, low=0.05,
+                       high=3600.0)).value)
 
     @property
     def iterative(self) -> bool:
@@ -780,6 +827,7 @@ class WheelControllerNode(ControllerNodeBase):
             self.get_logger().warning(f'rejected plan: {exc}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
+        self._last_plan_at[l] = time.monotonic()
         U = (torques - float(self.ctrl.lm.u_ss[l]))[:, None]
         self.buffer.add(l, stamp_ns, r, U)
         if self.core.active and stamp_ns == self.core.stamp_ns:
@@ -810,10 +858,53 @@ class WheelControllerNode(ControllerNodeBase):
         self._count(self._pub_cmd.topic_name)
         self._record(result, self._arrived)
 
+    def _diagnostics_tick(self) -> None:
+        self._check_peers()
+        super()._diagnostics_tick()
+
+    def _check_peers(self) -> None:
+        """Which peers are lost: not in the ROS graph (a killed process leaves it only when
+        its DDS lease runs out), or, iterating, silent for ``peer_lost_timeout`` while the
+        plant is not. Reported on a change (WARN: this node still commands; its rounds
+        degrade to the D&C plan)."""
+        if self.core is None or not self.commanding:
+            return
+        ns = self.get_namespace()
+        present = {qualified(n, s) for n, s in self.get_node_names_and_namespaces()}
+        now = time.monotonic()
+        plant_live = (self._last_state_at is not None
+                      and now - self._last_state_at <= self.peer_lost_timeout)
+        lost = []
+        for l in self.core.peers:
+            peer = ifc.WHEELS[l]
+            silent = (self.iterative and plant_live and self.commands_sent > 0
+                      and now - self._last_plan_at.get(l, self._active_since)
+                      > self.peer_lost_timeout)
+            if qualified(ifc.wheel_node_name(peer), ns) not in present or silent:
+                lost.append(peer)
+        lost = tuple(lost)
+        if lost == self.peers_lost:
+            return
+        gone, back = set(lost) - set(self.peers_lost), set(self.peers_lost) - set(lost)
+        self.peers_lost = lost
+        if gone:
+            self.peer_losses += len(gone)
+            self.get_logger().warning(f'peer lost: {", ".join(sorted(gone))} (gone from the '
+                                      f'graph or silent for {self.peer_lost_timeout:g} s)')
+        if back:
+            self.get_logger().info(f'peer back: {", ".join(sorted(back))}')
+        self.publish_diagnostics(force=True)
+
+    def level(self) -> bytes:
+        level = super().level()
+        return WARN if level == OK and self.peers_lost else level
+
     def status_values(self) -> dict:
         core = self.core
         r = self.last_result
         values = {'mode': self.mode, 'iterations': self.iterations if self.iterative else 0,
+                  'peers_lost': ','.join(self.peers_lost) or 'none',
+                  'peer_losses': self.peer_losses,
                   'fallbacks': core.fallbacks, 'degraded_samples': core.degraded_samples,
                   'held_samples': core.held_samples, 'cut_samples': core.cut_samples}
         if r is not None:
