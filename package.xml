@@ -26,7 +26,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- from PyPI (no rosdep keys on every platform): osqp, casadi, cvxpy, clarabel, rosbags,
+  <!-- from PyPI (no rosdep keys on every platform): osqp, casadi, cvxpy, clarabel, rosbags, mcap,
        tqdm; see requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>

@@ -18,7 +18,7 @@ setup(
     ],
     # Versions are pinned in requirements.txt (the one place); names only here.
     install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'casadi', 'cvxpy', 'clarabel',
-                      'PyYAML', 'rosbags', 'matplotlib', 'tqdm'],
+                      'PyYAML', 'rosbags', 'mcap', 'matplotlib', 'tqdm'],
     zip_safe=True,
     # `colcon test` runs pytest (not unittest) when pytest is a test dependency here
     extras_require={'test': ['pytest']},
