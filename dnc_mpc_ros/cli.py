@@ -25,6 +25,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '
                 'attributions)'),
+    'bag': ('dnc_mpc_ros.bag_cli',
+            'repair a bag a killed recorder left unfinished (repair DIR), or look at one '
+            '(info DIR)'),
 }
 
 

@@ -1,0 +1,62 @@
+"""``dnc-mpc bag``: look at and repair rosbag2 bags (see :mod:`dnc_mpc_ros.bag_repair`).
+
+``dnc-mpc bag repair DIR`` rebuilds what a killed recorder left unfinished (an MCAP file's
+summary and footer, ``metadata.yaml``), keeping a backup of whatever it replaces, and prints
+one line per file with the messages recovered; a healthy bag is left alone ("nothing to
+repair"). ``dnc-mpc bag info DIR`` says what repair would do and what the bag holds, changing
+nothing. Exit codes: 0 done (or nothing to do), 2 not a bag / nothing recoverable (one line on
+stderr, no traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+ACTIONS = ('repair', 'info')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``bag`` subcommand's arguments."""
+    parser.add_argument('action', choices=ACTIONS,
+                        help='repair: rebuild what a killed recorder left unfinished; '
+                             'info: what the bag holds and what repair would do')
+    parser.add_argument('bag', metavar='DIR', help='the rosbag2 bag directory')
+    parser.add_argument('--dry-run', action='store_true',
+                        help='with repair: print what would be rebuilt, change nothing')
+
+
+def _info_lines(diagnosis) -> list[str]:
+    from dnc_mpc_ros.bag_repair import repair
+    lines = [f'{diagnosis.path}: {diagnosis.storage}, {diagnosis.message_count} messages on '
+             f'{len(diagnosis.info["topics_with_message_count"])} topics']
+    for storage_file in diagnosis.files:
+        scan = storage_file.scan
+        if storage_file.problem is None:
+            state = 'complete'
+        elif scan is not None and scan.readable:
+            state = f'readable, needs repair for the full index ({storage_file.problem})'
+        else:
+            state = f'needs repair: {storage_file.problem}'
+        lines.append(f'  {storage_file.path.name}: {storage_file.stats.message_count} '
+                     f'messages, {state}')
+    lines.append(f'  metadata.yaml: {diagnosis.metadata_problem or "matches the storage"}')
+    for entry in diagnosis.info['topics_with_message_count']:
+        meta = entry['topic_metadata']
+        lines.append(f'  {meta["name"]}  {meta["type"]}  {entry["message_count"]}')
+    if diagnosis.needs_repair:
+        lines += ['  repair would:'] + [f'    {line}' for line in repair(diagnosis, dry_run=True)]
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``dnc-mpc bag <action> DIR``; 0 on success, 2 if DIR is not a repairable bag."""
+    from dnc_mpc_ros.bag_repair import BagRepairError, diagnose, repair
+    try:
+        diagnosis = diagnose(args.bag)
+        lines = _info_lines(diagnosis) if args.action == 'info' else \
+            repair(diagnosis, dry_run=args.dry_run)
+    except (BagRepairError, OSError) as exc:
+        print(f'dnc-mpc bag {args.action}: error: {exc}', file=sys.stderr)
+        return 2
+    print('\n'.join(lines))
+    return 0
