@@ -30,6 +30,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from rcl_interfaces.msg import ParameterType
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -39,6 +40,7 @@ from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.messages import LATCHED_QOS
+from dnc_mpc_ros.nodes.params import descriptor
 from dnc_mpc_ros.nodes.ros_main import spin_node
 from dnc_mpc_ros.recording import BagWriter, message_class
 
@@ -114,6 +116,10 @@ class BagRecorderNode(Node):
         topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
         clock_best_effort = self.declare_parameter('clock_best_effort', False).value
         self.wait_for_commands = bool(self.declare_parameter('wait_for_commands', False).value)
+        flush_interval = self.declare_parameter('flush_interval', 1.0, descriptor(
+            'wall-clock seconds between checkpoints: a recorded message is on disk, in a bag '
+            'that opens as it is, at most this long after it arrived (what a crash can lose)',
+            ParameterType.PARAMETER_DOUBLE, low=0.05, high=3600.0)).value
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
         if not topics:
@@ -131,7 +137,8 @@ class BagRecorderNode(Node):
         self.bag_path = Path(output)
         try:
             self.bag = BagWriter(self.bag_path, {resolved[n]: TOPIC_TYPES[n] for n in names},
-                                 latched=[resolved[n] for n in names if n in LATCHED_TOPICS])
+                                 latched=[resolved[n] for n in names if n in LATCHED_TOPICS],
+                                 flush_interval=flush_interval)
         except FileExistsError as exc:
             raise ValueError(f"parameter 'output': {exc}") from exc
         self._counts = {resolved[n]: 0 for n in names}
