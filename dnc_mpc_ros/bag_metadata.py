@@ -35,6 +35,7 @@ METADATA_FILE = 'metadata.yaml'
 ROS_DISTRO = 'rosbags'
 
 _Dumper = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_Loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 class TopicInfo(NamedTuple):
@@ -74,11 +75,13 @@ def qos_channel_metadata(profiles: Sequence[Qos]) -> str:
 
 
 def parse_channel_qos(value: str) -> tuple[Qos, ...]:
-    """The QoS profiles of an MCAP channel's ``offered_qos_profiles`` value (as rosbags reads
-    them); raises ValueError on malformed YAML."""
+    """The QoS profiles of an MCAP channel's ``offered_qos_profiles`` value, normalized as
+    rosbags reads them (parsed with PyYAML's C loader first: rosbags' ruamel is ~10x slower);
+    raises ValueError on malformed YAML."""
     try:
-        return tuple(parse_qos(value))
-    except Exception as exc:  # noqa: BLE001 - rosbags raises its ReaderError or a KeyError
+        items = yaml.load(value, Loader=_Loader) if value else []
+        return tuple(parse_qos(items or []))
+    except Exception as exc:  # noqa: BLE001 - YAMLError, rosbags' errors, KeyError, TypeError
         raise ValueError(f'offered_qos_profiles: {exc}') from exc
 
 
@@ -166,7 +169,7 @@ def read_metadata(bag_dir: str | Path) -> dict[str, Any]:
     path = Path(bag_dir) / METADATA_FILE
     text = path.read_text(encoding='utf8')
     try:
-        doc = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+        doc = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         raise ValueError(f'{path}: not YAML ({exc})') from exc
     info = doc.get('rosbag2_bagfile_information') if isinstance(doc, dict) else None
