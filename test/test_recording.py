@@ -223,3 +223,66 @@ def test_message_class_errors() -> None:
         message_class('Float64')
     with pytest.raises(ValueError, match="'std_msgs/msg/Nope'"):
         message_class('std_msgs/msg/Nope')
+
+
+def test_same_bag_as_rosbags_writer(tmp_path: Path) -> None:
+    """What readers see is what rosbags' own writer wrote (the recorder's writer before the
+    crash-safe one): metadata.yaml, schemas, channels with their QoS, the rosbag2 record."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from dnc_mpc_ros.recording import _offered_qos
+    latched = '/vehicle/linear_model/a_d'
+    records = [(topic, ns, serialize_message(msg))   # serialized once: padding bytes vary
+               for topic, ns, msg in _write_sample_bag(tmp_path / 'unused')]
+    ours, theirs = tmp_path / 'ours' / 'bag', tmp_path / 'theirs' / 'bag'
+    with BagWriter(ours, TOPICS, latched=[latched]) as bag:
+        for record in records:
+            bag.write(*record)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(theirs, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {t: writer.add_connection(t, ty, typestore=store,
+                                          offered_qos_profiles=[_offered_qos(t == latched)])
+                 for t, ty in TOPICS.items()}
+        for topic, ns, raw in records:
+            writer.write(conns[topic], ns, raw)
+
+    def metadata(bag_dir: Path) -> dict:
+        return yaml.safe_load((bag_dir / 'metadata.yaml').read_text())
+
+    def mcap_view(bag_dir: Path):
+        with open(bag_dir / 'bag.mcap', 'rb') as stream:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+            schemas = {s.id: (s.name, s.encoding, s.data) for s in summary.schemas.values()}
+            channels = {c.id: (c.topic, c.message_encoding, c.metadata, c.schema_id)
+                        for c in summary.channels.values()}
+            (record,) = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+            return (reader.get_header().profile, schemas, channels,
+                    yaml.safe_load(record.metadata['serialized_metadata']))
+
+    def rosbags_view(bag_dir: Path):
+        with Reader(bag_dir) as reader:
+            conns = [(c.id, c.topic, c.msgtype, c.msgdef, c.digest, c.msgcount, c.ext)
+                     for c in reader.connections]
+            return conns, [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+
+    assert metadata(ours) == metadata(theirs)
+    assert mcap_view(ours) == mcap_view(theirs)
+    assert rosbags_view(ours) == rosbags_view(theirs)
+
+
+def test_metadata_yaml_from_open_on(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / 'bag', TOPICS) as bag:
+        info = yaml.safe_load((bag.path / 'metadata.yaml').read_text())
+        assert info['rosbag2_bagfile_information']['message_count'] == 0
+        with Reader(bag.path) as reader:
+            assert {c.topic for c in reader.connections} == set(TOPICS)
+            assert list(reader.messages()) == []
+        assert [p.name for p in tmp_path.iterdir()] == ['bag']   # no staging left over
+
+
+@pytest.mark.parametrize('interval', [0, -1.0, float('nan'), float('inf'), True, '1'])
+def test_bad_flush_interval_is_rejected(tmp_path: Path, interval) -> None:
+    with pytest.raises(ValueError, match='flush_interval'):
+        BagWriter(tmp_path / 'bag', TOPICS, flush_interval=interval)
+    assert not (tmp_path / 'bag').exists()
