@@ -43,7 +43,9 @@ def _info_lines(diagnosis) -> list[str]:
     for entry in diagnosis.info['topics_with_message_count']:
         meta = entry['topic_metadata']
         lines.append(f'  {meta["name"]}  {meta["type"]}  {entry["message_count"]}')
-    if diagnosis.needs_repair:
+    if any(f.live for f in diagnosis.files):
+        lines.append('  repair refuses it while it is being written')
+    elif diagnosis.needs_repair:
         lines += ['  repair would:'] + [f'    {line}' for line in repair(diagnosis, dry_run=True)]
     return lines
 
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``dnc-mpc bag <action> DIR``; 0 on success, 2 if DIR is not a repairable bag."""
     from dnc_mpc_ros.bag_repair import BagRepairError, diagnose, repair
     try:
-        diagnosis = diagnose(args.bag)
+        diagnosis = diagnose(args.bag, live_ok=args.action == 'info')
         lines = _info_lines(diagnosis) if args.action == 'info' else \
             repair(diagnosis, dry_run=args.dry_run)
     except (BagRepairError, OSError) as exc:

@@ -69,6 +69,7 @@ class StorageFile:
     problem: str | None               # None: nothing to do with this file
     scan: McapScan | None = None      # MCAP only
     rosbag2: dict[str, Any] | None = None
+    live: bool = False                # still open in a running writer (repair refuses it)
 
 
 @dataclass
@@ -136,9 +137,14 @@ def _mcap_problem(scan: McapScan) -> str | None:
     return None
 
 
-def _mcap_file(path: Path, hashes: Mapping[tuple[str, str], str]) -> StorageFile:
-    if is_locked(path):
-        raise BagRepairError(f'{path}: open for writing by a running recorder; stop it first')
+def _live_error(path: Path) -> BagRepairError:
+    return BagRepairError(f'{path}: open for writing by a running recorder; stop it first')
+
+
+def _mcap_file(path: Path, hashes: Mapping[tuple[str, str], str], live_ok: bool) -> StorageFile:
+    live = is_locked(path)
+    if live and not live_ok:
+        raise _live_error(path)
     try:
         scan = scan_mcap(path)
     except McapScanError as exc:
@@ -158,7 +164,8 @@ def _mcap_file(path: Path, hashes: Mapping[tuple[str, str], str]) -> StorageFile
         counts[channel.topic] = counts.get(channel.topic, 0) + scan.channel_counts.get(
             channel_id, 0)
     stats = FileStats(path.name, scan.message_count, scan.start_ns, scan.end_ns)
-    return StorageFile(path, topics, counts, stats, _mcap_problem(scan), scan, scan.rosbag2)
+    problem = 'being written by a running recorder' if live else _mcap_problem(scan)
+    return StorageFile(path, topics, counts, stats, problem, scan, scan.rosbag2, live)
 
 
 def _sqlite_journals(path: Path) -> list[Path]:
@@ -223,8 +230,9 @@ def _sqlite_file(path: Path) -> StorageFile:
     return StorageFile(path, topics, counts, stats, problem)
 
 
-def diagnose(bag_dir: str | Path) -> BagDiagnosis:
-    """Look at a bag directory without changing it.
+def diagnose(bag_dir: str | Path, live_ok: bool = False) -> BagDiagnosis:
+    """Look at a bag directory without changing it (``live_ok``: also one still being
+    written, for a look; :func:`repair` refuses it).
 
     Raises:
         BagRepairError: Not a directory, not a bag, a storage file that holds nothing
@@ -244,7 +252,8 @@ def diagnose(bag_dir: str | Path) -> BagDiagnosis:
         metadata_problem = f'unreadable ({exc})'
     storage, paths = _storage_files(bag_dir, old_info)
     hashes = topic_hashes(old_info)
-    files = [_mcap_file(p, hashes) if storage == 'mcap' else _sqlite_file(p) for p in paths]
+    files = [_mcap_file(p, hashes, live_ok) if storage == 'mcap' else _sqlite_file(p)
+             for p in paths]
 
     topics: dict[str, TopicInfo] = {}
     counts: dict[str, int] = {}
@@ -349,6 +358,9 @@ def repair(diagnosis: BagDiagnosis, dry_run: bool = False) -> list[str]:
     Storage files first, then metadata.yaml (so that it describes the repaired storage).
     """
     bag_dir = diagnosis.path
+    for storage_file in diagnosis.files:
+        if storage_file.live:
+            raise _live_error(storage_file.path)
     if not diagnosis.needs_repair:
         names = ', '.join(f.path.name for f in diagnosis.files)
         return [f'{bag_dir}: nothing to repair ({diagnosis.message_count} messages in {names})']

@@ -488,6 +488,11 @@ def test_repair_refuses_a_bag_being_written(tmp_path: Path) -> None:
         bag.checkpoint()
         code, _, err = run_repair(bag.path)
         assert code == 2 and 'open for writing' in err
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert bag_cli.run(argparse.Namespace(action='info', bag=str(bag.path),
+                                                  dry_run=False)) == 0
+        assert 'being written' in out.getvalue() and '10 messages' in out.getvalue()
 
 
 def test_repair_leaves_a_rosbags_written_bag_alone(tmp_path: Path) -> None:
