@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'design for), s (default 0.1)')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
+    parser.add_argument('--netns', action='store_true',
+                        help='one ECU per node: every node in its own Linux network namespace, '
+                             'on one bridge, DDS over UDP (needs root and iproute2)')
     parser.add_argument('--out', default=None,
                         help='directory for bags, logs, PNG, JSON (default: a new '
                              'runs/<UTC time>); an existing non-empty one only with --force')
@@ -104,6 +107,13 @@ def _run(args: argparse.Namespace) -> int:
     if not args.sample_time > 0:
         raise BadInput(f'--sample-time must be > 0 s, got {args.sample_time}')
     _check_scenario(args.scenario)
+    if args.netns:
+        from .netns import NetnsLab, NetnsUnavailable
+        try:
+            with NetnsLab(['probe']):    # can namespaces be made here at all?
+                pass
+        except NetnsUnavailable as exc:
+            raise BadInput(f'--netns: {exc}') from exc
     out = _out_dir(args)
     # Design once here: the nodes find the verified design in the cache instead of each
     # solving the same SDP (they re-certify it on load).
@@ -119,6 +129,7 @@ def _run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(name)
             spec = RunSpec(name=name, mode=mode, iterations=it, scenario=args.scenario,
                            realtime=args.realtime, out_dir=out, hog=args.hog,
+                           netns=args.netns,
                            sample_time=args.sample_time,
                            tolerate_timeouts=args.realtime)
             try:

@@ -48,6 +48,7 @@ class RunSpec:
     tolerate_timeouts: bool = False
     hog: bool = False             # a busy-loop process beside the run (a CPU hog)
     sample_time: float = 0.1      # Ts of the simulator, s
+    netns: bool = False           # each node in its own network namespace (netns.NetnsLab)
 
 
 def _ros_args(params: dict) -> list[str]:
@@ -111,14 +112,22 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
     env = ros_env()
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
+    cmds = commands(spec, bag_dir)
+    lab = None
+    if spec.netns:
+        from .netns import NetnsLab
+        lab = NetnsLab(list(cmds)).__enter__()   # NetnsUnavailable: nothing started yet
+        env = lab.env(env)
+    bridge_bytes = None
     try:
         if spec.hog:
             procs['cpu_hog'] = subprocess.Popen([sys.executable, '-c', 'while True: pass'],
                                                 start_new_session=True)
-        for name, cmd in commands(spec, bag_dir).items():
+        for name, cmd in cmds.items():
             logs[name] = open(run_dir / f'{name}.log', 'w', encoding='utf-8')
-            procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name],
-                                           stderr=subprocess.STDOUT, start_new_session=True)
+            procs[name] = subprocess.Popen(lab.wrap(name, cmd) if lab else cmd, env=env,
+                                           stdout=logs[name], stderr=subprocess.STDOUT,
+                                           start_new_session=True)
         sim = procs['vehicle_sim']
         t0 = time.monotonic()
         while sim.poll() is None:
@@ -136,6 +145,9 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
         _stop_all(procs)
         for fh in logs.values():
             fh.close()
+        if lab is not None:
+            bridge_bytes = lab.bridge_bytes()
+            lab.remove()
     procs.pop('cpu_hog', None)
     recorder = procs['bag_recorder']
     if recorder.returncode != 0:
@@ -150,7 +162,7 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
     metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
     metrics.update(timing_metrics(metrics['diagnostics']))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
-                    'bag': str(bag_dir), 'wall_time_s': wall,
+                    'bag': str(bag_dir), 'wall_time_s': wall, 'netns_bridge_bytes': bridge_bytes,
                     'exit_codes': {n: p.returncode for n, p in procs.items()}})
     return metrics
 
