@@ -34,6 +34,10 @@
     # publisher is held at its previous torque (an ERROR naming it)
     controllers: [wheel_controller_front_left, wheel_controller_front_right,
                   wheel_controller_rear_left, wheel_controller_rear_right]
+    # comma-separated: the node allowed to command each wheel (front_left, front_right,
+    # rear_left, rear_right), for controller nodes renamed with -r __node:=...; "" = derived
+    # from controllers
+    command_sources: ""
     # false: do not wait for them (start after start_delay: open loop until commands come)
     wait_for_controllers: true
     # comma-separated node names that must subscribe to every per-sample topic before sample 0

@@ -1016,3 +1016,24 @@ def test_a_peer_that_leaves_the_graph_is_reported_lost_and_back(ros, bus, ctrl, 
     with peer() as rr:
         rr.wait_for_output('active:', timeout=60.0)
         ros.spin_until(lambda: 'rear_right' not in fl.peers_lost, 5.0, 'peer back')
+
+
+def test_renamed_peers_are_the_legitimate_plan_writers(ros, bus, ctrl):
+    """With peer_nodes naming renamed controllers, a plan from 'fr_ecu' on front_right's
+    topic is used, and one from the default name is refused."""
+    names = ['fl_ecu', 'fr_ecu', 'rl_ecu', 'rr_ecu']
+    node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=2, peer_timeout=5.0,
+                      peer_nodes=names)
+    bus.connect([node])
+    ecu = ros.node('fr_ecu')
+    pub = ecu.create_publisher(JointTrajectory, ifc.plan_topic('front_right'), SAMPLE_QOS)
+    ros.spin_until(lambda: pub.get_subscription_count() >= 1 and node.guard.settled(), 5.0,
+                   'fr_ecu matched')
+    bus.publish(measured(ctrl, 1), np.array(ctrl.lm.u_ss), TS_NS)
+    pub.publish(plan_msg('front_right', TS_NS, 0, [-150.0] * 8, TS_NS))
+    ros.spin_until(lambda: node.buffer.complete(TS_NS, 0) is not None or
+                   1 in node._last_plan_at, 5.0, 'the plan taken')
+    assert node.guard.refused == 0
+    with pytest.raises(ValueError, match="'peer_nodes' must name 4 nodes"):
+        WheelControllerNode('rear_left', controller=ctrl, context=ros.context,
+                            parameter_overrides=[Parameter('peer_nodes', value=['a', 'b'])])

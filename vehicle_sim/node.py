@@ -158,6 +158,10 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         'node names that must be active (lifecycle) and subscribed before sample 0, and the '
         'only legitimate command publishers: wheel_controller_<w> for wheel w, any other name '
         '(centralized_controller) for every wheel', _SA)),
+    'command_sources': ('', descriptor(
+        'comma-separated: the node allowed to command each wheel, in the order '
+        + ', '.join(ifc.WHEELS) + " (for renamed controller nodes); '' = from controllers",
+        _S)),
     'wait_for_controllers': (True, descriptor(
         'hold sample 0 until every node of controllers is active; false: start after '
         'start_delay (open loop until commands come: for tests that play the controllers)',
@@ -257,8 +261,15 @@ class VehicleSimNode(Node):
             for wheel in ifc.WHEELS}
         # one legitimate writer per command topic (see dnc_mpc_ros/nodes/sources.py)
         self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
-        for wheel, sub in self._cmd_subs.items():
-            self.guard.watch(sub, command_sources(self.controllers, wheel))
+        sources = [n.strip() for n in str(p['command_sources']).split(',')] \
+            if str(p['command_sources']).strip() else []
+        if sources and (len(sources) != len(ifc.WHEELS) or not all(sources)):
+            raise ValueError(f"parameter 'command_sources' must name {len(ifc.WHEELS)} nodes, "
+                             f'one per wheel ({", ".join(ifc.WHEELS)}), or be empty; got '
+                             f'{p["command_sources"]!r}')
+        for i, (wheel, sub) in enumerate(self._cmd_subs.items()):
+            self.guard.watch(sub, [sources[i]] if sources
+                             else command_sources(self.controllers, wheel))
         self.refused_commands = dict.fromkeys(ifc.WHEELS, 0)   # samples held: foreign writer
         # pacing by the recorder: the latest sample it has recorded, and a sample held back
         self.recorder_k = -1

@@ -102,6 +102,7 @@ PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
 ACTIVATE_WAIT_S = 5.0        # wall s to wait for the matching of every topic before activating
 _D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING,
                   ParameterType.PARAMETER_BOOL, ParameterType.PARAMETER_INTEGER)
+_SA = ParameterType.PARAMETER_STRING_ARRAY
 
 
 def _steady_clock() -> Clock:
@@ -687,6 +688,15 @@ class WheelControllerNode(ControllerNodeBase):
         self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5, descriptor(
             'lockstep: wall s to wait for the peers plans of a round before degrading the '
             'sample to the D&C plan', _D, low=1e-3, high=3600.0)).value)
+        peers = list(self.declare_parameter(
+            'peer_nodes', [ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
+                'the node names of the four wheel controllers, in the order '
+                f'{", ".join(ifc.WHEELS)} (set them when the nodes are renamed, -r __node:=...):'
+                " a peer's plan is accepted only from its node", _SA)).value)
+        if len(peers) != len(ifc.WHEELS) or not all(isinstance(n, str) and n for n in peers):
+            raise ValueError(f"parameter 'peer_nodes' must name {len(ifc.WHEELS)} nodes, one "
+                             f'per wheel ({", ".join(ifc.WHEELS)}); got {peers!r}')
+        self.peer_nodes = dict(zip(ifc.WHEELS, peers))
         self.peer_lost_timeout = float(self.declare_parameter('peer_lost_timeout', 2.0,
             descriptor('wall s after which a peer counts as lost: gone from the ROS graph, or '
                        '(dnc_iter, coop) no plan from it while samples come', _D, low=0.05,
@@ -721,7 +731,7 @@ class WheelControllerNode(ControllerNodeBase):
                 raw=True) for l in self.core.peers]
             self._plan_sub_of = dict(zip(self.core.peers, self._plan_subs))
             for l, sub in self._plan_sub_of.items():
-                self.guard.watch(sub, [ifc.wheel_node_name(ifc.WHEELS[l])])
+                self.guard.watch(sub, [self.peer_nodes[ifc.WHEELS[l]]])
             self._plan_topics = {l: ifc.plan_topic(ifc.WHEELS[l]) for l in self.core.peers}
             # one one-shot timer: the real-time deadline, or the lock-step peer timeout
             wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
@@ -880,7 +890,7 @@ class WheelControllerNode(ControllerNodeBase):
             silent = (self.iterative and plant_live and self.commands_sent > 0
                       and now - self._last_plan_at.get(l, self._active_since)
                       > self.peer_lost_timeout)
-            if qualified(ifc.wheel_node_name(peer), ns) not in present or silent:
+            if qualified(self.peer_nodes[peer], ns) not in present or silent:
                 lost.append(peer)
         lost = tuple(lost)
         if lost == self.peers_lost:
