@@ -1037,3 +1037,30 @@ def test_renamed_peers_are_the_legitimate_plan_writers(ros, bus, ctrl):
     with pytest.raises(ValueError, match="'peer_nodes' must name 4 nodes"):
         WheelControllerNode('rear_left', controller=ctrl, context=ros.context,
                             parameter_overrides=[Parameter('peer_nodes', value=['a', 'b'])])
+
+
+def test_best_effort_state_subscriptions_accept_a_best_effort_publisher(ros, ctrl):
+    """A state estimator publishing with the sensor-data QoS (best effort) matches only with
+    state_reliability:=best_effort (the default, reliable, node never matches it)."""
+    from rclpy.qos import qos_profile_sensor_data
+    reliable = wheel_node(ros, ctrl, 'front_left')
+    node = wheel_node(ros, ctrl, 'front_right', state_reliability='best_effort')
+    est = ros.node('vehicle_sim')
+    Bus.publish_linear_model(SimpleBus(est, ctrl))
+    ros.spin_until(lambda: node.ready and reliable.ready, 5.0, 'active')
+    pub = est.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, qos_profile_sensor_data)
+    ros.spin_until(lambda: pub.get_subscription_count() == 1, 5.0, 'best effort matched')
+    ros.spin_for(0.3)
+    assert pub.get_subscription_count() == 1        # the reliable node never matches it
+    with pytest.raises(ValueError, match="'state_reliability' must be"):
+        wheel_node(ros, ctrl, 'rear_left', state_reliability='sometimes')
+
+
+class SimpleBus:
+    """Just the latched linear-model publishers of a node (for Bus.publish_linear_model)."""
+
+    def __init__(self, node, ctrl):
+        self.ctrl = ctrl
+        self.lm_pubs = {t: node.create_publisher(Float64MultiArray, t, LATCHED_QOS)
+                        for t in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
+                                  ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}

@@ -38,6 +38,12 @@ SAMPLE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
 PUBLISH_QOS = QoSProfile(depth=500, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+#: State subscriptions with ``state_reliability:=best_effort``: ROS's sensor-data QoS (best
+#: effort, depth 5). It matches best-effort publishers (a state estimator) as well as reliable
+#: ones, but a message lost on the way is not sent again.
+SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
 #: Subscriptions to ``/clock``: best effort, newest only (ROS's clock QoS); it matches reliable
 #: and best-effort clock publishers alike.
 CLOCK_SUB_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,

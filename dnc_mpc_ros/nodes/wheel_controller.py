@@ -76,6 +76,7 @@ from dnc_mpc_ros.nodes.messages import (
     LATCHED_QOS,
     PUBLISH_QOS,
     SAMPLE_QOS,
+    SENSOR_QOS,
     STATE_PARSERS,
     STATE_TYPES,
     CommandMessage,
@@ -129,6 +130,10 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'autostart': (True, descriptor(
         'configure and activate by itself once the linear model is in (else wait for a '
         'lifecycle manager)', _B)),
+    'state_reliability': ('reliable', descriptor(
+        "QoS of the state subscriptions: 'reliable' (lock-step: every sample arrives, the run "
+        "is deterministic) or 'best_effort' (sensor-data QoS: also matches a best-effort "
+        'publisher such as a state estimator; a lost message costs its sample)', _S)),
     'plant_node': (ifc.SIMULATOR_NODE, descriptor(
         'the only node whose state and linear-model messages are accepted (a message on a '
         'topic that another node also publishes on is refused)', _S)),
@@ -162,6 +167,9 @@ class ControllerNodeBase(LifecycleNode):
             if p['timing'] not in TIMINGS:
                 raise ValueError(f"parameter 'timing' must be one of {', '.join(TIMINGS)}; "
                                  f"got {p['timing']!r}")
+            if p['state_reliability'] not in ('reliable', 'best_effort'):
+                raise ValueError("parameter 'state_reliability' must be reliable or "
+                                 f"best_effort; got {p['state_reliability']!r}")
             self.config = self.controller_config()  # refuse bad parameters now
         except BaseException:
             self.destroy_node()   # a refused node must not linger in the graph
@@ -172,6 +180,7 @@ class ControllerNodeBase(LifecycleNode):
         self.plant_timeout = float(p['plant_timeout'])
         self.autostart = bool(p['autostart'])
         self.plant_node = str(p['plant_node'])
+        self.state_qos = SAMPLE_QOS if p['state_reliability'] == 'reliable' else SENSOR_QOS
         # one legitimate writer per input topic (see dnc_mpc_ros/nodes/sources.py)
         self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
         self.ctrl: VehicleController | None = None
@@ -434,7 +443,7 @@ class ControllerNodeBase(LifecycleNode):
     # ------------------------------------------------------------------ inputs
     def _subscribe_inputs(self) -> None:
         self._input_subs = [self.create_subscription(
-            STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), SAMPLE_QOS)
+            STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos)
             for t in ifc.STATE_TOPICS]
         self._input_sub_of = dict(zip(ifc.STATE_TOPICS, self._input_subs))
         for sub in self._input_subs:
