@@ -1,5 +1,6 @@
 # Two commands for a newcomer: `make demo` and `make test`. Both create .venv and install
-# the pinned dependencies (requirements.txt) and this package (editable) first.
+# the pinned dependencies (requirements.txt, which includes requirements/*.txt) and this
+# package (editable) first.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -15,7 +16,7 @@ export MPLBACKEND := Agg
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt setup.py
+$(STAMP): requirements.txt $(wildcard requirements/*.txt) setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -r requirements.txt

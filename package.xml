@@ -22,12 +22,16 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <!-- rosdep keys with a system package (apt on Ubuntu 24.04): -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- from PyPI (no rosdep keys on every platform): osqp, casadi, cvxpy, clarabel, rosbags, mcap,
-       tqdm; see requirements.txt -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- Not declared: osqp, clarabel and mcap have no rosdep key; casadi, cvxpy and rosbags
+       have only pip keys (casadi-pip, python-cvxpy-pip, python3-rosbags-pip), which rosdep
+       would install with a system-wide pip that Ubuntu 24.04 refuses. All six come from
+       requirements/pypi-only.txt, into a venv made with system site packages (README). -->
 
   <test_depend>python3-pytest</test_depend>
 

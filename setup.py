@@ -16,7 +16,7 @@ setup(
         ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
-    # Versions are pinned in requirements.txt (the one place); names only here.
+    # Versions are pinned in requirements/*.txt (the one place); names only here.
     install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'casadi', 'cvxpy', 'clarabel',
                       'PyYAML', 'rosbags', 'mcap', 'matplotlib', 'tqdm'],
     zip_safe=True,
