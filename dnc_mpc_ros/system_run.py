@@ -67,7 +67,8 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     # the recorder subscribes /clock (which the simulator waits for) only once it has matched
     # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
-                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
+                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True,
+                                                        'use_sim_time': True})]}
     if spec.mode == 'centralized':
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
@@ -229,9 +230,13 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
     last_status: dict[str, dict[str, str]] = {}
     msgs_between_nodes, bytes_between_nodes = 0, 0
     with Reader(bag_dir) as reader:
+        # a run under a namespace (-r __ns:=/car1) records /car1/vehicle/...: strip it
+        prefix = next((c.topic[:-len('vehicle/velocity')] for c in reader.connections
+                       if c.topic.endswith('/vehicle/velocity')), '/')
         for conn, _t, raw in reader.messages():
-            topic = conn.topic.lstrip('/') if conn.topic not in ('/clock', '/diagnostics') \
-                else conn.topic
+            topic = conn.topic
+            if topic not in ('/clock', '/diagnostics') and topic.startswith(prefix):
+                topic = topic[len(prefix):]
             if topic.startswith('wheel/') and (topic.endswith('/plan')
                                                or topic.endswith('/torque_cmd')):
                 if topic.endswith('/plan'):

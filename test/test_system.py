@@ -63,6 +63,27 @@ def test_lockstep_run_matches_in_process_and_bag_reads_back(tmp_path, reference,
     assert abs(res['yaw_rate'][-1] - ctrl.lm.x_ss[2]) < np.radians(1.0)
     assert res['peak_torque_Nm'] <= 400.0 + 1e-9
 
+    if mode == 'dnc':   # the same bag recorded under a namespace gives the same metrics
+        from dnc_mpc_ros.system_run import bag_metrics
+        ns_bag = _copy_under_namespace(res['bag'], tmp_path / 'car1_bag', '/car1')
+        ns = bag_metrics(ns_bag)
+        assert ns['samples'] == res['samples']
+        assert ns['closed_loop_cost'] == pytest.approx(res['closed_loop_cost'], rel=1e-12)
+
+
+def _copy_under_namespace(src, dst, ns: str):
+    """A copy of a bag with every relative topic put under ``ns`` (as ``-r __ns:=`` does)."""
+    from rosbags.rosbag2 import Reader
+
+    from dnc_mpc_ros.recording import BagWriter
+    with Reader(src) as reader:
+        rename = {c.topic: c.topic if c.topic in ('/clock', '/diagnostics') else ns + c.topic
+                  for c in reader.connections}
+        with BagWriter(dst, {rename[c.topic]: c.msgtype for c in reader.connections}) as bag:
+            for conn, stamp, raw in reader.messages():
+                bag.write(rename[conn.topic], stamp, raw)
+    return dst
+
 
 def test_settling_time_definition():
     from dnc_mpc_ros.system_run import settling_time
