@@ -67,8 +67,7 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     # the recorder subscribes /clock (which the simulator waits for) only once it has matched
     # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
-                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True,
-                                                        'use_sim_time': True})]}
+                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
     if spec.mode == 'centralized':
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',

@@ -60,8 +60,7 @@ def _nodes(context):
                                 parameters=[controller_yaml, {'wheel': w, **params}],
                                 output='screen'))
     if record:
-        recorder = {'wait_for_commands': True, 'use_sim_time': True,
-                    **({'output': arg['bag']} if arg['bag']
+        recorder = {'wait_for_commands': True, **({'output': arg['bag']} if arg['bag']
                                                    else {})}
         actions.append(Node(package=PACKAGE, executable='bag_recorder', parameters=[recorder],
                             output='screen'))

@@ -31,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import ParameterType
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -175,11 +177,19 @@ class BagRecorderNode(Node):
                 message_class(TOPIC_TYPES[name]), name, self._make_callback(topic), qos,
                 raw=True, event_callbacks=self._match_logger(topic))
         self.get_logger().info(f'recording {len(names)} topics to {self.bag_path}')
+        if self.get_parameter('use_sim_time').value:
+            self.get_logger().warning(
+                'use_sim_time is true: rclpy subscribes /clock for it now, so a simulator '
+                'waiting for this recorder may start before the recorder is ready (the first '
+                'ticks then miss the bag); the recorder follows /clock itself: leave it false')
         # /clock last, once connected: a simulator waiting for this recorder starts only when
         # it has subscribed to every per-sample topic, /clock included (see _check_ready)
         self._created_at = time.monotonic()
         self._stable_since: float | None = None
-        self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready)
+        # wall time: with use_sim_time the node's clock stands at 0 until the first /clock,
+        # which comes only after this timer has subscribed it
+        self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready,
+                                              clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
         self._check_ready()
 
     def connected(self) -> bool:
