@@ -147,11 +147,11 @@ def _run(args: argparse.Namespace) -> int:
         if 'failed' in r:
             print(f'{r["name"]:<12} failed: {r["failed"]} (logs: {r["logs"]})')
     png = out / 'fig3_vehicle.png'
-    if done:
-        _plot(done, png)
+    timing_png = _plot(done, png, args.scenario) if done else None
     summary = out / 'summary.json'
     summary.write_text(json.dumps(results, indent=1))
-    print(f'wrote {png if done else "no figure"}, {summary}; bags under {out}/<strategy>/bag')
+    print(f'wrote {f"{png}, {timing_png}" if done else "no figure"}, {summary}; bags under '
+          f'{out}/<strategy>/bag')
     return 1 if len(done) < len(results) else 0
 
 
@@ -194,27 +194,12 @@ def _fmt_s(v) -> str:
     return '-' if v is None else f'{v:.1f}s'
 
 
-def _plot(results: list[dict], path: Path) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    import numpy as np
+def _plot(results: list[dict], path: Path, scenario: str = 'cornering') -> Path:
+    """The closed-loop figure at ``path`` and the timing figure beside it (timing.png)."""
+    from vehicle_sim.scenario import load_scenario
 
-    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for r in results:
-        t = np.asarray(r['t']) - (r['t'][0] if r['t'] else 0.0)
-        ax[0].plot(t, r['V'], label=r['name'])
-        ax[1].plot(t, np.degrees(r['beta']), label=r['name'])
-        ax[2].plot(t, np.degrees(r['yaw_rate']), label=r['name'])
-    ax[0].set_ylabel('V (m/s)')
-    ax[1].set_ylabel('sideslip (deg)')
-    ax[2].set_ylabel('yaw rate (deg/s)')
-    ax[2].set_xlabel('time (s)')
-    for a in ax:
-        a.grid(True, alpha=0.3)
-    ax[0].legend(ncol=3, fontsize=8)
-    fig.suptitle('Four-wheel vehicle, cornering scenario (cf. the paper\'s Fig. 3)')
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from .plots import plot_closed_loop, plot_timing, scenario_disturbances
+    sc = load_scenario(scenario)
+    plot_closed_loop(results, path, scenario_disturbances(sc),
+                     title=f"Four-wheel vehicle, scenario '{sc.name}' (cf. the paper's Fig. 3)")
+    return plot_timing(results, path.with_name('timing.png'))

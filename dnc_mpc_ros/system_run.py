@@ -285,6 +285,8 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
         out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, tq[k + 1] - u_ss)
                                             for k in range(n - 1)))
     out['peak_torque_Nm'] = float(np.max(np.abs(tq))) if tq.size else float('nan')
+    if x_ss is not None and u_ss is not None:
+        out['x_ss'], out['u_ss'] = x_ss.tolist(), u_ss.tolist()   # the references, for plots
     out['solve_time_ms'] = {
         name: {'median': float(st['solve_time_median_ms']), 'p99': float(st['solve_time_p99_ms'])}
         for name, st in last_status.items() if 'solve_time_median_ms' in st

@@ -102,13 +102,22 @@ def test_run_report_table_and_figure(tmp_path, capsys):
             'closed_loop_cost': 2.0, 'settling_V_s': 0.3, 'settling_beta_s': None,
             'settling_yaw_rate_s': 0.2, 'peak_torque_Nm': 400.0,
             'solve_time_ms': {'wheel_controller/front_left': {'median': 0.05, 'p99': 0.2}},
-            'inter_node_msgs_per_sample': 0.0, 'inter_node_bytes_per_sample': 0.0}
+            'inter_node_msgs_per_sample': 0.0, 'inter_node_bytes_per_sample': 0.0,
+            'torques': [[-200.0, -230.0, 350.0, 400.0]] * 5, 'x_ss': [11.0, 0.0125, 0.776],
+            'u_ss': [-210.0, -237.0, 346.0, 351.0],
+            'node_margin_ms': {'wheel_controller/front_left': {'median': 99.0, 'min': 97.0}}}
     cen = dict(fake, name='centralized', mode='centralized', closed_loop_cost=1.6)
     run_cli._print_table([cen, fake])
     out = capsys.readouterr().out
     assert '+25.00%' in out and 'dnc' in out and ' - ' in out
-    run_cli._plot([cen, fake], tmp_path / 'fig.png')
+    timing = run_cli._plot([cen, fake], tmp_path / 'fig.png')
     assert (tmp_path / 'fig.png').read_bytes()[:4] == b'\x89PNG'
+    assert timing == tmp_path / 'timing.png' and timing.read_bytes()[:4] == b'\x89PNG'
+
+    from dnc_mpc_ros.plots import scenario_disturbances
+    from vehicle_sim.scenario import load_scenario
+    assert scenario_disturbances(load_scenario('cornering')) == [
+        (2.0, 2.2, 'yaw moment 1500 N m'), (4.0, 4.5, 'friction x0.95')]
 
 
 @pytest.mark.parametrize('mode', ['dnc_iter', 'coop'])

@@ -1,0 +1,148 @@
+"""The figures of ``dnc-mpc run``: the closed loop (the analogue of the paper's Fig. 3) and the
+solve time and deadline margin per strategy. Pure functions of the results' dicts (what
+``system_run.run_one`` returns); matplotlib only, no ROS."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+#: line styles per strategy, in order: distinct dashes and widths so that strategies that
+#: overlap (they often do within a line width) stay visible; the reference (centralized) is
+#: drawn first, thick and light, under the others
+STYLES = [dict(color='0.55', lw=3.2, ls='-'), dict(color='tab:blue', lw=1.4, ls='--'),
+          dict(color='tab:orange', lw=1.4, ls='-.'), dict(color='tab:green', lw=1.6, ls=':'),
+          dict(color='tab:red', lw=1.1, ls=(0, (5, 1, 1, 1))),
+          dict(color='tab:purple', lw=1.1, ls=(0, (1, 1)))]
+
+
+def _ordered(results: Sequence[dict]) -> list[dict]:
+    """Centralized first (drawn underneath), then the run order."""
+    return sorted(results, key=lambda r: r.get('mode') != 'centralized')
+
+
+def _shade_disturbances(ax, disturbances: Sequence[tuple[float, float, str]]) -> None:
+    for start, end, _ in disturbances:
+        if end > start:
+            ax.axvspan(start, end, color='0.85', alpha=0.6, lw=0, zorder=0)
+        else:
+            ax.axvline(start, color='0.5', lw=0.8, ls=':', zorder=0)
+
+
+def scenario_disturbances(scenario) -> list[tuple[float, float, str]]:
+    """``(start, end, label)`` of a scenario's disturbances, s: its yaw-moment pulses, and the
+    intervals in which a friction step holds the road friction away from nominal (to the next
+    step, or the end)."""
+    out = [(p.start, p.start + p.duration, f'yaw moment {p.moment:g} N m')
+           for p in scenario.yaw_moment_pulses]
+    steps = list(scenario.friction_steps)
+    for i, f in enumerate(steps):
+        if f.mu_scale != 1.0:
+            end = steps[i + 1].time if i + 1 < len(steps) else scenario.duration
+            out.append((f.time, end, f'friction x{f.mu_scale:g}'))
+    return sorted(out)
+
+
+def plot_closed_loop(results: Sequence[dict], path: Path,
+                     disturbances: Sequence[tuple[float, float, str]] = (),
+                     torque_limit: float = 400.0, title: str = '') -> Path:
+    """States (velocity, sideslip, yaw rate) and the four wheel torques against time, with the
+    steady-state references, the torque limits and the disturbances; one line per strategy."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from .interface import WHEELS
+    fig, ax = plt.subplots(4, 2, figsize=(12, 9), sharex=True)
+    state_axes = [ax[0, 0], ax[1, 0], ax[2, 0]]
+    torque_axes = [ax[0, 1], ax[1, 1], ax[2, 1], ax[3, 1]]
+    labels = ['vehicle speed $V$ (m/s)', r'sideslip angle $\beta$ (deg)',
+              r'yaw rate $\dot\psi$ (deg/s)']
+    scale = [1.0, np.degrees(1.0), np.degrees(1.0)]
+    ref = next((r for r in results if r.get('x_ss')), None)
+    for a in state_axes + torque_axes:
+        _shade_disturbances(a, disturbances)
+    for i, r in enumerate(_ordered(results)):
+        style = STYLES[i % len(STYLES)]
+        t = np.asarray(r['t']) - (r['t'][0] if r['t'] else 0.0)
+        for a, key, k in zip(state_axes, ('V', 'beta', 'yaw_rate'), scale):
+            a.plot(t, np.asarray(r[key]) * k, label=r['name'], **style)
+        tq = np.asarray(r.get('torques') or np.zeros((0, 4)))
+        if tq.size:
+            # the effort of sample k+1 is the torque applied over sample k: a step from t_k
+            for j, a in enumerate(torque_axes):
+                a.step(t[:-1], tq[1:, j], where='post', label=r['name'], **style)
+    if ref is not None:
+        for a, x, k in zip(state_axes, ref['x_ss'][:3], scale):
+            a.axhline(x * k, color='k', lw=0.8, ls='--', zorder=1)
+        for j, a in enumerate(torque_axes):
+            a.axhline(ref['u_ss'][j], color='k', lw=0.8, ls='--', zorder=1)
+    for j, a in enumerate(torque_axes):
+        for lim in (-torque_limit, torque_limit):
+            a.axhline(lim, color='tab:red', lw=0.9, ls='-', alpha=0.7, zorder=1)
+        a.set_ylabel(f'torque $T_{{{WHEELS[j].replace("_", " ")}}}$ (N m)', fontsize=9)
+        a.set_ylim(-1.12 * torque_limit, 1.12 * torque_limit)
+    for a, lab in zip(state_axes, labels):
+        a.set_ylabel(lab, fontsize=9)
+    for a in state_axes + torque_axes:
+        a.grid(True, alpha=0.3)
+    ax[3, 0].axis('off')
+    handles, names = state_axes[0].get_legend_handles_labels()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    handles += [Line2D([], [], color='k', lw=0.8, ls='--'),
+                Line2D([], [], color='tab:red', lw=0.9), Patch(color='0.85')]
+    names += ['steady state (cornering point)', f'torque limit +-{torque_limit:g} N m',
+              'disturbance (yaw-moment pulse, low-friction patch)']
+    ax[3, 0].legend(handles, names, loc='center', fontsize=9, frameon=False)
+    torque_axes[-1].set_xlabel('time (s)')
+    state_axes[-1].set_xlabel('time (s)')
+    state_axes[-1].xaxis.set_tick_params(labelbottom=True)
+    fig.suptitle(title or "Closed loop of the four-wheel vehicle (cf. the paper's Fig. 3)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_timing(results: Sequence[dict], path: Path) -> Path:
+    """Per strategy: the controllers' solve time (median and p99 of the worst node) and the
+    deadline margin (median and worst: the simulator's in real time, else the nodes' own)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    names = [r['name'] for r in results]
+    x = np.arange(len(results))
+    med, p99, m_med, m_min = [], [], [], []
+    for r in results:
+        st = list(r.get('solve_time_ms', {}).values())
+        worst = max(st, key=lambda v: v['median']) if st else {'median': np.nan, 'p99': np.nan}
+        med.append(worst['median'])
+        p99.append(worst['p99'])
+        margins = list(r.get('margin_ms', {}).values()) or list(
+            r.get('node_margin_ms', {}).values())
+        m_med.append(min((m['median'] for m in margins), default=np.nan))
+        m_min.append(min((m['min'] for m in margins), default=np.nan))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    w = 0.38
+    ax[0].bar(x - w / 2, med, w, label='median')
+    ax[0].bar(x + w / 2, p99, w, label='p99')
+    ax[0].set_ylabel('solve time per sample, worst node (ms)')
+    ax[0].set_yscale('log')
+    ax[1].bar(x - w / 2, m_med, w, label='median')
+    ax[1].bar(x + w / 2, m_min, w, label='worst')
+    ax[1].axhline(0.0, color='tab:red', lw=0.9)
+    ax[1].set_ylabel('deadline margin, worst node (ms)')
+    for a in ax:
+        a.set_xticks(x, names, rotation=20)
+        a.grid(True, axis='y', alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle('Solve time and deadline margin per strategy')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
