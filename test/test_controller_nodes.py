@@ -1064,3 +1064,16 @@ class SimpleBus:
         self.lm_pubs = {t: node.create_publisher(Float64MultiArray, t, LATCHED_QOS)
                         for t in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
                                   ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}
+
+
+def test_node_name_and_wheel_from_a_per_node_params_section(tmp_path):
+    """The ROS way to name a wheel's node: -r __node:=fl_ecu, and its wheel from a params-file
+    section of that name (the node reads `wheel` before it is named)."""
+    params = tmp_path / 'ecus.yaml'
+    params.write_text('fl_ecu:\n  ros__parameters:\n    wheel: front_left\n    mode: dnc\n'
+                      'rr_ecu:\n  ros__parameters:\n    wheel: rear_right\n')
+    with NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path, ros_args=[
+            '-r', '__node:=fl_ecu', '--params-file', str(params)]) as proc:
+        proc.wait_for_output('[fl_ecu]: waiting for vehicle/linear_model', timeout=30.0)
+        rc = proc.stop(signal.SIGINT)
+    assert rc == 0 and 'Traceback' not in proc.stderr
