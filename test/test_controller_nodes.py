@@ -10,6 +10,7 @@ attributed ``xbar``, computed from exactly the numbers the messages carry.
 from __future__ import annotations
 
 import math
+import signal
 import statistics
 import sys
 
@@ -45,7 +46,7 @@ from dnc_mpc_ros.nodes.messages import (
     plan_of,
     time_msg,
 )
-from dnc_mpc_ros.nodes.diagnostics import ERROR
+from dnc_mpc_ros.nodes.diagnostics import ERROR, WARN
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle.closed_loop import linear_model_from_vehicle
 from dnc_mpc_ros.vehicle.controller import VehicleController, load_controller_config
@@ -698,6 +699,22 @@ def test_plant_loss_is_reported_and_the_node_resumes(ros, bus, ctrl):
     assert not node.plant_lost and node.plant_losses == 1
 
 
+def test_a_different_model_after_configure_is_reported_not_ignored(ros, bus, ctrl):
+    """A restarted simulator with another linear model: the node keeps its design (it cannot
+    swap it mid-run) and says so at ERROR until the designed model is published again."""
+    node = wheel_node(ros, ctrl, 'rear_left')
+    bus.connect([node])
+    lm = ctrl.lm
+    bus.lm_pubs[ifc.TOPIC_LM_B].publish(array_to_msg(lm.B_d * 1.1, ('state', 'input')))
+    ros.spin_until(lambda: node.model_mismatch, 5.0, 'mismatch noticed')
+    assert node.level() == ERROR and node.ready
+    ros.spin_until(lambda: 'differs' in bus.diag.get('wheel_controller/rear_left', {}).get(
+        'message', ''), 3.0, 'mismatch reported')
+    assert bus.diag['wheel_controller/rear_left']['model_mismatch'] == ifc.TOPIC_LM_B
+    bus.publish_linear_model()
+    ros.spin_until(lambda: not node.model_mismatch, 5.0, 'the designed model again')
+
+
 # ====================================================================== iterative modes
 def test_missing_peers_degrade_to_the_dnc_command(ros, bus, ctrl):
     node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=3, peer_timeout=0.3)
@@ -974,3 +991,89 @@ def test_a_restarted_simulator_is_a_new_run_even_when_its_clock_comes_late(ros, 
     assert bus.cmd_stamps['rear_right'] == [5 * TS_NS, 0]
     expected = reference(ctrl, DnCMPC(ctrl.design))(measured(ctrl, 1), effort)[3]
     assert bus.cmds['rear_right'][1] == pytest.approx(expected, abs=1e-9)   # no old plans
+
+
+def test_a_peer_that_leaves_the_graph_is_reported_lost_and_back(ros, bus, ctrl, tmp_path):
+    """rear_right runs as its own process (an in-process LifecycleNode stays in the graph after
+    destroy_node with the rclpy wheels): when it exits, front_left reports it lost (WARN);
+    when a new one starts, back."""
+    fl = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=2, diagnostics_period=0.1)
+    bus.connect([fl])
+
+    def peer() -> NodeProcess:
+        return NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path, ros_args=[
+            '-p', 'wheel:=rear_right', '-p', 'mode:=coop', '-p', 'iterations:=2'])
+
+    with peer() as rr:
+        rr.wait_for_output('active:', timeout=60.0)
+        ros.spin_until(lambda: set(fl.peers_lost) == {'front_right', 'rear_left'}, 5.0,
+                       'only the two absent peers lost')
+        rr.stop(signal.SIGINT)                   # a clean exit leaves the graph at once
+    ros.spin_until(lambda: 'rear_right' in fl.peers_lost, 5.0, 'peer lost')
+    assert fl.level() == WARN and fl.peer_losses == 3
+    ros.spin_until(lambda: 'rear_right' in bus.diag.get('wheel_controller/front_left', {}).get(
+        'peers_lost', ''), 3.0, 'loss reported')
+    with peer() as rr:
+        rr.wait_for_output('active:', timeout=60.0)
+        ros.spin_until(lambda: 'rear_right' not in fl.peers_lost, 5.0, 'peer back')
+
+
+def test_renamed_peers_are_the_legitimate_plan_writers(ros, bus, ctrl):
+    """With peer_nodes naming renamed controllers, a plan from 'fr_ecu' on front_right's
+    topic is used, and one from the default name is refused."""
+    names = ['fl_ecu', 'fr_ecu', 'rl_ecu', 'rr_ecu']
+    node = wheel_node(ros, ctrl, 'front_left', mode='coop', iterations=2, peer_timeout=5.0,
+                      peer_nodes=names)
+    bus.connect([node])
+    ecu = ros.node('fr_ecu')
+    pub = ecu.create_publisher(JointTrajectory, ifc.plan_topic('front_right'), SAMPLE_QOS)
+    ros.spin_until(lambda: pub.get_subscription_count() >= 1 and node.guard.settled(), 5.0,
+                   'fr_ecu matched')
+    bus.publish(measured(ctrl, 1), np.array(ctrl.lm.u_ss), TS_NS)
+    pub.publish(plan_msg('front_right', TS_NS, 0, [-150.0] * 8, TS_NS))
+    ros.spin_until(lambda: node.buffer.complete(TS_NS, 0) is not None or
+                   1 in node._last_plan_at, 5.0, 'the plan taken')
+    assert node.guard.refused == 0
+    with pytest.raises(ValueError, match="'peer_nodes' must name 4 nodes"):
+        WheelControllerNode('rear_left', controller=ctrl, context=ros.context,
+                            parameter_overrides=[Parameter('peer_nodes', value=['a', 'b'])])
+
+
+def test_best_effort_state_subscriptions_accept_a_best_effort_publisher(ros, ctrl):
+    """A state estimator publishing with the sensor-data QoS (best effort) matches only with
+    state_reliability:=best_effort (the default, reliable, node never matches it)."""
+    from rclpy.qos import qos_profile_sensor_data
+    reliable = wheel_node(ros, ctrl, 'front_left')
+    node = wheel_node(ros, ctrl, 'front_right', state_reliability='best_effort')
+    est = ros.node('vehicle_sim')
+    Bus.publish_linear_model(SimpleBus(est, ctrl))
+    ros.spin_until(lambda: node.ready and reliable.ready, 5.0, 'active')
+    pub = est.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, qos_profile_sensor_data)
+    ros.spin_until(lambda: pub.get_subscription_count() == 1, 5.0, 'best effort matched')
+    ros.spin_for(0.3)
+    assert pub.get_subscription_count() == 1        # the reliable node never matches it
+    with pytest.raises(ValueError, match="'state_reliability' must be"):
+        wheel_node(ros, ctrl, 'rear_left', state_reliability='sometimes')
+
+
+class SimpleBus:
+    """Just the latched linear-model publishers of a node (for Bus.publish_linear_model)."""
+
+    def __init__(self, node, ctrl):
+        self.ctrl = ctrl
+        self.lm_pubs = {t: node.create_publisher(Float64MultiArray, t, LATCHED_QOS)
+                        for t in (ifc.TOPIC_LM_A, ifc.TOPIC_LM_B, ifc.TOPIC_LM_X_SS,
+                                  ifc.TOPIC_LM_U_SS, ifc.TOPIC_LM_TS)}
+
+
+def test_node_name_and_wheel_from_a_per_node_params_section(tmp_path):
+    """The ROS way to name a wheel's node: -r __node:=fl_ecu, and its wheel from a params-file
+    section of that name (the node reads `wheel` before it is named)."""
+    params = tmp_path / 'ecus.yaml'
+    params.write_text('fl_ecu:\n  ros__parameters:\n    wheel: front_left\n    mode: dnc\n'
+                      'rr_ecu:\n  ros__parameters:\n    wheel: rear_right\n')
+    with NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path, ros_args=[
+            '-r', '__node:=fl_ecu', '--params-file', str(params)]) as proc:
+        proc.wait_for_output('[fl_ecu]: waiting for vehicle/linear_model', timeout=30.0)
+        rc = proc.stop(signal.SIGINT)
+    assert rc == 0 and 'Traceback' not in proc.stderr
