@@ -1035,7 +1035,8 @@ def _recorder_kill_body(point: str):
         ev.check(rep.ok, f'killed bag as left: {rep.text}')
         if rep.ok and point != 'before_start':
             n = len(set(rep.stamps))
-            want = rig.n + 1 if point == 'after_run' else at - 10
+            # crash-safe: everything up to the last checkpoint (flush_interval, 1 s wall)
+            want = rig.n + 1 if point == 'after_run' else at - 20
             ev.check(n >= want, f'it holds {n} samples (>= {want})')
         _repair(ctx, ev, bag1)
         if point != 'after_run':
@@ -1132,27 +1133,28 @@ def _recorder_stop_body(kind: str):
 
 def _truncated_bag_body(ctx: CaseContext, ev: Evidence) -> None:
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
-    from dnc_mpc_ros.nodes.messages import time_msg
     from dnc_mpc_ros.recording import BagWriter
     bag = ctx.workdir / 'bag'
-    with BagWriter(bag, {'/vehicle/wheel_states': ifc.TYPE_JOINT_STATE}) as w:
-        for k in range(300):
-            js = JointState(name=list(ifc.WHEELS), velocity=[30.0] * 4, effort=[100.0] * 4)
-            js.header.stamp = time_msg(stamp(k))
-            w.write('/vehicle/wheel_states', stamp(k), serialize_message(js))
+    topic, n = '/' + ifc.TOPIC_LM_A, 400
+    with BagWriter(bag, {topic: ifc.TYPE_ARRAY}) as w:   # 16 kB a message: several chunks
+        for k in range(n):
+            w.write(topic, stamp(k), serialize_message(Float64MultiArray(
+                data=[float(k)] * 2000)))
     (mcap,) = bag.glob('*.mcap')
     data = mcap.read_bytes()
     mcap.write_bytes(data[:int(len(data) * 0.6)])
     (bag / 'metadata.yaml').unlink()
-    ev.note('a 300-message bag cut to 60 % of its MCAP, metadata.yaml removed')
+    ev.note(f'a {n}-message bag ({len(data) // 1024} kB) cut to 60 % of its MCAP, '
+            'metadata.yaml removed')
     rep = read_back(bag)
     ev.note(f'before repair: {"opens" if rep.ok else "does not open"}')
     _repair(ctx, ev, bag)
     rep = read_back(bag)
-    n = rep.counts.get('/vehicle/wheel_states', 0)
-    ev.check(rep.ok and 0 < n <= 300, f'repaired bag holds {n} of 300 messages')
+    got = rep.counts.get(topic, 0)
+    ev.check(rep.ok and 0.4 * n <= got < n, f'repaired bag holds {got} of {n} messages (the '
+             'complete chunks before the cut)')
 
 
 # ====================================================================== bad input
@@ -1424,7 +1426,7 @@ CASES: list[Case] = [
           '(paced_by \'\') 600-sample lock-step run', "the loss is reported: 'lost' lines "
           'naming the topics, recorder exit 6; the bag opens', _recorder_stop_body('unpaced'),
           timeout=150.0, needs=NEW_RECORDING),
-    _case('bag_truncated_repair', 'a bag cut to 60 % of its MCAP, no metadata.yaml',
+    _case('bag_truncated_repair', 'a 6 MB bag cut to 60 % of its MCAP, no metadata.yaml',
           'dnc-mpc bag repair rebuilds it; it opens with the messages before the cut',
           _truncated_bag_body, timeout=60.0, needs=NEW_CRASH_SAFE),
     # ---------------------------------------------------------------- bad input
