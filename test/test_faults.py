@@ -37,4 +37,6 @@ def test_fault(case, tmp_path):
     domain = pick_domain(domains, _NEXT['index'])
     _NEXT['index'] = domains.index(domain) + 1
     outcome = run_case(case, domain, tmp_path / case.name)
-    assert outcome.passed, f'{case.name} ({case.fault}): {outcome.observed}'
+    if not outcome.passed:
+        pytest.fail(f'{case.name} ({case.fault}); expected: {case.expected}; observed: '
+                    f'{outcome.observed} (logs: {outcome.workdir})', pytrace=False)
