@@ -193,6 +193,8 @@ def bus(ros, ctrl):
 
 
 def wheel_node(ros, ctrl, wheel, mode='dnc', **params) -> WheelControllerNode:
+    # a lone iterative node waits this long for its absent peers before activating
+    params.setdefault('activate_timeout', 2.0)
     overrides = [Parameter('mode', value=mode)] + [Parameter(k, value=v)
                                                    for k, v in params.items()]
     return ros.add(WheelControllerNode(wheel, controller=ctrl, context=ros.context,

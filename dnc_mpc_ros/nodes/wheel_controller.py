@@ -100,7 +100,6 @@ WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lin
 WARN_THROTTLE_S = 2.0        # wall s between repeated warnings of one kind
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
 PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
-ACTIVATE_WAIT_S = 5.0        # wall s to wait for the matching of every topic before activating
 _D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING,
                   ParameterType.PARAMETER_BOOL, ParameterType.PARAMETER_INTEGER)
 _SA = ParameterType.PARAMETER_STRING_ARRAY
@@ -122,6 +121,10 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'linear_model_timeout': (60.0, descriptor(
         'wall s to wait for the latched linear model before giving up (exit code 3)', _D,
         low=0.1, high=3600.0)),
+    'activate_timeout': (5.0, descriptor(
+        'autostart: longest wall wait after configure for every topic of the node (and, '
+        'iterating, every peer) to match before activating anyway, with a warning, s', _D,
+        low=0.0, high=3600.0)),
     'plant_timeout': (2.0, descriptor(
         'wall s without a state message, once running, after which the plant counts as lost',
         _D, low=0.05, high=3600.0)),
@@ -178,6 +181,7 @@ class ControllerNodeBase(LifecycleNode):
         self.deadline_fraction = float(p['deadline_fraction'])
         self.linear_model_timeout = float(p['linear_model_timeout'])
         self.plant_timeout = float(p['plant_timeout'])
+        self.activate_timeout = float(p['activate_timeout'])
         self.autostart = bool(p['autostart'])
         self.plant_node = str(p['plant_node'])
         self.state_qos = SAMPLE_QOS if p['state_reliability'] == 'reliable' else SENSOR_QOS
@@ -322,16 +326,22 @@ class ControllerNodeBase(LifecycleNode):
             if sub.get_publisher_count() < len(self.get_publishers_info_by_topic(
                     sub.topic_name)):
                 return False
-        return self.guard.settled()   # every input's publisher known by name
+        # every input's publisher known by name, and (iterating) every peer's plan publisher
+        # matched: sample 0's round-0 plans must not be lost or refused
+        return self.peers_connected() and self.guard.settled()
+
+    def peers_connected(self) -> bool:
+        """The peers' topics this node needs have a matched publisher (subclasses)."""
+        return True
 
     def _try_activate(self) -> None:
         waited = time.monotonic() - self._configured_at
-        if not self.connected() and waited < ACTIVATE_WAIT_S:
+        if not self.connected() and waited < self.activate_timeout:
             return
         self._activate_timer.cancel()
-        if waited >= ACTIVATE_WAIT_S:
-            self.get_logger().warning(f'activating although not every subscriber matched '
-                                      f'within {ACTIVATE_WAIT_S:g} s')
+        if waited >= self.activate_timeout:
+            self.get_logger().warning(f'activating although not every topic (or peer) '
+                                      f'matched within {self.activate_timeout:g} s')
         self.trigger_activate()
 
     def _sample_publishers(self) -> list:
@@ -752,6 +762,9 @@ class WheelControllerNode(ControllerNodeBase):
 
     def _sample_publishers(self) -> list:
         return [self._pub_cmd] + ([self._pub_plan] if self.iterative else [])
+
+    def peers_connected(self) -> bool:
+        return not self.iterative or all(s.get_publisher_count() >= 1 for s in self._plan_subs)
 
     def _sample_subscriptions(self) -> list:
         return list(self._input_subs) + (list(self._plan_subs) if self.iterative else [])
