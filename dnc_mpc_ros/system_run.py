@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -98,8 +99,16 @@ def first_disturbance(scenario_name: str) -> float:
                + [sc.duration])
 
 
-def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
-    """Start the processes, wait for the simulator to finish, stop the rest, read the bag."""
+#: called every poll of :func:`run_one` with the running child processes (name -> Popen)
+Monitor = Callable[[dict[str, subprocess.Popen]], None]
+
+
+def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = None) -> dict:
+    """Start the processes, wait for the simulator to finish, stop the rest, read the bag.
+
+    ``monitor`` (e.g. a memory sampler) is called about every 0.2 s while the simulator
+    runs; an exception from it ends the run like any other (every child is stopped).
+    """
     run_dir = spec.out_dir / spec.name
     bag_dir = run_dir / 'bag'
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -120,6 +129,8 @@ def run_one(spec: RunSpec, timeout: float = 600.0) -> dict:
         sim = procs['vehicle_sim']
         t0 = time.monotonic()
         while sim.poll() is None:
+            if monitor is not None:
+                monitor(procs)
             dead = [n for n, p in procs.items() if p.poll() is not None and n != 'vehicle_sim']
             if dead:
                 raise RuntimeError(f'{spec.name}: {dead} exited early; see {run_dir}/*.log')
