@@ -21,6 +21,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
             'plot'),
     'design': ('dnc_mpc_ros.design_cli',
                "compute the vehicle controller's design once and store it for the nodes"),
+    'soak': ('dnc_mpc_ros.soak',
+             'a long lock-step run with periodic disturbances: lost messages per topic, RSS '
+             'growth per process, wall time per sample'),
     'bench': ('dnc_mpc_ros.bench', 'solve-time benchmarks, side by side in one run'),
     'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '
