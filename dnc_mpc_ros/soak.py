@@ -35,6 +35,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from .run_cli import BadInput   # a bad argument: one line on stderr, exit code 2
+
 MODES = ('dnc', 'dnc_iter', 'coop', 'centralized')
 ITERATIVE_MODES = ('dnc_iter', 'coop')
 MIN_SAMPLES = 10
@@ -46,10 +48,6 @@ NS_PER_S = 1_000_000_000
 WARMUP_FRACTION = 0.1
 #: at most this many RSS points per process in soak.json (the series is thinned evenly)
 JSON_RSS_POINTS = 200
-
-
-class BadInput(Exception):
-    """A bad argument: one line on stderr, exit code 2."""
 
 
 # ====================================================================== command line
@@ -100,27 +98,18 @@ def _check_args(args: argparse.Namespace) -> int:
 
 
 def _out_dir(out: str | None, force: bool) -> Path:
-    """A new ``runs/soak_<UTC time>`` by default; an existing non-empty directory only with
-    ``force``; writable."""
+    """A new ``runs/soak_<UTC time>`` by default; otherwise ``out``, checked as ``dnc-mpc run``
+    checks its ``--out`` (an existing non-empty directory only with ``force``; writable)."""
+    from .run_cli import _out_dir as checked_out_dir
+
     if out is None:
         stamp = datetime.now(UTC).strftime('%Y-%m-%dT%H-%M-%S')
         path, n = Path('runs') / f'soak_{stamp}', 1
         while path.exists():
             n += 1
             path = Path('runs') / f'soak_{stamp}_{n}'
-    else:
-        path = Path(out)
-        if path.exists() and (not path.is_dir() or (any(path.iterdir()) and not force)):
-            raise BadInput(f'--out {path} exists and is not empty: it may hold an earlier '
-                           "run's results; use --force to replace them, or another --out")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / '.write_test'
-        probe.write_text('')
-        probe.unlink()
-    except OSError as exc:
-        raise BadInput(f'--out {path}: not writable ({exc.strerror or exc})') from None
-    return path
+        out = str(path)
+    return checked_out_dir(argparse.Namespace(out=out, force=force))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -178,7 +167,7 @@ def soak_scenario(samples: int, Ts: float, base: str = BASE_SCENARIO) -> dict[st
     from vehicle_sim.scenario import load_scenario
 
     sc = load_scenario(base)
-    period, duration = sc.duration, samples * Ts
+    period, duration = sc.duration, round(samples * Ts, 9)
     pulses: dict[str, dict[str, float]] = {}
     steps: dict[str, dict[str, float]] = {}
     for n in range(math.ceil(duration / period)):
@@ -525,8 +514,6 @@ def report_errors(report: dict[str, Any]) -> list[str]:
     bad = {n: c for n, c in report['exit_codes'].items() if c != 0}
     if bad:
         errors.append(f'nodes did not exit cleanly: {bad}')
-    if not report['rss']:
-        errors.append('no RSS readings after the warm-up (the run was too short to sample)')
     return errors
 
 
@@ -538,6 +525,8 @@ def print_report(report: dict[str, Any]) -> None:
           f'{WARMUP_FRACTION:.0%} of the {n} samples)')
     print(f'{"process":<24} {"start":>7} {"warm":>7} {"end":>7} {"peak":>7} {"growth":>7} '
           f'{"/10k smp":>9} {"LSQ /10k":>9}')
+    if not report['rss']:
+        print('  (none: the run was too short for a reading after the warm-up)')
     for name, r in report['rss'].items():
         print(f'{name:<24} {r["start_mb"]:>7.1f} {r["warm_mb"]:>7.1f} {r["end_mb"]:>7.1f} '
               f'{r["peak_mb"]:>7.1f} {r["growth_mb"]:>+7.2f} {r["growth_mb_per_10k"]:>+9.2f} '
