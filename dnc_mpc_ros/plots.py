@@ -81,7 +81,7 @@ def plot_closed_loop(results: Sequence[dict], path: Path,
     for j, a in enumerate(torque_axes):
         for lim in (-torque_limit, torque_limit):
             a.axhline(lim, color='tab:red', lw=0.9, ls='-', alpha=0.7, zorder=1)
-        a.set_ylabel(f'torque $T_{{{WHEELS[j].replace("_", " ")}}}$ (N m)', fontsize=9)
+        a.set_ylabel(f'{WHEELS[j].replace("_", "-")} wheel torque (N m)', fontsize=9)
         a.set_ylim(-1.12 * torque_limit, 1.12 * torque_limit)
     for a, lab in zip(state_axes, labels):
         a.set_ylabel(lab, fontsize=9)
