@@ -12,6 +12,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -73,11 +74,23 @@ def test_installed_executable_starts_and_stops_on_sigint(install_tree, tmp_path,
     proc = subprocess.Popen(cmd, env=_env(install_tree, tmp_path), cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, '')),
+                              daemon=True)
+    reader.start()
     try:
-        time.sleep(3.0)                      # comes up (and keeps running: waits for peers)
-        assert proc.poll() is None, proc.communicate()[0]
+        # comes up (its first log line: signals before it may land inside Python's imports,
+        # see nodes/ros_main.py) and keeps running (it waits for its peers)
+        deadline = time.monotonic() + 60.0
+        while not any('[INFO]' in line for line in lines) and time.monotonic() < deadline:
+            assert proc.poll() is None, ''.join(lines)
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert proc.poll() is None, ''.join(lines)
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20)
+        proc.wait(timeout=20)
+        reader.join(timeout=5)
+        out = ''.join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()
