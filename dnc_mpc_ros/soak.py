@@ -462,6 +462,12 @@ def simulator_counters(sim_status: dict[str, str]) -> dict[str, int]:
 
 
 # ====================================================================== the report
+def delivery_gaps(bag: Path) -> list:
+    """The publishers' counts against the bag (``system_run.delivery_gaps``)."""
+    from .system_run import delivery_gaps as gaps
+    return gaps(bag)
+
+
 def build_report(spec, n_samples: int, metrics: dict, sampler: RssSampler, lm, cfg,
                  run_dir: Path) -> dict[str, Any]:
     """Everything the soak measured, and the list of its errors (empty: a clean run)."""
@@ -487,6 +493,10 @@ def build_report(spec, n_samples: int, metrics: dict, sampler: RssSampler, lm, c
         'wall_per_sample': wall_per_sample(sim_status, t0, t1, n_samples),
         'states': state_ranges(metrics, cfg, lm.x_ss, first_period),
         'simulator_counters': simulator_counters(sim_status),
+        # the recorder's pacing of the simulator (paced_by) and the publishers' own counts
+        'recorder': {k: int(sim_status[k]) for k in ('recorder_lag_max', 'recorder_waits',
+                                                      'recorder_stalls') if k in sim_status},
+        'delivery_gaps': [g.line() for g in delivery_gaps(Path(metrics['bag']))],
         'exit_codes': metrics['exit_codes'],
     }
     report['errors'] = report_errors(report)
@@ -495,7 +505,7 @@ def build_report(spec, n_samples: int, metrics: dict, sampler: RssSampler, lm, c
 
 def report_errors(report: dict[str, Any]) -> list[str]:
     """One line per failed check of a report."""
-    errors = []
+    errors = list(report.get('delivery_gaps', []))
     for topic, c in report['topics'].items():
         if not c['clean']:
             errors.append(f'{topic}: {c["missing"]} missing, {c["duplicates"]} duplicated, '
@@ -553,3 +563,9 @@ def print_report(report: dict[str, Any]) -> None:
               f'{"-" if after is None else format(after, ".4f")}   plausible {s["plausible"]}')
     c = report['simulator_counters']
     print('simulator counters: ' + ', '.join(f'{k} {v}' for k, v in sorted(c.items())))
+    rec = report.get('recorder', {})
+    if rec:
+        print(f"recorder: at most {rec.get('recorder_lag_max', '?')} samples behind; the "
+              f"simulator waited for it {rec.get('recorder_waits', '?')} times, "
+              f"{rec.get('recorder_stalls', '?')} stalls; publishers' own counts: "
+              + ('; '.join(report['delivery_gaps']) or 'all recorded'))
