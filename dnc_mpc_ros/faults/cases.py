@@ -557,6 +557,22 @@ def _effort(rep, k: int, wheel: str = W) -> float:
     return float('nan') if e is None else float(e[ifc.WHEELS.index(wheel)])
 
 
+def _compare_applied(ev: Evidence, rep, want: dict[int, float], ok_text: str,
+                     bad_text: str) -> bool:
+    """Compare the torques applied to front_left (from the bag) with ``want`` (sample ->
+    N m); samples missing from the bag are not compared (the completeness check reports
+    them), and said."""
+    got = {k: _effort(rep, k) for k in want}
+    missing = [k for k, a in got.items() if math.isnan(a)]
+    wrong = [(k, a) for k, a in got.items() if k not in missing and not abs(a - want[k]) < 1e-9]
+    note = f' ({len(missing)} samples not in the bag, not compared)' if missing else ''
+    if wrong:
+        k, a = wrong[0]
+        return ev.check(False, f'{bad_text} at {len(wrong)} of {len(want) - len(missing)} '
+                               f'samples, e.g. k={k}: {a:g} N m, not {want[k]:g}{note}')
+    return ev.check(len(missing) < len(want), ok_text + note)
+
+
 def _legit(u_ss: float, k: int) -> float:
     """The legitimate command of the harness's front_left in sample k (varies, so a held
     torque is recognisable)."""
@@ -577,15 +593,11 @@ def _commands_body(bad: dict[int, list[float]], result: str, counter: str, log: 
             return [(s, _legit(u0, k) if w == W else rig.wheels.u_ss[w])]
         rig.wheels.policy = policy
         rep = _finish_sim(ctx, ev, rig)
-        applied = {k: _effort(rep, k) for k in bad}
         if result == 'held':
             want = {k: _legit(u0, k - 1) for k in bad}
         else:
             want = {k: math.copysign(TORQUE_LIMIT, bad[k][-1]) for k in bad}
-        wrong = {k: a for k, a in applied.items() if not abs(a - want[k]) < 1e-9}
-        ev.check(not wrong, f'{result} at every bad sample' if not wrong
-                 else f'not {result}: ' + ', '.join(f'k={k}: {a:g} (want {want[k]:g})'
-                                                     for k, a in list(wrong.items())[:3]))
+        _compare_applied(ev, rep, want, f'{result} at every bad sample', f'not {result}')
         n_bad = sum(len(v) for v in bad.values())
         cnt = rig.probe.value(SIM_DIAG, f'{counter}.{W}')
         ev.check(cnt == n_bad, f'{counter}.{W} {cnt:g} of {n_bad}')
@@ -606,11 +618,9 @@ def _wrong_stamp_body(ctx: CaseContext, ev: Evidence) -> None:
         return [(s + d, v) for d, v in odd.get(k, [])] + [(s, _legit(u0, k))]
     rig.wheels.policy = policy
     rep = _finish_sim(ctx, ev, rig)
-    applied = [_effort(rep, k) for k in range(rig.n)]
-    legit = [_legit(u0, k) for k in range(rig.n)]
-    ok = all(abs(a - b) < 1e-9 for a, b in zip(applied, legit))
-    ev.check(ok, 'only the commands stamped for their sample applied' if ok
-             else 'a wrong-stamped command was applied')
+    _compare_applied(ev, rep, {k: _legit(u0, k) for k in range(rig.n)},
+                     'only the commands stamped for their sample applied',
+                     'a wrong-stamped command applied')
     n_bad = sum(len(v) for v in odd.values())
     cnt = rig.probe.value(SIM_DIAG, f'wrong_stamp.{W}')
     ev.check(cnt >= n_bad, f'wrong_stamp.{W} {cnt:g} (>= {n_bad} sent)')
@@ -632,12 +642,9 @@ def _legit_flood_body(ctx: CaseContext, ev: Evidence) -> None:
         return junk + [(s, _legit(u0, k))]
     rig.wheels.policy = policy
     rep = _finish_sim(ctx, ev, rig)
-    applied = [_effort(rep, k) for k in range(rig.n)]
-    ok = all(abs(a - _legit(u0, k)) < 1e-9 for k, a in enumerate(applied))
-    bad = [(k, a) for k, a in enumerate(applied) if not abs(a - _legit(u0, k)) < 1e-9]
-    ev.check(ok, f'{rig.n} samples each applied the command stamped for it (150 junk per '
-                 'sample ignored)' if ok else f'junk applied at {len(bad)} samples, e.g. '
-                 f'k={bad[0][0]}: {bad[0][1]:g} instead of {_legit(u0, bad[0][0]):g}')
+    _compare_applied(ev, rep, {k: _legit(u0, k) for k in range(rig.n)},
+                     'every sample applied the command stamped for it (150 junk per sample '
+                     'ignored)', 'junk applied')
     report_status(ev, rig.probe, SIM_DIAG, [f'wrong_stamp.{W}', f'rejected.{W}'], level=None)
     log_has(ev, rig.sim, 'ignored at sample')
 
