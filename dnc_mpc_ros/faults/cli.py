@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from datetime import UTC, datetime
@@ -64,7 +65,14 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    outcomes = run_cases(cases, domains, out, progress=True)
+    # SIGTERM (a CI timeout) stops like Ctrl-C: the case in progress stops its processes
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        outcomes = run_cases(cases, domains, out, progress=True)
+    except KeyboardInterrupt:        # the case in progress has stopped its processes
+        print('\ndnc-mpc faults: interrupted; every process of the case was stopped',
+              file=sys.stderr)
+        return 130
     print()
     print(markdown_table(outcomes) if args.markdown else text_table(outcomes))
     failed = [o for o in outcomes if not o.passed]

@@ -208,7 +208,8 @@ class Proc:
         self._log = open(self.log_path, 'wb')  # noqa: SIM115 - closed in stop()
         self.popen = subprocess.Popen(self.argv, env=self.env, cwd=self.workdir,
                                       stdin=subprocess.DEVNULL, stdout=self._log,
-                                      stderr=subprocess.STDOUT, start_new_session=True)
+                                      stderr=subprocess.STDOUT, start_new_session=True,
+                                      preexec_fn=_die_with_parent)
         self.stopped = False
         return self
 
@@ -278,6 +279,17 @@ class Proc:
             self.popen.wait(timeout=10.0)
         self.stopped = False
         return self.poll()
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGKILL when the harness dies (Linux PR_SET_PDEATHSIG),
+    so not even a killed harness leaves nodes behind. Its own session (start_new_session)
+    keeps a Ctrl-C at the terminal for the harness, which then stops the nodes in order."""
+    try:
+        import ctypes
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def ros_args(params: dict) -> list[str]:
