@@ -43,6 +43,9 @@
     # comma-separated node names that must subscribe to every per-sample topic before sample 0
     # (e.g. "bag_recorder", so that the bag holds the whole run)
     wait_for_subscribers: ""
+    # QoS of /clock: reliable (a lock-step recorder needs every tick) or clock (ROS's clock
+    # QoS, best effort depth 1; run bag_recorder with clock_best_effort:=true then)
+    clock_qos: reliable
     # lock-step: a recorder node (e.g. "bag_recorder") that the simulator never runs more than
     # max_recorder_lag samples ahead of, by the recorder's recording/progress topic; ""= none
     paced_by: ""

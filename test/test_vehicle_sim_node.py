@@ -596,3 +596,19 @@ def test_executable_without_its_controllers_exits_non_zero_naming_them(tmp_path)
     assert len(lines) == 1 and 'wheel_controller_front_left (unknown)' in lines[0]
     assert 'wheel_controller_rear_right (unknown)' in lines[0]
     assert 'Traceback' not in proc.stderr
+
+
+def test_clock_qos_parameter_gives_ros_clock_qos():
+    from rclpy.qos import ReliabilityPolicy
+
+    from vehicle_sim.node import VehicleSimNode
+    for value, reliability in (('reliable', ReliabilityPolicy.RELIABLE),
+                               ('clock', ReliabilityPolicy.BEST_EFFORT)):
+        with RosHarness() as ros:
+            node = ros.add(VehicleSimNode(context=ros.context, parameter_overrides=[
+                Parameter('wait_for_controllers', value=False),
+                Parameter('clock_qos', value=value)]))
+            assert node._pub_clock.qos_profile.reliability == reliability
+    with RosHarness() as ros, pytest.raises(ValueError, match="'clock_qos' must be one of"):
+        VehicleSimNode(context=ros.context, parameter_overrides=[
+            Parameter('clock_qos', value='sometimes')])

@@ -76,6 +76,7 @@ from dnc_mpc_ros.nodes.diagnostics import (
     status_msg,
 )
 from dnc_mpc_ros.nodes.messages import (
+    CLOCK_SUB_QOS,
     LATCHED_QOS,
     PUBLISH_QOS,
     SAMPLE_QOS,
@@ -169,6 +170,10 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'wait_for_subscribers': ('', descriptor(
         'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
         'per-sample topic before sample 0', _S)),
+    'clock_qos': ('reliable', descriptor(
+        "QoS of /clock: 'reliable' (default: a lock-step recorder gets every tick, its stamps, "
+        "its progress and the delivery check rely on it) or 'clock' (ROS's clock QoS: best "
+        'effort, depth 1; then run bag_recorder with clock_best_effort:=true)', _S)),
     'paced_by': ('', descriptor(
         "lock-step: a recorder node (e.g. bag_recorder) the simulator never runs more than "
         "max_recorder_lag samples ahead of (its recording/progress); '' = not paced", _S)),
@@ -240,7 +245,9 @@ class VehicleSimNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         pub = self.create_publisher
-        self._pub_clock = pub(ClockMsg, ifc.TOPIC_CLOCK, PUBLISH_QOS)
+        clock_qos = _one_of('clock_qos', p['clock_qos'], ('reliable', 'clock'))
+        self._pub_clock = pub(ClockMsg, ifc.TOPIC_CLOCK,
+                              PUBLISH_QOS if clock_qos == 'reliable' else CLOCK_SUB_QOS)
         self._pub_v = pub(TwistStamped, ifc.TOPIC_VELOCITY, PUBLISH_QOS)
         self._pub_beta = pub(Vector3Stamped, ifc.TOPIC_SIDESLIP, PUBLISH_QOS)
         self._pub_r = pub(TwistStamped, ifc.TOPIC_YAW_RATE, PUBLISH_QOS)
