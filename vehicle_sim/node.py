@@ -85,7 +85,7 @@ from dnc_mpc_ros.nodes.messages import (
     command_of,
 )
 from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import EXIT_OK, spin_node
+from dnc_mpc_ros.nodes.ros_main import EXIT_OK, run_node
 from dnc_mpc_ros.nodes.sources import SourceGuard
 
 from .parameters import load_vehicle_parameters
@@ -749,17 +749,7 @@ def _build_core(p: dict) -> SimulatorCore:
 
 def main(args: list[str] | None = None) -> int:
     """Run the simulator until the scenario ends or SIGINT/SIGTERM; return the exit code."""
-    built: list[VehicleSimNode] = []
-
-    def build() -> VehicleSimNode:
-        built.append(VehicleSimNode())
-        return built[-1]
-
-    build.__name__ = NODE_NAME  # for spin_node's one-line configuration errors
-    code = spin_node(build, args)
-    if code == EXIT_OK and built:
-        return built[-1].exit_code
-    return code
+    return run_node(VehicleSimNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -45,7 +45,7 @@ from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.delivery import DeliveryLedger
 from dnc_mpc_ros.nodes.messages import LATCHED_QOS
 from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import spin_node
+from dnc_mpc_ros.nodes.ros_main import run_node
 from dnc_mpc_ros.recording import BagWriter, message_class
 
 NODE_NAME = 'bag_recorder'
@@ -329,15 +329,7 @@ class BagRecorderNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run dnc_mpc_ros bag_recorder``: exit code 0, or
     :data:`EXIT_INCOMPLETE` when the bag misses messages its publishers reported."""
-    built: list[BagRecorderNode] = []
-
-    def build() -> BagRecorderNode:
-        built.append(BagRecorderNode())
-        return built[-1]
-
-    build.__name__ = NODE_NAME  # for spin_node's one-line configuration errors
-    code = spin_node(build, args)
-    return code or (built[-1].exit_code if built else 0)
+    return run_node(BagRecorderNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

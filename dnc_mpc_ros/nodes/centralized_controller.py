@@ -16,7 +16,8 @@ from geometry_msgs.msg import WrenchStamped
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
 from dnc_mpc_ros.nodes.messages import PUBLISH_QOS, CommandMessage
-from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase, _main_with
+from dnc_mpc_ros.nodes.ros_main import run_node
+from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase
 from dnc_mpc_ros.vehicle.controller import VehicleController
 
 NODE_NAME = ifc.CENTRALIZED_NODE
@@ -84,7 +85,7 @@ class CentralizedControllerNode(ControllerNodeBase):
 
 
 def main(args: list[str] | None = None) -> int:
-    return _main_with(CentralizedControllerNode, NODE_NAME, args)
+    return run_node(CentralizedControllerNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

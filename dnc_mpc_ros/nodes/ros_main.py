@@ -179,3 +179,19 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
         finally:
             rclpy.try_shutdown()
             gate.restore()
+
+
+def run_node(node_factory: Callable[[], Node], name: str, args: list[str] | None = None) -> int:
+    """:func:`spin_node`, then the node's own ``exit_code`` attribute (a node that ends its run
+    with a failure, e.g. a simulator whose commands timed out, or a recorder whose bag misses
+    messages): the process's exit code. ``name`` names the node in one-line configuration
+    errors."""
+    built: list[Node] = []
+
+    def build() -> Node:
+        built.append(node_factory())
+        return built[-1]
+
+    build.__name__ = name
+    code = spin_node(build, args)
+    return code or (getattr(built[-1], 'exit_code', 0) if built else 0)

@@ -36,7 +36,6 @@ summaries.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -86,7 +85,7 @@ from dnc_mpc_ros.nodes.messages import (
     stamp_to_ns,
 )
 from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import spin_node
+from dnc_mpc_ros.nodes.ros_main import run_node
 from dnc_mpc_ros.nodes.sources import SourceGuard, qualified
 from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
 
@@ -949,21 +948,8 @@ class WheelControllerNode(ControllerNodeBase):
         return values
 
 
-def _main_with(factory: Callable[[], ControllerNodeBase], name: str,
-               args: list[str] | None) -> int:
-    """spin_node, then the node's own exit code (a start-up failure ends with non-zero)."""
-    built: list[ControllerNodeBase] = []
-
-    def build() -> ControllerNodeBase:
-        built.append(factory())
-        return built[-1]
-    build.__name__ = name
-    rc = spin_node(build, args)
-    return rc or (built[0].exit_code if built else 0)
-
-
 def main(args: list[str] | None = None) -> int:
-    return _main_with(WheelControllerNode, NODE_PREFIX, args)
+    return run_node(WheelControllerNode, NODE_PREFIX, args)
 
 
 if __name__ == '__main__':
