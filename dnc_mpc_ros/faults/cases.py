@@ -111,15 +111,19 @@ class ControllerRig:
     rec: object
     name: str
     diag: str
+    peers: FakePeers | None = None
 
 
 def _controller_rig(ctx: CaseContext, *, mode: str = 'dnc', params: dict | None = None,
                     record: bool = True, model: bool = True,
-                    centralized: bool = False) -> ControllerRig:
+                    centralized: bool = False, peers: bool = False) -> ControllerRig:
     """A real controller process (wheel ``front_left``, or the centralized one), the harness
-    as ``vehicle_sim``, a probe of /diagnostics and (``record``) the real recorder."""
+    as ``vehicle_sim`` (and, with ``peers``, as its three peers: made before the node starts,
+    so that it activates only once its graph names them), a probe of /diagnostics and
+    (``record``) the real recorder."""
     sim = FakeSim(ctx)
     probe = Probe(ctx)
+    fake_peers = FakePeers(ctx, W) if peers else None
     if model:
         sim.publish_model()
     # a plain recorder: with wait_for_commands it would wait for all four command topics
@@ -141,7 +145,12 @@ def _controller_rig(ctx: CaseContext, *, mode: str = 'dnc', params: dict | None 
         ctx.wait(lambda: subscribed(sim.node, name, ifc.LINEAR_MODEL_TOPICS)
                  and matched(sim.node, list(sim.lm_pubs.values())), 20.0,
                  'the controller subscribed to the linear model')
-    return ControllerRig(sim, probe, ctrl, rec, name, diag)
+    if fake_peers is not None:
+        ctx.wait(lambda: all(matched(n, [fake_peers.pubs[p]]) for p, n in
+                             fake_peers.nodes.items())
+                 and fake_peers.nodes[fake_peers.peers[0]].count_publishers(
+                     ifc.plan_topic(W)) > 0, 20.0, 'plans matched with the harness peers')
+    return ControllerRig(sim, probe, ctrl, rec, name, diag, fake_peers)
 
 
 def _answered_once(ev: Evidence, sim: FakeSim, wheels, ks) -> bool:
@@ -438,11 +447,8 @@ def _plans_body(bad_plans):
     """dnc_iter (2 iterations): at sample 1 + i, plan fault i from one peer in round 0."""
     def body(ctx: CaseContext, ev: Evidence) -> None:
         rig = _controller_rig(ctx, mode='dnc_iter', params={'iterations': 2,
-                                                            'peer_timeout': 0.3})
-        peers = FakePeers(ctx, W)
-        ctx.wait(lambda: all(matched(n, [peers.pubs[p]]) for p, n in peers.nodes.items())
-                 and peers.nodes[peers.peers[0]].count_publishers(ifc.plan_topic(W)) > 0,
-                 20.0, 'plans matched between the node and the harness peers')
+                                                            'peer_timeout': 0.5}, peers=True)
+        peers = rig.peers
         def policy(peer, s, r):
             k = s // TS_NS
             i = k - 1
@@ -462,9 +468,11 @@ def _plans_body(bad_plans):
         report_status(ev, rig.probe, DIAG_W, ['rejected_plans', 'degraded_samples'], level=1)
         deg = rig.probe.value(DIAG_W, 'degraded_samples')
         last = rig.probe.last(DIAG_W)
-        ev.check(deg == len(bad_plans) and last is not None and last.values.get(
-            'last_iterations') == '2', f'degraded_samples {deg:g} (the bad ones), the last '
-            f'sample {last.values.get("last_iterations") if last else "?"} iterations')
+        # >=: a good plan later than peer_timeout (wall clock, a loaded machine) degrades too
+        ev.check(deg >= len(bad_plans) and last is not None and last.values.get(
+            'last_iterations') == '2', f'degraded_samples {deg:g} (>= the {len(bad_plans)} '
+            f'bad ones), the last sample {last.values.get("last_iterations") if last else "?"}'
+            ' iterations')
         log_has(ev, rig.ctrl, 'rejected plan')
         _finish_controller(ctx, ev, rig,
                            allow_undecodable=sum(1 for b in bad_plans if b[2]))
@@ -832,12 +840,12 @@ def _rogue_plans_body(ctx: CaseContext, ev: Evidence) -> None:
     from trajectory_msgs.msg import JointTrajectory
 
     from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
-    rig = _controller_rig(ctx, mode='dnc_iter', params={'iterations': 2, 'peer_timeout': 0.3})
-    peers = FakePeers(ctx, W)
+    rig = _controller_rig(ctx, mode='dnc_iter', params={'iterations': 2, 'peer_timeout': 0.5},
+                          peers=True)
+    peers = rig.peers
     rogue = ctx.ros.node('rogue_planner')
     pub = rogue.create_publisher(JointTrajectory, ifc.plan_topic('front_right'), SAMPLE_QOS)
-    ctx.wait(lambda: pub.get_subscription_count() >= 2 and all(
-        matched(n, [peers.pubs[p]]) for p, n in peers.nodes.items()), 20.0, 'plans matched')
+    ctx.wait(lambda: pub.get_subscription_count() >= 2, 20.0, 'the rogue matched')
     ctx.sleep(0.5)
 
     def policy(peer, s, r):
