@@ -28,9 +28,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- Not declared: osqp, clarabel and mcap have no rosdep key; casadi, cvxpy and rosbags
+  <!-- Not declared: osqp, daqp, clarabel and mcap have no rosdep key; casadi, cvxpy and rosbags
        have only pip keys (casadi-pip, python-cvxpy-pip, python3-rosbags-pip), which rosdep
-       would install with a system-wide pip that Ubuntu 24.04 refuses. All six come from
+       would install with a system-wide pip that Ubuntu 24.04 refuses. All seven come from
        requirements/pypi-only.txt, into a venv made with system site packages (README). -->
 
   <test_depend>python3-pytest</test_depend>

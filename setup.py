@@ -17,8 +17,8 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     # Versions are pinned in requirements/*.txt (the one place); names only here.
-    install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'casadi', 'cvxpy', 'clarabel',
-                      'PyYAML', 'rosbags', 'mcap', 'matplotlib', 'tqdm'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'osqp', 'daqp', 'casadi', 'cvxpy',
+                      'clarabel', 'PyYAML', 'rosbags', 'mcap', 'matplotlib', 'tqdm'],
     zip_safe=True,
     # `colcon test` runs pytest (not unittest) when pytest is a test dependency here
     extras_require={'test': ['pytest']},

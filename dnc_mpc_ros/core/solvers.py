@@ -1,4 +1,8 @@
-"""The MPC solvers, all on OSQP, set up once and updated with vectors per sample.
+"""The MPC solvers, set up once and updated with vectors per sample.
+
+The QPs are solved by the backend ``SolverSettings.qp_backend`` (:mod:`.qp_backends`):
+``'daqp'`` (a dense dual active-set solver, the default: these QPs are small and dense) or
+``'osqp'`` (ADMM, sparse).
 
 - :class:`LocalQP`: node ``j``'s QP over ``U_j`` with the constraints of ``(local)``
   (box ``U_j`` and terminal set ``Xbar_T^j`` on ``xbar_j(N)``, which only ``u_j`` moves,
@@ -22,31 +26,59 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from .design import DnCDesign
 from .errors import SolverError
+from .qp_backends import BACKENDS, SOLVED, make_backend
 
-OK_STATUSES = ('solved',)
+OK_STATUSES = (SOLVED,)
 #: Status of a sample whose unconstrained optimum satisfies every constraint: it is then the
-#: exact QP solution (convexity), found with one matrix-vector product and no OSQP call.
+#: exact QP solution (convexity), found with one matrix-vector product and no solver call.
 UNCONSTRAINED = 'solved (unconstrained optimum feasible)'
-INACCURATE_STATUSES = ('solved inaccurate',)
-#: Tolerance on constraint violation for accepting an inaccurate solution.
+#: Tolerance on constraint violation for accepting an inaccurate (OSQP) solution.
 FEASIBILITY_TOL = 1e-6
 
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """OSQP settings used by every QP (see OSQP's documentation)."""
+    """The QP backend and its settings, used by every QP.
 
+    ``qp_backend``: ``'daqp'`` or ``'osqp'`` (see :mod:`.qp_backends`). ``eps_*``,
+    ``polish``, ``adaptive_rho``: OSQP only; ``primal_tol``: DAQP only (its feasibility
+    tolerance); ``max_iter`` and ``time_limit`` apply to both. ``unconstrained_shortcut``:
+    try the unconstrained optimum first (one matrix-vector product) and call the backend
+    only when it violates a constraint; None (default): where it wins (``dnc-mpc bench``),
+    i.e. with OSQP, not with DAQP (whose solve with no active constraint costs less than
+    the test).
+    """
+
+    qp_backend: str = 'daqp'
+    unconstrained_shortcut: bool | None = None
+    primal_tol: float = 1e-9
     eps_abs: float = 1e-8
     eps_rel: float = 1e-8
     max_iter: int = 20000
     polish: bool = True
     adaptive_rho: bool = True
     time_limit: float = 0.0  # s, 0 = none
+
+    def __post_init__(self):
+        if self.qp_backend not in BACKENDS:
+            raise ValueError(f'qp_backend must be one of {BACKENDS}, got {self.qp_backend!r}')
+
+    @property
+    def shortcut(self) -> bool:
+        """Whether the unconstrained shortcut is tried (see ``unconstrained_shortcut``)."""
+        if self.unconstrained_shortcut is None:
+            return self.qp_backend == 'osqp'
+        return bool(self.unconstrained_shortcut)
+
+    def daqp_settings(self) -> dict:
+        kw = dict(primal_tol=self.primal_tol, iter_limit=self.max_iter)
+        if self.time_limit > 0:
+            kw['time_limit'] = self.time_limit
+        return kw
 
     def osqp_kwargs(self) -> dict:
         kw = dict(eps_abs=self.eps_abs, eps_rel=self.eps_rel, max_iter=self.max_iter,
@@ -63,10 +95,11 @@ class LocalSolution:
 
     Attributes:
         U: ``(N, m_j)`` planned inputs (deviation coordinates).
-        status: OSQP status, or ``'fallback: ...'``.
+        status: the backend's status (``'solved'``, :data:`UNCONSTRAINED`, or why it
+            failed), or ``'fallback: ...'``.
         ok: the plan came from a successful solve.
         solve_time: wall time of update + solve, s.
-        qp_iterations: OSQP iterations.
+        qp_iterations: backend iterations (active-set changes for DAQP, ADMM for OSQP).
     """
 
     U: np.ndarray
@@ -82,7 +115,7 @@ def _unconstrained_if_feasible(Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
     """``U = -(2H)^-1 q`` if it satisfies ``lb <= U <= ub`` and ``Ht U <= ht``, else None.
 
     For a strictly convex QP this is the exact optimum whenever it is feasible. It also keeps
-    OSQP from being called (and printing its polishing note) when no constraint is active.
+    the backend from being called when no constraint is active.
     """
     U = -0.5 * (Hinv @ q)
     if np.all(U >= lb) and np.all(U <= ub) and (ht.size == 0 or np.all(Ht @ U <= ht)):
@@ -90,27 +123,23 @@ def _unconstrained_if_feasible(Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
     return None
 
 
-def _solve_sample(solver: osqp.OSQP, Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
-                  ub: np.ndarray, Ht, u_all: np.ndarray, residual, t0: float
-                  ) -> tuple[np.ndarray | None, str, int, float]:
-    """The per-sample path of every QP: the unconstrained shortcut, else OSQP (vectors only).
+def _solve_sample(backend, Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
+                  ub: np.ndarray, Ht, ht: np.ndarray, residual, t0: float,
+                  shortcut: bool = True) -> tuple[np.ndarray | None, str, int, float]:
+    """The per-sample path of every QP: the unconstrained shortcut (if ``shortcut``), else
+    the backend (vectors only: ``q`` and the terminal right-hand side ``ht``).
 
-    ``u_all`` is the full upper-bound vector (box rows, then terminal rows). Returns
-    ``(x clipped to the box, or None when the solve failed; status; OSQP iterations; wall
+    Returns ``(x clipped to the box, or None when the solve failed; status; iterations; wall
     time)``. An inaccurate OSQP answer is accepted only if ``residual(x)`` (the largest
     constraint violation) is at most :data:`FEASIBILITY_TOL`.
     """
-    U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, u_all[lb.size:])
-    if U is not None:
-        return U, UNCONSTRAINED, 0, time.perf_counter() - t0
-    solver.update(q=q, u=u_all)
-    res = solver.solve(raise_error=False)
+    if shortcut:
+        U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, ht)
+        if U is not None:
+            return U, UNCONSTRAINED, 0, time.perf_counter() - t0
+    x, status, iters = backend.solve(q, ht, residual)
     elapsed = time.perf_counter() - t0
-    status, x = str(res.info.status), res.x
-    finite = x is not None and bool(np.all(np.isfinite(x)))
-    ok = finite and (status in OK_STATUSES or (status in INACCURATE_STATUSES
-                                               and residual(x) <= FEASIBILITY_TOL))
-    return (np.clip(x, lb, ub) if ok else None), status, int(res.info.iter), elapsed
+    return (None if x is None else np.clip(x, lb, ub)), status, iters, elapsed
 
 
 class LocalQP:
@@ -141,16 +170,11 @@ class LocalQP:
         self.hf = poly.h
         self.lb = np.tile(design.problem.u_lower[j], self.N)
         self.ub = np.tile(design.problem.u_upper[j], self.N)
-        nU = self.N * self.m
-        A = sp.vstack([sp.eye(nU), sp.csc_matrix(self.Hf_Gamma)]).tocsc()
-        self._l = np.concatenate([self.lb, np.full(poly.n_facets, -np.inf)])
-        self._u = np.concatenate([self.ub, self.hf])
-        self._solver = osqp.OSQP()
         try:
-            self._solver.setup(P=sp.csc_matrix(np.triu(2.0 * self.H)), q=np.zeros(nU), A=A,
-                               l=self._l, u=self._u, **self.settings.osqp_kwargs())
-        except Exception as exc:  # noqa: BLE001
-            raise SolverError(f'node {j}: OSQP setup failed: {exc}') from exc
+            self._backend = make_backend(2.0 * self.H, self.Hf_Gamma, self.lb, self.ub,
+                                         self.hf, self.settings, FEASIBILITY_TOL)
+        except SolverError as exc:
+            raise SolverError(f'node {j}: {exc}') from exc
 
     # ----------------------------------------------------------------- coupling
     def _coupling_mats(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -199,10 +223,10 @@ class LocalQP:
         q = 2.0 * (self.F @ x0)
         if coupling is not None:
             q += 2.0 * coupling
-        self._u[self.lb.size:] = self.hf - self.Hf_Phi @ x0
         x, status, iters, elapsed = _solve_sample(
-            self._solver, self._Hinv, q, self.lb, self.ub, self.Hf_Gamma, self._u,
-            lambda U: self.constraint_residual(x0, U), t0)
+            self._backend, self._Hinv, q, self.lb, self.ub, self.Hf_Gamma,
+            self.hf - self.Hf_Phi @ x0, lambda U: self.constraint_residual(x0, U), t0,
+            self.settings.shortcut)
         if x is None:
             return LocalSolution(U=np.full((self.N, self.m), np.nan), status=status, ok=False,
                                  solve_time=elapsed, qp_iterations=iters)
@@ -278,12 +302,8 @@ class CentralizedQP:
         self.lb = np.concatenate([np.tile(design.problem.u_lower[j], N) for j in range(M)])
         self.ub = np.concatenate([np.tile(design.problem.u_upper[j], N) for j in range(M)])
         self._Ht = sp.block_diag(blocks).tocsr()
-        A = sp.vstack([sp.eye(nU), self._Ht]).tocsc()
-        self._l = np.concatenate([self.lb, np.full(self.hf.size, -np.inf)])
-        self._u = np.concatenate([self.ub, self.hf])
-        self._solver = osqp.OSQP()
-        self._solver.setup(P=sp.csc_matrix(np.triu(2.0 * self.H)), q=np.zeros(nU), A=A,
-                           l=self._l, u=self._u, **self.settings.osqp_kwargs())
+        self._backend = make_backend(2.0 * self.H, self._Ht, self.lb, self.ub, self.hf,
+                                     self.settings, FEASIBILITY_TOL)
 
     def constraint_residual(self, xbar0_parts: Sequence[np.ndarray], Uflat: np.ndarray
                             ) -> float:
@@ -305,11 +325,11 @@ class CentralizedQP:
         M = self.design.M
         q = np.concatenate([2.0 * sum(self.F[j][l] @ xbar0_parts[l] for l in range(M))
                             for j in range(M)])
-        self._u[self.lb.size:] = self.hf - np.concatenate(
-            [self.Hf_Phi[j] @ xbar0_parts[j] for j in range(M)])
+        ht = self.hf - np.concatenate([self.Hf_Phi[j] @ xbar0_parts[j] for j in range(M)])
         x, status, iters, elapsed = _solve_sample(
-            self._solver, self._Hinv, q, self.lb, self.ub, self._Ht, self._u,
-            lambda U: self.constraint_residual(xbar0_parts, U), t0)
+            self._backend, self._Hinv, q, self.lb, self.ub, self._Ht, ht,
+            lambda U: self.constraint_residual(xbar0_parts, U), t0,
+            self.settings.shortcut)
         if x is None:
             return LocalSolution(U=np.full(self.lb.size, np.nan), status=status, ok=False,
                                  solve_time=elapsed, qp_iterations=iters)

@@ -1,0 +1,125 @@
+"""The QP solvers behind :mod:`.solvers`: set up once, per sample only vectors.
+
+Every condensed QP of the core has the same shape,
+
+    min 0.5 x' P x + q' x   s.t.   lb <= x <= ub,   Ht x <= ht,
+
+with ``P``, ``Ht``, ``lb``, ``ub`` constant and ``q``, ``ht`` changing per sample. A backend
+is built once from the constant data and solved with ``solve(q, ht)``, which returns
+``(x or None, status, iterations)``; ``x`` is None whenever the backend did not report an
+optimal solution (or reported one with non-finite entries), so a failure is never passed on
+as solved: the caller takes its fallback path and the status says why.
+
+- :class:`DAQPBackend`: DAQP (Arnstrom, Bemporad, Axehill), a dual active-set solver for
+  small dense QPs as in MPC. Exact up to rounding once the active set is found; hot-started
+  from the previous sample's active set.
+- :class:`OSQPBackend`: OSQP (ADMM), sparse; suits large sparse problems.
+
+``SolverSettings.qp_backend`` chooses (see :func:`make_backend`).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import SolverError
+
+#: Status of an optimal solve, the same string for every backend.
+SOLVED = 'solved'
+#: OSQP statuses accepted only if the answer is feasible within ``FEASIBILITY_TOL``.
+INACCURATE_STATUSES = ('solved inaccurate',)
+#: DAQP's exit flags (``include/constants.h`` of DAQP); anything but 1 is a failure here.
+DAQP_EXITFLAGS = {1: 'solved', 2: 'soft optimal', -1: 'primal infeasible', -2: 'cycling',
+                  -3: 'unbounded', -4: 'iteration limit', -5: 'nonconvex',
+                  -6: 'overdetermined initial active set'}
+#: DAQP's infinity (bounds beyond it are treated as absent).
+DAQP_INF = 1e30
+BACKENDS = ('daqp', 'osqp')
+
+
+class OSQPBackend:
+    """OSQP on ``A = [I; Ht]`` (sparse), warm-started from the previous solution."""
+
+    name = 'osqp'
+
+    def __init__(self, P: np.ndarray, Ht, lb: np.ndarray, ub: np.ndarray, ht: np.ndarray,
+                 settings, residual_tol: float):
+        import osqp
+
+        n = P.shape[0]
+        self.nb = n
+        Ht = sp.csc_matrix(Ht)
+        A = sp.vstack([sp.eye(n), Ht]).tocsc()
+        self._l = np.concatenate([lb, np.full(Ht.shape[0], -np.inf)])
+        self._u = np.concatenate([ub, ht])
+        self.residual_tol = residual_tol
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=sp.csc_matrix(np.triu(P)), q=np.zeros(n), A=A, l=self._l,
+                           u=self._u, **settings.osqp_kwargs())
+
+    def solve(self, q: np.ndarray, ht: np.ndarray, residual) -> tuple[np.ndarray | None,
+                                                                     str, int]:
+        """``residual(x)``: the largest constraint violation of ``x``, used to accept an
+        inaccurate answer."""
+        self._u[self.nb:] = ht
+        self._solver.update(q=q, u=self._u)
+        res = self._solver.solve(raise_error=False)
+        status, x = str(res.info.status), res.x
+        finite = x is not None and bool(np.all(np.isfinite(x)))
+        ok = finite and (status == SOLVED or (status in INACCURATE_STATUSES
+                                              and residual(x) <= self.residual_tol))
+        return (x if ok else None), status, int(res.info.iter)
+
+
+class DAQPBackend:
+    """DAQP with the box as simple bounds and ``Ht`` dense; the workspace (the Cholesky
+    factor of ``P`` and the transformed constraints) is built once, a sample updates ``q``
+    and the upper bounds, and the solve starts from the previous active set."""
+
+    name = 'daqp'
+
+    def __init__(self, P: np.ndarray, Ht, lb: np.ndarray, ub: np.ndarray, ht: np.ndarray,
+                 settings, residual_tol: float):
+        import daqp
+
+        n = P.shape[0]
+        self.nb = n
+        Ht = Ht.toarray() if sp.issparse(Ht) else np.asarray(Ht, dtype=float)
+        self._bu = np.ascontiguousarray(np.concatenate([ub, ht]), dtype=float)
+        bl = np.concatenate([lb, np.full(Ht.shape[0], -DAQP_INF)])
+        self._model = daqp.Model()
+        flag, _ = self._model.setup(np.ascontiguousarray(P, dtype=float), np.zeros(n),
+                                    np.ascontiguousarray(Ht, dtype=float), self._bu,
+                                    np.ascontiguousarray(bl, dtype=float))
+        if flag < 0:
+            raise SolverError(f'DAQP setup failed: exit flag {flag} (the Hessian must be '
+                              'positive definite)')
+        self._model.settings = settings.daqp_settings()
+
+    def solve(self, q: np.ndarray, ht: np.ndarray, residual=None
+              ) -> tuple[np.ndarray | None, str, int]:
+        self._bu[self.nb:] = ht
+        flag = self._model.update(f=q, bupper=self._bu)
+        if flag < 0:
+            return None, f'daqp update failed (exit flag {flag})', 0
+        x, _, flag, info = self._model.solve()
+        ok = flag == 1 and bool(np.all(np.isfinite(x)))
+        status = DAQP_EXITFLAGS.get(flag, f'daqp exit flag {flag}')
+        if flag == 1 and not ok:
+            status = 'daqp: non-finite solution'
+        return (np.array(x) if ok else None), status, int(info['iterations'])
+
+
+def make_backend(P: np.ndarray, Ht, lb: np.ndarray, ub: np.ndarray, ht: np.ndarray,
+                 settings, residual_tol: float):
+    """The backend ``settings.qp_backend`` for ``min 0.5 x'Px + q'x``, ``lb <= x <= ub``,
+    ``Ht x <= ht`` (``ht`` here only the initial value). SolverError if the setup fails."""
+    cls = {'daqp': DAQPBackend, 'osqp': OSQPBackend}.get(settings.qp_backend)
+    if cls is None:
+        raise ValueError(f'qp_backend must be one of {BACKENDS}, got {settings.qp_backend!r}')
+    try:
+        return cls(P, Ht, lb, ub, ht, settings, residual_tol)
+    except SolverError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise SolverError(f'{cls.name} setup failed: {exc}') from exc
