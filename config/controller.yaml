@@ -37,3 +37,6 @@
     plausible_model_entry: 1000.0
     plausible_spectral_radius: 1.5
     plausible_sample_time: [0.001, 1.0]
+    # QP solver of the condensed QPs (every node, and the centralized controller):
+    # 'daqp' (dense dual active set, the faster here: see `dnc-mpc bench`) or 'osqp'
+    qp_backend: 'daqp'

@@ -28,12 +28,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='number of random initial states (default from the YAML: 1000)')
     parser.add_argument('--timing-samples', type=int, default=None,
                         help='closed-loop samples for Table 3 (default from the YAML: 200)')
+    parser.add_argument('--qp-backend', default=None, choices=['daqp', 'osqp'],
+                        help='QP solver of every MPC (default: SolverSettings, daqp)')
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bars')
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from ..core.solvers import SolverSettings
     from . import academic as ac
 
     out = Path(args.out)
@@ -41,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
     ex = ac.load_academic(args.config)
     exp = ex.experiments
     show = not args.no_progress
+    st = SolverSettings() if args.qp_backend is None else SolverSettings(
+        qp_backend=args.qp_backend)
     print('designing terminal ingredients (LQR gains, LMI for (requirement1), '
           'invariant polytopes) ...', flush=True)
     design = ex.design()
@@ -54,23 +59,24 @@ def run(args: argparse.Namespace) -> int:
 
     n1 = int(exp.get('fig1_samples', 30))
     with tqdm(total=n1, desc='(i) Fig. 1', disable=not show, file=sys.stderr) as bar:
-        fig1 = ac.fig1_costs(ex, design, n1, progress=bar.update)
+        fig1 = ac.fig1_costs(ex, design, n1, st, progress=bar.update)
     with tqdm(total=5, desc='(ii) Table 2', disable=not show, file=sys.stderr) as bar:
-        tab2 = ac.table2(ex, design, progress=bar.update)
+        tab2 = ac.table2(ex, design, st, progress=bar.update)
     count = args.random_count or int(exp.get('random_initial_states', 1000))
     with tqdm(total=count, desc='(iii) random states', disable=not show,
               file=sys.stderr) as bar:
-        rnd = ac.random_losses(ex, design, count, args.seed, progress=bar.update)
+        rnd = ac.random_losses(ex, design, count, args.seed, st, progress=bar.update)
     ns = args.timing_samples or int(exp.get('timing_samples', 200))
     with tqdm(total=5 * (ns - 1), desc='(iv)+(v) closed loops', disable=not show,
               file=sys.stderr) as bar:
-        loops = ac.closed_loops(ex, design, ns, progress=bar.update)
+        loops = ac.closed_loops(ex, design, ns, st, progress=bar.update)
 
     _plot_fig1(fig1, out / 'fig1_costs.png')
     _plot_fig2(loops, int(exp.get('fig2_samples', 30)), out / 'fig2_x23.png')
     _print_report(fig1, tab2, rnd, loops)
     result = {'design': design.to_dict(), 'fig1': fig1, 'table2': tab2, 'random': rnd,
-              'closed_loops': loops, 'paper': {'table2': PAPER_TABLE2, 'table3': PAPER_TABLE3},
+              'closed_loops': loops, 'qp_backend': st.qp_backend,
+              'paper': {'table2': PAPER_TABLE2, 'table3': PAPER_TABLE3},
               'figures': [str(out / 'fig1_costs.png'), str(out / 'fig2_x23.png')]}
     json_path = Path(args.json_path) if args.json_path else out / 'academic.json'
     json_path.parent.mkdir(parents=True, exist_ok=True)
@@ -97,7 +103,7 @@ def _print_report(fig1: dict, tab2: dict, rnd: dict, loops: dict) -> None:
           '(paper: mean within 0.5 %, worst below 2 %); state share per node '
           f'{[round(s, 3) for s in rnd["state_share_per_node"]]}')
     print('\n(iv)/(v) closed loops and Table 3 timing (worst node per sample, sum over '
-          'iterations; ours: OSQP in Python | paper: quadprog in Matlab)')
+          'iterations; ours: DAQP or OSQP in Python | paper: quadprog in Matlab)')
     print(f'{"strategy":<14} {"cost":>10} {"worst ms":>9} {"mean ms":>8} {"median ms":>9} | '
           f'{"paper worst":>11} {"mean":>7}')
     for name, r in loops.items():

@@ -410,7 +410,8 @@ class WheelControllerCore:
         self.j = WHEELS.index(wheel)
         self.M = ctrl.design.M
         self.iterations = int(iterations) if mode in ITERATIVE_MODES else 0
-        self.node = CooperativeNode(ctrl.design, self.j, 1.0 / self.M)
+        self.node = CooperativeNode(ctrl.design, self.j, 1.0 / self.M,
+                                    settings=ctrl.config.solver_settings)
         self.estimator = ctrl.make_estimator(attribution)
         self.limit = float(ctrl.config.torque_limit)
         self.u_ss_j = float(ctrl.lm.u_ss[self.j])
@@ -593,7 +594,7 @@ class CentralizedControllerCore:
 
     def __init__(self, ctrl: VehicleController, attribution: str | None = None):
         self.ctrl = ctrl
-        self.mpc = CentralizedMPC(ctrl.design)
+        self.mpc = CentralizedMPC(ctrl.design, ctrl.config.solver_settings)
         self.estimator = ctrl.make_estimator(attribution)
         self.limit = float(ctrl.config.torque_limit)
         self.u_ss = np.asarray(ctrl.lm.u_ss, dtype=float)

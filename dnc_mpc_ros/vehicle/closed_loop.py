@@ -58,7 +58,7 @@ def run_closed_loop(ctrl: VehicleController, plant, scenario, p_of_t, mode: str,
     """
     attribution = attribution or ctrl.config.attribution
     est = ctrl.make_estimator(attribution)
-    strat = make_strategy(ctrl.design, mode, iterations)
+    strat = make_strategy(ctrl.design, mode, iterations, settings=ctrl.config.solver_settings)
     lm = ctrl.lm
     limit = ctrl.config.torque_limit
     rec = ClosedLoopRecord(mode=mode, iterations=iterations if mode in ('dnc_iter', 'coop')

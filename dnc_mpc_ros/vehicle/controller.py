@@ -34,6 +34,8 @@ from scipy.linalg import solve_discrete_are
 from ..core.design import DnCDesign
 from ..core.design_cache import build_cached, cache_path
 from ..core.errors import ModelError
+from ..core.qp_backends import BACKENDS
+from ..core.solvers import SolverSettings
 from ..paths import config_file
 from .structure import REALIZATION_TOL, VehicleStructure, output_matrix
 
@@ -65,6 +67,13 @@ class ControllerConfig:
     plausible_model_entry: float = 1e3
     plausible_spectral_radius: float = 1.5
     plausible_sample_time: tuple[float, ...] = (1e-3, 1.0)
+    # the QP solver of every node's condensed QPs: 'daqp' (dense active set) or 'osqp'
+    qp_backend: str = 'daqp'
+
+    @property
+    def solver_settings(self) -> SolverSettings:
+        """The :class:`~dnc_mpc_ros.core.solvers.SolverSettings` of the nodes' QPs."""
+        return SolverSettings(qp_backend=self.qp_backend)
 
     @classmethod
     def from_mapping(cls, params: dict, label: str = 'controller.yaml') -> 'ControllerConfig':
@@ -98,6 +107,8 @@ class ControllerConfig:
             bad('rho', f'needs 4 positive weights, got {self.rho}')
         if self.attribution not in ATTRIBUTIONS:
             bad('attribution', f'must be one of {ATTRIBUTIONS}, got {self.attribution!r}')
+        if self.qp_backend not in BACKENDS:
+            bad('qp_backend', f'must be one of {BACKENDS}, got {self.qp_backend!r}')
         if self.terminal_design not in ('lmi', 'dd'):
             bad('terminal_design', f"must be 'lmi' or 'dd', got {self.terminal_design!r}")
         for f in ('plausible_speed', 'plausible_sideslip', 'plausible_yaw_rate',

@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run one strategy only')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations of dnc_iter / coop with --mode')
+    parser.add_argument('--qp-backend', default=None, choices=['daqp', 'osqp'],
+                        help='QP solver (default: qp_backend of the controller params file)')
     parser.add_argument('--json', dest='json_path', default=None, help='write all runs here')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
@@ -46,9 +48,10 @@ def vehicle_linear_model(sample_time: float = 0.1):
     return params, model, lm
 
 
-def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1):
+def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1,
+          **overrides):
     """Model, steady state, linear model (ZOH at ``sample_time`` s), plant, scenario and
-    controller (once)."""
+    controller (once). ``overrides``: ControllerConfig fields replacing the file's."""
     from vehicle_sim.plant import Plant
     from vehicle_sim.scenario import load_scenario
 
@@ -57,7 +60,7 @@ def build(scenario_name: str, config_path: str | None = None, sample_time: float
     params, model, lm = vehicle_linear_model(sample_time)
     plant = Plant(model, lm.Ts)
     scenario = load_scenario(scenario_name)
-    ctrl = VehicleController(lm, load_controller_config(config_path))
+    ctrl = VehicleController(lm, load_controller_config(config_path, **overrides))
 
     def p_of_t(t: float):
         return scenario.parameters_at(t, params.steering_angle)
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
 
     print('designing the distributed controller (minimal realizations, LMI, terminal sets)...',
           flush=True)
-    ctrl, plant, scenario, p_of_t = build(args.scenario, args.config)
+    overrides = {} if args.qp_backend is None else {'qp_backend': args.qp_backend}
+    ctrl, plant, scenario, p_of_t = build(args.scenario, args.config, **overrides)
     atts = args.attribution or ['value_optimal', 'equal', 'kalman']
     strategies = [(args.mode, args.iterations if args.mode in ('dnc_iter', 'coop') else 0)] \
         if args.mode else list(STRATEGIES)
