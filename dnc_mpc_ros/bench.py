@@ -2,9 +2,12 @@
 
 Speed is measured here, never asserted in unit tests. For each design (the academic example
 and the vehicle) it times, over the same set of states: one node's ``(local)`` solve, the
-centralized solve, and one cooperative iteration of one node; and the plant's one-sample
-integration. States are drawn so that both regimes appear: "active" samples where a
-constraint binds (OSQP runs) and "free" samples where the unconstrained optimum is feasible.
+centralized solve, and one cooperative iteration of one node, for every QP backend side by
+side (:data:`VARIANTS`); and the plant's one-sample integration. States are drawn so that
+both regimes appear: "active" samples where a constraint binds (the QP solver runs) and
+"free" samples where the unconstrained optimum is feasible (the shortcut answers, where it
+is on). ``vehicle_x3``: the vehicle's states at three times the spread, for more "active"
+samples.
 """
 from __future__ import annotations
 
@@ -34,40 +37,77 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='iterations p of the dnc_iter row (default 5)')
 
 
-def bench_design(design, states: list[np.ndarray]) -> dict:
-    """Median wall times (us) per solve, split by whether a constraint was active."""
-    from .core.solvers import UNCONSTRAINED, CentralizedQP, CooperativeNode, LocalQP
+#: The solver variants timed side by side: (label, qp_backend, unconstrained shortcut; None:
+#: the default of SolverSettings, on with OSQP, off with DAQP).
+VARIANTS = (('osqp', 'osqp', None), ('daqp', 'daqp', None), ('daqp+shortcut', 'daqp', True))
+
+
+def _stats(free: list[float], active: list[float]) -> dict:
+    allv = free + active
+
+    def med(v):
+        return 1e6 * statistics.median(v) if v else float('nan')
+
+    def p99(v):
+        return 1e6 * float(np.percentile(v, 99)) if v else float('nan')
+    return {'median_us': med(allv), 'p99_us': p99(allv),
+            'active_share': len(active) / max(1, len(allv)),
+            'median_active_us': med(active), 'p99_active_us': p99(active),
+            'median_free_us': med(free), 'p99_free_us': p99(free), 'count': len(allv),
+            'count_active': len(active)}
+
+
+def bench_design(design, states: list[np.ndarray], variants=VARIANTS) -> dict:
+    """Wall times (us) per solve, per solver variant, split by whether a constraint was
+    active at the sample (decided by the exact unconstrained test, the same for every
+    variant). The variants solve each state in turn (interleaved), so that they share the
+    machine's noise (in an order rotated from state to state); the largest deviation between
+    their solutions is reported too."""
+    from .core.solvers import (UNCONSTRAINED, CentralizedQP, CooperativeNode, LocalQP,
+                               SolverSettings)
 
     M = design.M
-    local = [LocalQP(design, j) for j in range(M)]
-    cen = CentralizedQP(design)
-    coop = CooperativeNode(design, 0, 1.0 / M, qp=LocalQP(design, 0))
-    rows = {'local': {'free': [], 'active': []}, 'centralized': {'free': [], 'active': []},
-            'coop_iteration': {'free': [], 'active': []}}
-    for xbar in states:
+    solvers = {}
+    for label, backend, shortcut in variants:
+        st = SolverSettings(qp_backend=backend, unconstrained_shortcut=shortcut)
+        solvers[label] = ([LocalQP(design, j, st) for j in range(M)], CentralizedQP(design, st),
+                          CooperativeNode(design, 0, 1.0 / M, qp=LocalQP(design, 0, st)))
+    # the active/free classification (and the plans the cooperative iteration starts from)
+    exact = SolverSettings(unconstrained_shortcut=True)
+    probe = [LocalQP(design, j, exact) for j in range(M)]
+    probe_c = CentralizedQP(design, exact)
+    probe_i = CooperativeNode(design, 0, 1.0 / M, qp=LocalQP(design, 0, exact))
+    names = ('local', 'centralized', 'coop_iteration')
+    rows = {lab: {n: {'free': [], 'active': []} for n in names} for lab in solvers}
+    dev = 0.0
+    labels = list(solvers)
+    for k, xbar in enumerate(states):
         parts = design.reform.split(xbar)
-        for j in range(M):
-            sol = local[j].solve(parts[j])
-            rows['local']['free' if sol.status == UNCONSTRAINED else 'active'].append(
-                sol.solve_time)
-        sol = cen.solve(parts)
-        rows['centralized']['free' if sol.status == UNCONSTRAINED else 'active'].append(
-            sol.solve_time)
-        U = [local[j].solve(parts[j]).U for j in range(M)]
-        Uj, status, t = coop.iterate(parts, U)
-        rows['coop_iteration']['free' if status == UNCONSTRAINED else 'active'].append(t)
-    out = {}
-    for name, d in rows.items():
-        allv = d['free'] + d['active']
-        out[name] = {'median_us': 1e6 * statistics.median(allv),
-                     'p99_us': 1e6 * float(np.percentile(allv, 99)),
-                     'active_share': len(d['active']) / max(1, len(allv)),
-                     'median_active_us': 1e6 * statistics.median(d['active'])
-                     if d['active'] else float('nan'),
-                     'median_free_us': 1e6 * statistics.median(d['free'])
-                     if d['free'] else float('nan'), 'count': len(allv)}
-    out['ratio_centralized_over_local'] = (out['centralized']['median_us']
-                                           / out['local']['median_us'])
+        psols = [probe[j].solve(parts[j]) for j in range(M)]
+        kind_l = ['free' if s.status == UNCONSTRAINED else 'active' for s in psols]
+        U = [s.U for s in psols]
+        kind_i = 'free' if probe_i.iterate(parts, U)[1] == UNCONSTRAINED else 'active'
+        kind_c = 'free' if probe_c.solve(parts).status == UNCONSTRAINED else 'active'
+        ref = None
+        for lab in labels[k % len(labels):] + labels[:k % len(labels)]:
+            local, cen, coop = solvers[lab]
+            sols = [local[j].solve(parts[j]) for j in range(M)]
+            for j in range(M):
+                rows[lab]['local'][kind_l[j]].append(sols[j].solve_time)
+            sol = cen.solve(parts)
+            rows[lab]['centralized'][kind_c].append(sol.solve_time)
+            Uj, _, t = coop.iterate(parts, U)
+            rows[lab]['coop_iteration'][kind_i].append(t)
+            flat = np.concatenate([np.ravel(s.U) for s in sols] + [sol.U, np.ravel(Uj)])
+            if ref is None:
+                ref = flat
+            elif np.all(np.isfinite(flat)) and np.all(np.isfinite(ref)):
+                dev = max(dev, float(np.max(np.abs(flat - ref))))
+    out = {lab: {n: _stats(**r[n]) for n in names} for lab, r in rows.items()}
+    for lab in out:
+        out[lab]['ratio_centralized_over_local'] = (out[lab]['centralized']['median_us']
+                                                    / out[lab]['local']['median_us'])
+    out['max_solution_deviation'] = dev
     return out
 
 
@@ -153,6 +193,9 @@ def run(args: argparse.Namespace) -> int:
         vstates = [np.concatenate(est.update(rng.uniform(-1, 1, 7) * scale))
                    for _ in range(args.samples)]
         results['vehicle'] = bench_design(ctrl.design, vstates)
+        # the same states at 3 times the spread: constraints bind in about a fifth of the
+        # local solves (against 2 %), so the "active" columns rest on more samples
+        results['vehicle_x3'] = bench_design(ctrl.design, [3.0 * x for x in vstates])
         results['vehicle']['plant_step_median_ms'] = 1e3 * benchmark_step(50, plant)
     _print(results)
     if not args.skip_ros:
@@ -165,16 +208,22 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print(results: dict) -> None:
-    print(f'{"design":<10} {"solve":<15} {"median us":>10} {"p99 us":>9} {"active":>7} '
-          f'{"med active":>11} {"med free":>9}')
+    print('solve times (us) per QP, same states for every solver (interleaved); "active": a '
+          'constraint binds at the optimum; osqp / daqp: median ratio on active samples')
+    print(f'{"design":<10} {"solve":<15} {"solver":<13} {"median":>8} {"p99":>8} {"active":>10} '
+          f'{"med act":>8} {"p99 act":>8} {"med free":>9} {"osqp/x":>7}')
     for dname, r in results.items():
+        labels = [k for k in r if isinstance(r[k], dict) and 'local' in r[k]]
         for name in ('local', 'centralized', 'coop_iteration'):
-            v = r[name]
-            print(f'{dname:<10} {name:<15} {v["median_us"]:>10.1f} {v["p99_us"]:>9.1f} '
-                  f'{100 * v["active_share"]:>6.0f}% {v["median_active_us"]:>11.1f} '
-                  f'{v["median_free_us"]:>9.1f}')
-        print(f'{dname:<10} centralized / local median ratio: '
-              f'{r["ratio_centralized_over_local"]:.2f}')
+            base = r['osqp'][name]['median_active_us'] if 'osqp' in r else float('nan')
+            for lab in labels:
+                v = r[lab][name]
+                print(f'{dname:<10} {name:<15} {lab:<13} {v["median_us"]:>8.1f} '
+                      f'{v["p99_us"]:>8.1f} {v["count_active"]:>5}/{v["count"]:<4} '
+                      f'{v["median_active_us"]:>8.1f} {v["p99_active_us"]:>8.1f} '
+                      f'{v["median_free_us"]:>9.1f} {base / v["median_active_us"]:>7.2f}')
+        print(f'{dname:<10} largest deviation between the solvers\' solutions (input units): '
+              f'{r["max_solution_deviation"]:.1e}')
         if 'plant_step_median_ms' in r:
             print(f'{dname:<10} plant one-sample integration (CVODES) median: '
                   f'{r["plant_step_median_ms"]:.3f} ms')
