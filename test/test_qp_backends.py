@@ -1,0 +1,257 @@
+"""The QP backends (DAQP, OSQP) against each other and an independent Clarabel reference.
+
+Random instances of the sizes of the condensed QPs (academic-like and vehicle-like: 8
+variables, 20-34 terminal rows; centralized: 24 and 32 variables), with constraints active
+and inactive, and infeasible ones; the real designs' local, cooperative and centralized QPs
+at random states; failures reported as failures; the closed loops equal with either backend.
+Timing is measured by ``dnc-mpc bench``, never asserted here.
+"""
+from __future__ import annotations
+
+import warnings
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from dnc_mpc_ros.core.errors import ModelError
+from dnc_mpc_ros.core.qp_backends import BACKENDS, make_backend
+from dnc_mpc_ros.core.solvers import (FEASIBILITY_TOL, UNCONSTRAINED, CentralizedQP,
+                                      CooperativeNode, DnCMPC, LocalQP, SolverSettings,
+                                      _solve_sample)
+from dnc_mpc_ros.examples.academic import load_academic
+
+TOL = 1e-8
+
+
+def _agree(x, ref) -> float:
+    """Largest deviation, relative to the scale of the solution (at least 1)."""
+    return float(np.max(np.abs(np.asarray(x) - ref)) / max(1.0, np.max(np.abs(ref))))
+
+
+def _clarabel(P, q, Ht, ht, lb, ub):
+    """``min 0.5 x'Px + q'x``, ``lb <= x <= ub``, ``Ht x <= ht``: Clarabel (via cvxpy) finds
+    the optimum and so its active set, on which the KKT equations are then solved exactly
+    (an interior-point answer alone is good to about 1e-8 at best, the accuracy asked of
+    the backends); the KKT conditions are checked, so the answer is certified whatever
+    Clarabel's accuracy. None when infeasible."""
+    def problem():
+        x = cp.Variable(P.shape[0])
+        obj = 0.5 * cp.quad_form(x, cp.psd_wrap(0.5 * (P + P.T))) + q @ x
+        return x, cp.Problem(cp.Minimize(obj), [x >= lb, x <= ub, Ht @ x <= ht])
+    x, prob = problem()
+    with warnings.catch_warnings():   # 'may be inaccurate': the KKT check below decides
+        warnings.simplefilter('ignore', UserWarning)
+        try:
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12,
+                       tol_feas=1e-12, max_iter=500)
+        except cp.error.SolverError:      # too tight for this instance: Clarabel's defaults
+            x, prob = problem()
+            prob.solve(solver=cp.CLARABEL)
+    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+        return None
+    assert prob.status in ('optimal', 'optimal_inaccurate'), prob.status
+    n = P.shape[0]
+    G = np.vstack([np.eye(n), -np.eye(n), Ht])
+    g = np.concatenate([ub, -lb, ht])
+    act = np.flatnonzero(g - G @ x.value <= 1e-6 * (1.0 + np.abs(g)))
+    K = np.block([[P, G[act].T], [G[act], np.zeros((act.size, act.size))]])
+    rhs = np.concatenate([-q, g[act]])
+    sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    xs, lam = sol[:n], sol[n:]
+    # KKT, which certify the unique optimum: stationarity and the active rows held with
+    # equality (the system solved), multipliers >= 0, every row satisfied
+    assert np.max(np.abs(K @ sol - rhs)) <= 1e-9 * max(1.0, float(np.max(np.abs(rhs))))
+    assert np.all(lam >= -1e-9 * max(1.0, float(np.max(np.abs(lam), initial=0.0))))
+    assert np.max(G @ xs - g) <= 1e-9 * max(1.0, float(np.max(np.abs(g))))
+    return xs
+
+
+def _random_qp(rng, n, mt, kind, scale=1.0, cond=1e3):
+    """A random strictly convex QP of ``n`` variables, box and ``mt`` terminal-like rows.
+
+    ``kind``: ``'active'`` (the unconstrained optimum violates a constraint), ``'inactive'``
+    (it is strictly feasible) or ``'infeasible'`` (two rows contradict the box)."""
+    Qr, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    P = Qr @ np.diag(np.logspace(0, np.log10(cond), n)) @ Qr.T
+    P = 0.5 * (P + P.T)
+    lb, ub = -scale * np.ones(n), scale * np.ones(n)
+    Ht = rng.standard_normal((mt, n))
+    ht = np.abs(Ht).sum(axis=1) * scale * rng.uniform(0.2, 0.8, mt)  # 0 strictly inside
+    if kind == 'inactive':
+        xu = rng.uniform(-0.05, 0.05, n) * scale
+    else:
+        xu = rng.uniform(-3, 3, n) * scale
+    q = -P @ xu
+    if kind == 'infeasible':
+        Ht[0], ht[0] = np.eye(n)[0], -2.0 * scale       # x_0 <= -2 scale < lb
+    return P, q, Ht, ht, lb, ub
+
+
+SIZES = {'academic-local': (8, 20, 1.0, 1e3), 'vehicle-local': (8, 34, 300.0, 1e5),
+         'academic-cen': (24, 66, 1.0, 1e3), 'vehicle-cen': (32, 130, 300.0, 1e5)}
+KINDS = ('active', 'inactive', 'infeasible')
+
+
+@pytest.mark.parametrize('size', list(SIZES))
+@pytest.mark.parametrize('kind', KINDS)
+def test_random_qps_daqp_osqp_and_clarabel_agree(size, kind):
+    """Each backend on the product's path (:func:`_solve_sample`, with the shortcut where it
+    is on by default: OSQP, whose answers without an active constraint cannot be polished)."""
+    n, mt, scale, cond = SIZES[size]
+    rng = np.random.default_rng(100 * list(SIZES).index(size) + KINDS.index(kind))
+    worst = {b: 0.0 for b in BACKENDS}
+    for _ in range(10):
+        P, q, Ht, ht, lb, ub = _random_qp(rng, n, mt, kind, scale, cond)
+        ref = _clarabel(P, q, Ht, ht, lb, ub)
+        Hinv = np.linalg.inv(0.5 * P)
+        for b in BACKENDS:
+            st = SolverSettings(qp_backend=b)
+            be = make_backend(P, Ht, lb, ub, ht, st, FEASIBILITY_TOL)
+            x, status, _, _ = _solve_sample(be, Hinv, q, lb, ub, Ht, ht, lambda x: 0.0, 0.0,
+                                            st.shortcut)
+            if kind == 'infeasible':
+                assert ref is None
+                assert x is None, (b, status)           # never reported as solved
+                assert 'infeasible' in status, (b, status)
+                continue
+            assert x is not None, (b, status)
+            assert status in ('solved', UNCONSTRAINED), (b, status)
+            worst[b] = max(worst[b], _agree(x, ref))
+        if kind == 'active':      # some constraint binds at the reference
+            assert max(np.max(Ht @ ref - ht), np.max(np.abs(ref)) - scale) > -1e-7
+    assert max(worst.values()) < TOL, worst
+
+
+@pytest.fixture(scope='module')
+def academic():
+    ex = load_academic()
+    return ex, ex.design()
+
+
+def _states(d, rng, count, spread):
+    return [d.reform.to_xbar(rng.uniform(-spread, spread, size=d.problem.n_total))
+            for _ in range(count)]
+
+
+def _local_data(qp: LocalQP, x0, coupling=None):
+    q = 2.0 * (qp.F @ x0) + (0.0 if coupling is None else 2.0 * coupling)
+    return 2.0 * qp.H, q, qp.Hf_Gamma, qp.hf - qp.Hf_Phi @ x0, qp.lb, qp.ub
+
+
+def test_design_qps_agree_across_backends_and_reference(academic):
+    """The academic design's local, cooperative and centralized QPs at random states (both
+    regimes), with each backend, against Clarabel."""
+    _, d = academic
+    rng = np.random.default_rng(3)
+    # DAQP with and without the shortcut, OSQP with it (its default: without it, an answer
+    # with no active constraint cannot be polished and is good to about 1e-7 only)
+    variants = [SolverSettings(qp_backend='daqp'),
+                SolverSettings(qp_backend='daqp', unconstrained_shortcut=True),
+                SolverSettings(qp_backend='osqp')]
+    qps = [[LocalQP(d, j, st) for j in range(d.M)] for st in variants]
+    cens = [CentralizedQP(d, st) for st in variants]
+    coops = [CooperativeNode(d, 1, 1.0 / d.M, st) for st in variants]
+    seen = set()
+    worst = np.zeros(len(variants))
+    for xbar in _states(d, rng, 25, 8.0):
+        parts = d.reform.split(xbar)
+        refs = []
+        for j in range(d.M):
+            ref = _clarabel(*_local_data(qps[0][j], parts[j]))
+            refs.append(ref)
+            for v in range(len(variants)):
+                sol = qps[v][j].solve(parts[j])
+                if ref is None:
+                    assert not sol.ok
+                    continue
+                assert sol.ok, sol.status
+                seen.add(sol.status)
+                worst[v] = max(worst[v], _agree(sol.U.ravel(), ref))
+        if any(r is None for r in refs):
+            continue
+        U = [r.reshape(d.N, -1) for r in refs]
+        c = coops[0].qp.coupling_vector(parts, U)
+        ref = _clarabel(*_local_data(coops[0].qp, parts[1], c))
+        for v in range(len(variants)):
+            sol = coops[v].qp.solve(parts[1], coupling=c)
+            assert sol.ok, sol.status
+            worst[v] = max(worst[v], _agree(sol.U.ravel(), ref))
+        cq = cens[0]
+        q = np.concatenate([2.0 * sum(cq.F[j][l] @ parts[l] for l in range(d.M))
+                            for j in range(d.M)])
+        ht = cq.hf - np.concatenate([cq.Hf_Phi[j] @ parts[j] for j in range(d.M)])
+        ref = _clarabel(2.0 * cq.H, q, cq._Ht.toarray(), ht, cq.lb, cq.ub)
+        for v in range(len(variants)):
+            sol = cens[v].solve(parts)
+            assert sol.ok, sol.status
+            worst[v] = max(worst[v], _agree(sol.U, ref))
+    assert {'solved', UNCONSTRAINED} <= seen          # both regimes were exercised
+    assert np.all(worst < TOL), dict(zip([(v.qp_backend, v.shortcut) for v in variants], worst))
+
+
+def test_infeasible_and_failed_solves_fall_back_and_say_so(academic):
+    _, d = academic
+    huge = d.reform.to_xbar(np.full(d.problem.n_total, 1e4))
+    parts = d.reform.split(huge)
+    for b in BACKENDS:
+        sol = LocalQP(d, 0, SolverSettings(qp_backend=b)).solve(parts[0])
+        assert not sol.ok and 'infeasible' in sol.status, (b, sol.status)
+        assert np.all(np.isnan(sol.U))
+        step = DnCMPC(d, SolverSettings(qp_backend=b)).step(huge)
+        assert all(step.fallback)
+        assert all(s.startswith('fallback: terminal controller (') and 'infeasible' in s
+                   for s in step.status), step.status
+    # an iteration limit is a failure, not a solution
+    rng = np.random.default_rng(0)
+    qp = LocalQP(d, 0, SolverSettings(qp_backend='daqp', max_iter=1))
+    statuses = {qp.solve(d.reform.split(x)[0]).status for x in _states(d, rng, 20, 8.0)}
+    assert 'iteration limit' in statuses
+    with pytest.raises(ValueError, match='qp_backend'):
+        SolverSettings(qp_backend='quadprog')
+
+
+def test_shortcut_default_where_it_wins():
+    assert SolverSettings(qp_backend='osqp').shortcut
+    assert not SolverSettings(qp_backend='daqp').shortcut
+    assert SolverSettings(qp_backend='daqp', unconstrained_shortcut=True).shortcut
+
+
+def test_academic_closed_loops_equal_with_either_backend(academic):
+    from dnc_mpc_ros.examples.academic import closed_loops
+
+    ex, d = academic
+    loops = {b: closed_loops(ex, d, 40, SolverSettings(qp_backend=b)) for b in BACKENDS}
+    for name in loops['daqp']:
+        a, o = loops['daqp'][name]['closed_loop_cost'], loops['osqp'][name]['closed_loop_cost']
+        assert a == pytest.approx(o, rel=1e-8, abs=1e-8), name
+
+
+def test_controller_config_carries_the_backend_to_the_nodes():
+    from dnc_mpc_ros.vehicle.controller import ControllerConfig, load_controller_config
+
+    assert load_controller_config().qp_backend == ControllerConfig().qp_backend == \
+        SolverSettings().qp_backend
+    cfg = load_controller_config(qp_backend='osqp')
+    assert cfg.solver_settings == SolverSettings(qp_backend='osqp')
+    with pytest.raises(ModelError, match='qp_backend'):
+        load_controller_config(qp_backend='bogus')
+
+
+def test_vehicle_closed_loops_equal_with_either_backend():
+    from dnc_mpc_ros.nodes.controller_core import (CentralizedControllerCore,
+                                                   WheelControllerCore)
+    from dnc_mpc_ros.vehicle.closed_loop import run_closed_loop
+    from dnc_mpc_ros.vehicle.vehicle_cli import build
+
+    costs = {}
+    for b in BACKENDS:
+        ctrl, plant, scenario, p_of_t = build('cornering', qp_backend=b)
+        assert WheelControllerCore(ctrl, 'front_left').node.qp._backend.name == b
+        assert CentralizedControllerCore(ctrl).mpc.qp._backend.name == b
+        for mode, it in (('centralized', 0), ('dnc', 0), ('dnc_iter', 2)):
+            rec = run_closed_loop(ctrl, plant, scenario, p_of_t, mode, it)
+            costs[b, mode] = rec.cost
+            assert rec.fallbacks == 0
+    for mode in ('centralized', 'dnc', 'dnc_iter'):
+        assert costs['daqp', mode] == pytest.approx(costs['osqp', mode], rel=1e-8), mode
