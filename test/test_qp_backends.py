@@ -139,11 +139,28 @@ def _local_data(qp: LocalQP, x0, coupling=None):
     return 2.0 * qp.H, q, qp.Hf_Gamma, qp.hf - qp.Hf_Phi @ x0, qp.lb, qp.ub
 
 
-def test_design_qps_agree_across_backends_and_reference(academic):
-    """The academic design's local, cooperative and centralized QPs at random states (both
-    regimes), with each backend, against Clarabel."""
-    _, d = academic
-    rng = np.random.default_rng(3)
+def _vehicle_states(count):
+    """Vehicle states as ``dnc-mpc bench`` draws them, at 3 times its spread (constraints
+    bind in about a fifth of the local QPs)."""
+    from dnc_mpc_ros.vehicle.vehicle_cli import build
+
+    ctrl = build('cornering')[0]
+    est = ctrl.make_estimator('value_optimal')
+    rng = np.random.default_rng(5)
+    scale = 3.0 * np.array([1.0, np.radians(2), np.radians(5), 3.0, 3.0, 3.0, 3.0])
+    return ctrl.design, [np.concatenate(est.update(rng.uniform(-1, 1, 7) * scale))
+                         for _ in range(count)]
+
+
+@pytest.mark.parametrize('which', ['academic', 'vehicle'])
+def test_design_qps_agree_across_backends_and_reference(academic, which):
+    """The designs' local, cooperative and centralized QPs at random states (both regimes),
+    with each backend, against Clarabel."""
+    if which == 'academic':
+        d = academic[1]
+        states = _states(d, np.random.default_rng(3), 25, 8.0)
+    else:
+        d, states = _vehicle_states(25)
     # DAQP with and without the shortcut, OSQP with it (its default: without it, an answer
     # with no active constraint cannot be polished and is good to about 1e-7 only)
     variants = [SolverSettings(qp_backend='daqp'),
@@ -154,7 +171,7 @@ def test_design_qps_agree_across_backends_and_reference(academic):
     coops = [CooperativeNode(d, 1, 1.0 / d.M, st) for st in variants]
     seen = set()
     worst = np.zeros(len(variants))
-    for xbar in _states(d, rng, 25, 8.0):
+    for xbar in states:
         parts = d.reform.split(xbar)
         refs = []
         for j in range(d.M):
