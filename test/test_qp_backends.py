@@ -219,6 +219,15 @@ def test_infeasible_and_failed_solves_fall_back_and_say_so(academic):
         assert all(step.fallback)
         assert all(s.startswith('fallback: terminal controller (') and 'infeasible' in s
                    for s in step.status), step.status
+    # a failed solve leaves nothing behind: the next one (hot-started) is the fresh answer
+    rng = np.random.default_rng(1)
+    for b in BACKENDS:
+        qp = LocalQP(d, 0, SolverSettings(qp_backend=b))
+        for x in _states(d, rng, 10, 8.0):
+            x0 = d.reform.split(x)[0]
+            assert not qp.solve(parts[0]).ok
+            sol, fresh = qp.solve(x0), LocalQP(d, 0, SolverSettings(qp_backend=b)).solve(x0)
+            assert sol.ok and np.max(np.abs(sol.U - fresh.U)) < 1e-9
     # an iteration limit is a failure, not a solution
     rng = np.random.default_rng(0)
     qp = LocalQP(d, 0, SolverSettings(qp_backend='daqp', max_iter=1))
