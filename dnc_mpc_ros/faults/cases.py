@@ -922,7 +922,10 @@ def _process_body(victim: str, sig: str, centralized: bool = False):
             ev.note(f'SIGKILL {proc.name} at sample {at}')
             ctx.sleep(1.0)
             proc.start()
-            ctx.wait_log(proc, 'active: ', 40.0)
+            if not ctx.wait_log(proc, 'active: ', 40.0, fail=False):
+                waiting = [ln for ln in proc.log().splitlines() if 'waiting for' in ln]
+                ev.check(False, f'the restarted {proc.name} never became active'
+                         + (f": '{waiting[-1].split(']: ')[-1][:90]}'" if waiting else ''))
         else:
             proc.send(signal.SIGSTOP)
             ev.note(f'SIGSTOP {proc.name} at sample {at} for 3 s')
