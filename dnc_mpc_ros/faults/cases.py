@@ -99,7 +99,11 @@ def _recorder(ctx: CaseContext, output: str = 'bag', **params):
 def _stop_recorder(ctx: CaseContext, ev: Evidence, rec, expect_code: int | None = 0):
     code = rec.stop()
     if expect_code is not None:
-        ev.check(code == expect_code, f'bag_recorder exit {code} on SIGINT')
+        gaps = [ln.split('incomplete recording: ')[-1] for ln in rec.log().splitlines()
+                if 'incomplete recording' in ln]
+        ev.check(code == expect_code, f'bag_recorder exit {code} on SIGINT' + (
+            f" ('{gaps[0][:110]}'" + (f' and {len(gaps) - 1} more' if len(gaps) > 1 else '')
+            + ')' if gaps and code != expect_code else ''))
     return code
 
 
