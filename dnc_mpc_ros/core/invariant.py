@@ -13,10 +13,14 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .errors import DesignError
-from .model import _frozen
+from .errors import ModelError
+from .model import _as_matrix, _as_vector, _frozen
 
-#: An inequality counts as redundant when its LP maximum is at most ``h + REDUNDANCY_TOL``.
+#: An inequality ``a'x <= h`` counts as redundant when its LP maximum over the others is at
+#: most ``h + REDUNDANCY_TOL |h|`` (relative: the same decision in any units).
 REDUNDANCY_TOL = 1e-9
+#: A set is accepted as invariant (admissible) when every relative margin is at most this.
+CHECK_TOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -41,31 +45,75 @@ class Polytope:
         return {'H': self.H.tolist(), 'h': self.h.tolist()}
 
 
-#: LPs run inside the box ``|x_i| <= LP_BOX`` so they are never unbounded (HiGHS can report
-#: an unbounded LP as infeasible); a maximum of the order of the box means "unbounded".
-LP_BOX = 1e7
-
-
 def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
-    """``max c'x s.t. H x <= h``; ``+inf`` when unbounded."""
-    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(-LP_BOX, LP_BOX)] * H.shape[1], method='highs')
-    if res.status == 3:  # unbounded
+    """``max c'x s.t. H x <= h`` over all of ``R^n`` (no artificial bounds); ``+inf`` when
+    unbounded, decided by the LP's own status (scipy ``linprog``: 3 = unbounded; HiGHS may
+    answer 2 or 4, "infeasible or unbounded", for an unbounded LP: then a feasibility LP
+    decides). Raises DesignError when ``{H x <= h}`` is empty or the LP fails.
+    """
+    res = linprog(-c, A_ub=H, b_ub=h, bounds=(None, None), method='highs')
+    if res.status == 0:
+        return float(-res.fun)
+    if res.status == 3:
         return np.inf
-    if res.status == 0 and -res.fun > 1e-3 * LP_BOX * np.linalg.norm(c, 1):
-        return np.inf
-    if res.status != 0:
-        raise DesignError(f'invariant-set LP failed: {res.message}')
-    return float(-res.fun)
+    if res.status in (2, 4):
+        feas = linprog(np.zeros_like(c), A_ub=H, b_ub=h, bounds=(None, None), method='highs')
+        if feas.status == 0:
+            return np.inf
+        raise DesignError(f'invariant-set LP: the polytope is empty ({feas.message})')
+    raise DesignError(f'invariant-set LP failed: {res.message}')
+
+
+def _exceeds(value: float, bound: float, tol: float) -> bool:
+    """``value > bound`` beyond the relative tolerance ``tol * |bound|`` (scale-free)."""
+    return value > bound + tol * abs(bound)
+
+
+def _column_scale(G: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """A diagonal change of coordinates ``x = diag(d) z`` that puts ``G x <= g`` in units of
+    its bounds: ``d_i = 1 / max_r |G_ri| / |g_r|`` (rows with ``g_r != 0``). Only the LPs run
+    in ``z``: it changes no set and no decision, only the conditioning of the LPs. A column
+    that no row sees keeps ``d_i = 1``.
+    """
+    rows = np.abs(g) > 0
+    if not rows.any():
+        return np.ones(G.shape[1])
+    big = (np.abs(G[rows]) / np.abs(g[rows])[:, None]).max(axis=0)
+    return np.where(big > 0, 1.0 / np.where(big > 0, big, 1.0), 1.0)
+
+
+class _ScaledLP:
+    """``max c'x s.t. H x <= h`` solved in the coordinates ``x = diag(d) z`` with every row
+    scaled to unit infinity norm; the values are those of the original LP."""
+
+    def __init__(self, d: np.ndarray):
+        self.d = d
+
+    def max(self, c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
+        Hz = H * self.d
+        rn = np.abs(Hz).max(axis=1)
+        keep = rn > 0
+        if np.any(h[~keep] < 0):
+            raise DesignError('invariant-set LP: the polytope is empty (a row 0 <= h < 0)')
+        return _lp_max(c * self.d, Hz[keep] / rn[keep, None], h[keep] / rn[keep])
 
 
 def _normalize(H: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     norms = np.linalg.norm(H, axis=1)
-    keep = norms > 1e-12
+    keep = norms > 0
     return H[keep] / norms[keep, None], h[keep] / norms[keep]
 
 
-def remove_redundant(H: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drop every inequality implied by the others (one LP per row)."""
+def remove_redundant(H: np.ndarray, h: np.ndarray, scale: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Drop every inequality implied by the others (one unbounded LP per row): row ``r`` goes
+    when ``max H_r x`` over the other rows is at most ``h_r (1 + REDUNDANCY_TOL)``. Keeping a
+    redundant row is always safe, so the tolerance only decides borderline duplicates.
+    ``scale``: the LPs' column scaling (default :func:`_column_scale` of ``H x <= h``).
+    """
+    H = np.asarray(H, float)
+    h = np.asarray(h, float)
+    lp = _ScaledLP(_column_scale(H, h) if scale is None else scale)
     H, h = _normalize(H, h)
     keep = np.ones(H.shape[0], dtype=bool)
     for r in range(H.shape[0]):
@@ -73,10 +121,43 @@ def remove_redundant(H: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarr
         if not keep.any():
             keep[r] = True
             continue
-        val = _lp_max(H[r], H[keep], h[keep])
-        if val > h[r] + REDUNDANCY_TOL:
+        if _exceeds(lp.max(H[r], H[keep], h[keep]), h[r], REDUNDANCY_TOL):
             keep[r] = True
     return H[keep], h[keep]
+
+
+def _admissible_rows(K: np.ndarray, u_lower: np.ndarray, u_upper: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``G x <= g`` for ``u_lower <= K x <= u_upper``."""
+    return np.vstack([K, -K]), np.concatenate([u_upper, -u_lower])
+
+
+def _check_gain_and_bounds(func: str, A_K, K, u_lower, u_upper):
+    """Validate the arguments shared by the functions of this module (ModelError naming the
+    argument): ``A_K`` square and finite, ``K`` ``m x n`` and finite, finite bounds with
+    ``u_lower < 0 < u_upper``."""
+    A_K = _as_matrix(A_K, f'{func}: A_K')
+    if A_K.shape[0] != A_K.shape[1]:
+        raise ModelError(f'{func}: A_K', f'must be square, got {A_K.shape}')
+    n = A_K.shape[0]
+    try:
+        K = np.atleast_2d(np.asarray(K, dtype=float))
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f'{func}: K', f'not a numeric matrix ({exc})') from exc
+    K = _as_matrix(K, f'{func}: K')
+    if K.shape[1] != n:
+        raise ModelError(f'{func}: K', f'expected {n} columns (the size of A_K), got '
+                                        f'shape {K.shape}')
+    m = K.shape[0]
+    lo = _as_vector(u_lower, f'{func}: u_lower', m)
+    hi = _as_vector(u_upper, f'{func}: u_upper', m)
+    for name, v in (('u_lower', lo), ('u_upper', hi)):
+        if not np.all(np.isfinite(v)):
+            raise ModelError(f'{func}: {name}', f'bounds must be finite, got {v}')
+    if np.any(lo >= 0) or np.any(hi <= 0):
+        raise ModelError(f'{func}: u_lower', f'need u_lower < 0 < u_upper (the origin inside '
+                                             f'the input set), got {lo} and {hi}')
+    return A_K, K, lo, hi
 
 
 def maximal_invariant_set(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
@@ -85,27 +166,39 @@ def maximal_invariant_set(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
 
     Gilbert-Tan: ``O_k = {x : G A_K^t x <= g, t = 0..k}``; stop at the first ``k`` where every
     row of ``G A_K^(k+1)`` is redundant for ``O_k`` (an LP per row), then remove redundant
-    rows. Requires ``A_K`` Schur; raises DesignError if not finitely determined in
-    ``max_steps``.
+    rows. Every LP runs over all of ``R^n``, without artificial bounds, so an unbounded
+    ``O_k`` is seen as such (the LP's own status) and never taken for finitely determined;
+    the LPs run in coordinates scaled by the bounds (:func:`_column_scale`), and redundancy
+    is decided with a tolerance relative to the bound, so the result does not depend on the
+    units. Requires ``A_K`` Schur; raises DesignError if not finitely determined in
+    ``max_steps``, ModelError (naming the argument) on bad input.
     """
-    A_K = np.asarray(A_K, dtype=float)
-    K = np.atleast_2d(np.asarray(K, dtype=float))
-    if np.abs(np.linalg.eigvals(A_K)).max() >= 1.0:
+    A_K, K, lo, hi = _check_gain_and_bounds('maximal_invariant_set', A_K, K, u_lower, u_upper)
+    if not isinstance(max_steps, (int, np.integer)) or isinstance(max_steps, bool) \
+            or max_steps < 1:
+        raise ModelError('maximal_invariant_set: max_steps',
+                         f'must be a positive integer, got {max_steps!r}')
+    if A_K.size and np.abs(np.linalg.eigvals(A_K)).max() >= 1.0:
         raise DesignError('maximal_invariant_set: A_K is not Schur stable')
-    G = np.vstack([K, -K])
-    g = np.concatenate([np.asarray(u_upper, float), -np.asarray(u_lower, float)])
+    G, g = _admissible_rows(K, lo, hi)
+    n = A_K.shape[0]
+    obs, Ak = [], np.eye(n)
+    for _ in range(max(n, 1)):
+        obs.append(G @ Ak)
+        Ak = Ak @ A_K
+    lp = _ScaledLP(_column_scale(np.vstack(obs), np.tile(g, len(obs))))
     H, h = G.copy(), g.copy()
-    Ak = np.eye(A_K.shape[0])
+    Ak = np.eye(n)
     for _ in range(max_steps):
         Ak = Ak @ A_K
         new_H = G @ Ak
         redundant = True
         for r in range(new_H.shape[0]):
-            if _lp_max(new_H[r], H, h) > g[r] + REDUNDANCY_TOL:
+            if _exceeds(lp.max(new_H[r], H, h), g[r], REDUNDANCY_TOL):
                 redundant = False
                 break
         if redundant:
-            Hr, hr = remove_redundant(H, h)
+            Hr, hr = remove_redundant(H, h, scale=lp.d)
             return Polytope(H=_frozen(Hr), h=_frozen(hr))
         H = np.vstack([H, new_H])
         h = np.concatenate([h, g])
@@ -172,16 +265,42 @@ def check_ball_invariance(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
 
 def check_polytope_invariance(poly: Polytope, A_K: np.ndarray, K: np.ndarray,
                               u_lower: np.ndarray, u_upper: np.ndarray) -> InvarianceReport:
-    """LP check of ``{H x <= h}``: ``max H_r A_K x <= h_r`` and ``max +-K x <= bounds``."""
-    HA = poly.H @ A_K
-    inv_margin = max(_lp_max(HA[r], poly.H, poly.h) - poly.h[r] for r in range(HA.shape[0]))
-    K = np.atleast_2d(K)
+    """LP proof of ``{H x <= h}``: ``max H_r A_K x <= h_r`` and ``max +-K x <= bounds``.
+
+    Every LP runs over all of ``R^n`` (no artificial bounds): an unbounded set with a
+    growing direction gives an infinite margin, never a finite one. Margins are relative,
+    ``sup H_r A_K x / h_r - 1`` (rows normalized; ``h_r <= 0`` rows use ``max |h|``) and
+    ``sup K_r x / bound - 1``, so the verdict (margin ``<= CHECK_TOL``) does not depend on
+    the units. ModelError (naming the argument) on bad input.
+    """
+    func = 'check_polytope_invariance'
+    A_K, K, lo, hi = _check_gain_and_bounds(func, A_K, K, u_lower, u_upper)
+    Hp = _as_matrix(getattr(poly, 'H', None), f'{func}: poly.H')
+    hp = _as_vector(getattr(poly, 'h', None), f'{func}: poly.h', Hp.shape[0])
+    if Hp.shape[1] != A_K.shape[0]:
+        raise ModelError(f'{func}: poly.H', f'expected {A_K.shape[0]} columns (the size of '
+                                            f'A_K), got shape {Hp.shape}')
+    if not np.all(np.isfinite(hp)):
+        raise ModelError(f'{func}: poly.h', 'contains non-finite entries')
+    H, h = _normalize(Hp, hp)
+    # scale by how far the dynamics must carry a state before a row sees it (H A_K^t, t <= n)
+    n = A_K.shape[0]
+    seen, Ak = [], np.eye(n)
+    for _ in range(n + 1):
+        seen.append(H @ Ak)
+        Ak = Ak @ A_K
+    lp = _ScaledLP(_column_scale(np.vstack(seen), np.tile(h, n + 1)))
+    HA = H @ A_K
+    set_scale = float(np.max(np.abs(h))) if h.size and np.max(np.abs(h)) > 0 else 1.0
+    inv = [(lp.max(HA[r], H, h) - h[r]) / (h[r] if h[r] > 0 else set_scale)
+           for r in range(HA.shape[0])]
+    inv_margin = max(inv) if inv else 0.0
     adm = []
     for r in range(K.shape[0]):
-        adm.append(_lp_max(K[r], poly.H, poly.h) / u_upper[r] - 1.0)
-        adm.append(_lp_max(-K[r], poly.H, poly.h) / -u_lower[r] - 1.0)
+        adm.append(lp.max(K[r], H, h) / hi[r] - 1.0)
+        adm.append(lp.max(-K[r], H, h) / -lo[r] - 1.0)
     adm_margin = max(adm)
-    return InvarianceReport(set_kind='polytope', invariant=bool(inv_margin <= 1e-7),
-                            admissible=bool(adm_margin <= 1e-7),
+    return InvarianceReport(set_kind='polytope', invariant=bool(inv_margin <= CHECK_TOL),
+                            admissible=bool(adm_margin <= CHECK_TOL),
                             invariance_margin=float(inv_margin),
                             admissibility_margin=float(adm_margin))

@@ -1,0 +1,116 @@
+"""Scale-free terminal sets (core/invariant.py): no hidden LP box, no unit-dependent
+threshold; every set is proven invariant and admissible by LPs over all of R^n."""
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from dnc_mpc_ros.core.invariant import (Polytope, check_polytope_invariance,
+                                        maximal_invariant_set)
+from dnc_mpc_ros.core.model import DistributedProblem
+from dnc_mpc_ros.core.terminal import closed_loops, terminal_gains
+from dnc_mpc_ros.core.transform import Reformulation
+
+
+def _support(poly: Polytope, c: np.ndarray) -> float:
+    """``max c'x`` over the set, without bounds (inf when unbounded)."""
+    res = linprog(-c, A_ub=poly.H, b_ub=poly.h, bounds=(None, None), method='highs')
+    return np.inf if res.status in (3, 4) else float(-res.fun)
+
+
+def _assert_proven(poly: Polytope, A_K, K, lo, hi):
+    """Invariant and admissible by unbounded LPs, bounded, and the extreme points along each
+    axis stay in the set under ``A_K`` (found in coordinates scaled by the set's extent, an
+    independent check of the LP verdict)."""
+    rep = check_polytope_invariance(poly, A_K, K, lo, hi)
+    assert rep.ok, rep.to_dict()
+    n = poly.dim
+    ext = np.array([max(_support(poly, e), _support(poly, -e)) for e in np.eye(n)])
+    assert np.all(np.isfinite(ext)), 'exported set is unbounded'
+    E = np.diag(ext)                                    # x = E w, |w_i| <= 1 on the set
+    Hw, Aw, Kw = poly.H @ E, np.linalg.solve(E, A_K @ E), K @ E
+    rn = np.abs(Hw).max(axis=1)
+    Hw, hw = Hw / rn[:, None], poly.h / rn
+    for c in np.vstack([np.eye(n), -np.eye(n)]):
+        res = linprog(-c, A_ub=Hw, b_ub=hw, bounds=(None, None), method='highs')
+        assert res.status == 0, res.message
+        w = res.x
+        # relative violation of the image: the LP's vertex of these thin sets (radius up to
+        # 1e9) is itself outside by up to ~4e-7, so 1e-5 (a set leaking far from the origin,
+        # the old defect, leaves by O(1))
+        rel_out = np.max((Hw @ (Aw @ w) - hw) / (np.abs(Hw) @ np.abs(Aw @ w) + np.abs(hw)))
+        assert rel_out <= 1e-5
+        assert np.all(Kw @ w <= hi * (1 + 1e-7)) and np.all(Kw @ w >= lo * (1 + 1e-7))
+
+
+def test_issue_repro_large_set_is_exact():
+    """|x| <= 10101: the old LP box (1e7) and its threshold called this unbounded."""
+    poly = maximal_invariant_set([[0.5]], [[0.99e-4]], [-1], [1])
+    assert poly.n_facets == 2
+    assert _support(poly, np.ones(1)) == pytest.approx(1 / 0.99e-4, rel=1e-9)
+    assert _support(poly, -np.ones(1)) == pytest.approx(1 / 0.99e-4, rel=1e-9)
+    _assert_proven(poly, np.array([[0.5]]), np.array([[0.99e-4]]), np.array([-1.0]),
+                   np.array([1.0]))
+
+
+def test_set_is_the_same_in_any_units():
+    """x = D z: the set of the scaled system is D^-1 times the set (support functions)."""
+    A_K = np.array([[0.9, 0.2], [-0.1, 0.7]])
+    K = np.array([[0.3, -0.8]])
+    lo, hi = np.array([-1.0]), np.array([2.0])
+    ref = maximal_invariant_set(A_K, K, lo, hi)
+    for d in ([1e-5, 1e4], [1e6, 1e6], [3e-4, 2e-7]):
+        D = np.diag(d)
+        Dinv = np.linalg.inv(D)
+        scaled = maximal_invariant_set(Dinv @ A_K @ D, K @ D, lo * 1e3, hi * 1e3)
+        # bounds scaled by 1e3 too: {z : D z in 1e3 ref}; map it back and compare
+        Hb = scaled.H @ Dinv
+        nb = np.linalg.norm(Hb, axis=1)
+        back = Polytope(H=Hb / nb[:, None], h=scaled.h / 1e3 / nb)
+        assert scaled.n_facets == ref.n_facets
+        for c in np.random.default_rng(0).standard_normal((12, 2)):
+            assert _support(back, c) == pytest.approx(_support(ref, c), rel=1e-7)
+        _assert_proven(scaled, Dinv @ A_K @ D, K @ D, lo * 1e3, hi * 1e3)
+
+
+def test_invariance_check_sees_growth_beyond_any_box():
+    """The M = 6 defect: a set that is invariant inside |x| <= 1e7 but not beyond (here
+    the strip |x1| <= 1, left at |x2| > 5e7) must be reported as not invariant."""
+    A_K = np.array([[0.5, 1e-8], [0.0, 0.5]])
+    K = np.array([[1.0, 0.0]])
+    strip = Polytope(H=np.array([[1.0, 0.0], [-1.0, 0.0]]), h=np.ones(2))
+    rep = check_polytope_invariance(strip, A_K, K, np.array([-1.0]), np.array([1.0]))
+    assert not rep.invariant and rep.invariance_margin == np.inf
+    x = np.array([0.0, 2e8])                            # in the strip, leaves it
+    assert strip.contains(x) and not strip.contains(A_K @ x)
+    # the maximal set of the same system is bounded (|x2| ~ 1e8) and proven
+    poly = maximal_invariant_set(A_K, K, np.array([-1.0]), np.array([1.0]))
+    assert 1e7 < _support(poly, np.array([0.0, 1.0])) < np.inf
+    _assert_proven(poly, A_K, K, np.array([-1.0]), np.array([1.0]))
+
+
+def unit_block_problem(M: int, seed: int, bad_scaling: bool) -> DistributedProblem:
+    """M subsystems of M scalar blocks; ``bad_scaling`` spreads the input gains and bounds
+    over 10^-2 .. 10^2 (and the weights of the states by the same)."""
+    rng = np.random.default_rng(seed)
+    s = 10.0 ** rng.uniform(-2, 2, size=M) if bad_scaling else np.ones(M)
+    b = 10.0 ** rng.uniform(-2, 2, size=M) if bad_scaling else np.ones(M)
+    A = [[np.array([[rng.uniform(0.6, 1.05)]]) for _ in range(M)] for _ in range(M)]
+    B = [[np.array([[rng.uniform(0.2, 1.0) * s[j]]]) for j in range(M)] for _ in range(M)]
+    return DistributedProblem.create(A, B, [np.eye(M)] * M, [np.eye(1)] * M, rho=np.ones(M),
+                                     u_lower=[-b[j] * np.ones(1) for j in range(M)],
+                                     u_upper=[b[j] * np.ones(1) for j in range(M)], N=5)
+
+
+@pytest.mark.parametrize('bad_scaling', [False, True])
+@pytest.mark.parametrize('M', [2, 3, 4, 5, 6, 7, 8])
+def test_random_unit_block_instances(M, bad_scaling):
+    """The terminal sets of the LQR gains of random M = 2..8 instances (sets of radius up to
+    ~1e9, which the old box and threshold broke for M >= 6): each is found, bounded, and
+    proven invariant and admissible by unbounded LPs."""
+    p = unit_block_problem(M, seed=M, bad_scaling=bad_scaling)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * M, [1.0] * M)
+    AK = closed_loops(r, K)
+    for j in range(M):
+        poly = maximal_invariant_set(AK[j], K[j], p.u_lower[j], p.u_upper[j])
+        _assert_proven(poly, AK[j], K[j], p.u_lower[j], p.u_upper[j])
