@@ -10,10 +10,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import DesignError
+from .errors import DesignError, ModelError
 from .invariant import (InvarianceReport, Polytope, check_ball_invariance,
                         check_polytope_invariance, maximal_invariant_set)
-from .model import DistributedProblem
+from .model import DistributedProblem, check_index
 from .prediction import Prediction, stacked_weight
 from .terminal import TerminalDesign, design_terminal
 from .transform import Reformulation
@@ -42,6 +42,21 @@ class DnCDesign:
     @classmethod
     def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
               method: str = 'lmi', objective: str = 'closest') -> 'DnCDesign':
+        """ModelError naming the argument: ``problem`` a DistributedProblem, ``QL`` (``Q_L``)
+        and ``RL`` (``R_L``) one weight per virtual subsystem (shapes are checked by
+        :func:`.terminal.terminal_gains`)."""
+        if not isinstance(problem, DistributedProblem):
+            raise ModelError('problem', f'expected a DistributedProblem, got '
+                                        f'{type(problem).__name__}')
+        for name, seq in (('Q_L', QL), ('R_L', RL)):
+            try:
+                count = len(seq)
+            except TypeError as exc:
+                raise ModelError(name, 'must be a sequence, one weight per virtual '
+                                       'subsystem') from exc
+            if count != problem.M:
+                raise ModelError(name, f'needs one weight per virtual subsystem '
+                                       f'({problem.M}), got {count}')
         reform = Reformulation.of(problem)
         terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
         return cls.from_terminal(problem, reform, terminal)
@@ -51,6 +66,9 @@ class DnCDesign:
                       terminal: TerminalDesign, sets: Sequence[Polytope] | None = None
                       ) -> 'DnCDesign':
         AK = terminal.closed_loop(reform)
+        if sets is not None and len(sets) != problem.M:
+            raise ModelError('sets', f'needs one polytope per virtual subsystem '
+                                     f'({problem.M}), got {len(sets)}')
         if sets is None:
             sets = [maximal_invariant_set(AK[j], terminal.K[j], problem.u_lower[j],
                                           problem.u_upper[j]) for j in range(problem.M)]
@@ -78,6 +96,7 @@ class DnCDesign:
     def stacked_Q(self, j: int, l: int, modified: bool = False) -> np.ndarray:
         """``blkdiag(Qbar_jl x N, Pbar_jl)``; zero for ``j != l`` when ``modified``
         (the weights of ``(modcent)``)."""
+        j, l = check_index(j, 'j', self.M), check_index(l, 'l', self.M)
         r = self.reform
         Qjl = r.partition(r.Qbar, j, l)
         Pjl = r.partition(self.terminal.Pbar, j, l)

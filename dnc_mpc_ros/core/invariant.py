@@ -12,9 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from .errors import DesignError
-from .errors import ModelError
-from .model import _as_matrix, _as_vector, _frozen
+from .errors import DesignError, ModelError
+from .model import _as_matrix, _as_vector, _frozen, check_vector
 
 #: An inequality ``a'x <= h`` counts as redundant when its LP maximum over the others is at
 #: most ``h + REDUNDANCY_TOL |h|`` (relative: the same decision in any units).
@@ -39,7 +38,7 @@ class Polytope:
         return self.H.shape[0]
 
     def contains(self, x: np.ndarray, tol: float = 1e-9) -> bool:
-        return bool(np.all(self.H @ np.asarray(x) <= self.h + tol))
+        return bool(np.all(self.H @ check_vector(x, 'x', self.dim) <= self.h + tol))
 
     def to_dict(self) -> dict:
         return {'H': self.H.tolist(), 'h': self.h.tolist()}
@@ -240,8 +239,15 @@ def check_ellipsoid_invariance(W: np.ndarray, A_K: np.ndarray, K: np.ndarray,
     """Check ``E = {x : x' W x <= level}``: invariant iff ``A_K' W A_K <= W``; admissible iff
     ``sqrt(level * k' W^-1 k) <= bound`` for every row ``k`` of ``K``.
     """
-    W = np.asarray(W, float)
-    L = np.linalg.cholesky(W)                  # W = L L'
+    A_K, K, u_lower, u_upper = _check_gain_and_bounds('check_ellipsoid_invariance', A_K, K,
+                                                      u_lower, u_upper)
+    W = _as_matrix(W, 'check_ellipsoid_invariance: W', A_K.shape)
+    if not (np.isfinite(level) and level > 0):
+        raise ModelError('check_ellipsoid_invariance: level', f'must be positive, got {level}')
+    try:
+        L = np.linalg.cholesky(W)              # W = L L'
+    except np.linalg.LinAlgError as exc:
+        raise ModelError('check_ellipsoid_invariance: W', 'must be positive definite') from exc
     Linv = np.linalg.inv(L)
     growth = np.linalg.norm(L.T @ A_K @ Linv.T, 2)   # sup_{x'Wx=1} sqrt((A x)' W (A x))
     Winv = np.linalg.inv(W)
@@ -258,7 +264,9 @@ def check_ellipsoid_invariance(W: np.ndarray, A_K: np.ndarray, K: np.ndarray,
 def check_ball_invariance(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
                           u_upper: np.ndarray, radius: float = 1.0) -> InvarianceReport:
     """Check the Euclidean ball ``{||x||_2 <= radius}`` (invariant iff ``||A_K||_2 <= 1``)."""
-    n = np.asarray(A_K).shape[0]
+    if not (np.isfinite(radius) and radius > 0):
+        raise ModelError('check_ball_invariance: radius', f'must be positive, got {radius}')
+    n = _as_matrix(A_K, 'check_ball_invariance: A_K').shape[0]
     return check_ellipsoid_invariance(np.eye(n), A_K, K, u_lower, u_upper, radius ** 2,
                                       kind=f'ball(r={radius})')
 

@@ -52,6 +52,15 @@ def _as_matrix(value, field: str, shape: tuple[int, int] | None = None) -> np.nd
     return arr
 
 
+def _as_array(value, field: str) -> np.ndarray:
+    """``value`` as a float array (any shape), else ModelError naming ``field`` (ragged or
+    non-numeric blocks)."""
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(field, f'not a numeric matrix ({exc})') from exc
+
+
 def _as_vector(value, field: str, size: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float).reshape(-1)
@@ -64,6 +73,36 @@ def _as_vector(value, field: str, size: int) -> np.ndarray:
     if np.any(np.isnan(arr)):
         raise ModelError(field, 'contains NaN')
     return arr
+
+
+def check_vector(value, field: str, size: int) -> np.ndarray:
+    """``value`` as a float vector of shape ``(size,)`` with finite entries, else ModelError
+    naming ``field``. The per-sample check of the solvers: one conversion, one shape test and
+    one ``np.isfinite`` over the whole vector (no Python loop over the entries)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(field, f'not a numeric vector ({exc})') from exc
+    if arr.shape != (size,):
+        raise ModelError(field, f'expected shape ({size},), got {arr.shape}')
+    if not np.isfinite(arr).all():
+        raise ModelError(field, 'contains non-finite entries (NaN or inf)')
+    return arr
+
+
+def check_index(value, field: str, count: int) -> int:
+    """``value`` as an index ``0 <= value < count``, else ModelError naming ``field``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not 0 <= value < count:
+        raise ModelError(field, f'must be an integer in [0, {count}), got {value!r}')
+    return int(value)
+
+
+def _length(seq, field: str) -> int:
+    try:
+        return len(seq)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence, got {type(seq).__name__}') from exc
 
 
 def check_symmetric_psd(mat: np.ndarray, field: str, strict: bool) -> None:
@@ -122,14 +161,15 @@ class DistributedProblem:
                C: Sequence[Sequence] | None = None,
                check_stabilizable: bool = True) -> 'DistributedProblem':
         """Validate and freeze a problem. Every error names the offending field."""
-        M = len(A)
+        M = _length(A, 'A')
         if M < 2:
             raise ModelError('A', f'need M >= 2 subsystems, got {M}')
         for name, blocks in (('A', A), ('B', B)) + ((('C', C),) if C is not None else ()):
-            if len(blocks) != M or any(len(row) != M for row in blocks):
+            if _length(blocks, name) != M or any(
+                    _length(blocks[i], f'{name}[{i}]') != M for i in range(M)):
                 raise ModelError(name, f'must be an {M} x {M} nested list of blocks')
         for name, seq in (('Q', Q), ('R', R), ('u_lower', u_lower), ('u_upper', u_upper)):
-            if len(seq) != M:
+            if _length(seq, name) != M:
                 raise ModelError(name, f'needs one entry per subsystem ({M}), got {len(seq)}')
         if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
             raise ModelError('N', f'horizon must be a positive integer, got {N!r}')
@@ -141,7 +181,7 @@ class DistributedProblem:
                 if A_[i][j].shape[0] != A_[i][j].shape[1]:
                     raise ModelError(f'A[{i}][{j}]', f'must be square, got {A_[i][j].shape}')
         # input dimensions m_j from the columns of B, consistent down each column j
-        B_ = [[np.array(B[i][j], dtype=float) for j in range(M)] for i in range(M)]
+        B_ = [[_as_array(B[i][j], f'B[{i}][{j}]') for j in range(M)] for i in range(M)]
         m = []
         for j in range(M):
             cols = {np.atleast_2d(B_[i][j]).shape[1] if B_[i][j].ndim == 2 else 1
@@ -155,7 +195,7 @@ class DistributedProblem:
         if C is not None:
             C_ = []
             for i in range(M):
-                row = [np.array(C[i][j], dtype=float) for j in range(M)]
+                row = [_as_array(C[i][j], f'C[{i}][{j}]') for j in range(M)]
                 p = {r.shape[0] for r in row if r.ndim == 2}
                 if len(p) != 1:
                     raise ModelError(f'C[{i}]', f'blocks give inconsistent output sizes {p}')
@@ -182,6 +222,10 @@ class DistributedProblem:
         for i in range(M):
             lo = _as_vector(u_lower[i], f'u_lower[{i}]', m[i])
             hi = _as_vector(u_upper[i], f'u_upper[{i}]', m[i])
+            for name, v in (('u_lower', lo), ('u_upper', hi)):
+                if not np.all(np.isfinite(v)):
+                    raise ModelError(f'{name}[{i}]', f'bounds must be finite (U_i is compact), '
+                                                     f'got {v}')
             if np.any(lo >= hi):
                 raise ModelError(f'u_lower[{i}]', f'bounds empty or inverted: lower {lo} >= '
                                                   f'upper {hi}')

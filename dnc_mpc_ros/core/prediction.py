@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import block_diag
 
-from .model import _frozen
+from .errors import ModelError
+from .model import _as_matrix, _frozen, check_vector
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,16 @@ class Prediction:
 
     @classmethod
     def of(cls, A: np.ndarray, B: np.ndarray, N: int) -> 'Prediction':
+        """ModelError naming ``A``, ``B`` or ``N`` unless ``A`` is ``n x n``, ``B`` is
+        ``n x m`` (both finite) and ``N`` a positive integer."""
+        A = _as_matrix(A, 'A')
+        if A.shape[0] != A.shape[1]:
+            raise ModelError('A', f'must be square, got {A.shape}')
+        B = _as_matrix(B, 'B')
+        if B.shape[0] != A.shape[0]:
+            raise ModelError('B', f'expected {A.shape[0]} rows (the size of A), got {B.shape}')
+        if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
+            raise ModelError('N', f'horizon must be a positive integer, got {N!r}')
         n, m = B.shape
         Phi = np.zeros(((N + 1) * n, n))
         Gamma = np.zeros(((N + 1) * n, N * m))
@@ -58,9 +69,16 @@ class Prediction:
 
     def trajectory(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """``X`` reshaped ``(N+1, n)``."""
-        return (self.Phi @ x0 + self.Gamma @ np.ravel(U)).reshape(self.N + 1, self.n)
+        x0 = check_vector(x0, 'x0', self.n)
+        U = check_vector(np.ravel(U), 'U', self.N * self.m)
+        return (self.Phi @ x0 + self.Gamma @ U).reshape(self.N + 1, self.n)
 
 
 def stacked_weight(Q: np.ndarray, P: np.ndarray, N: int) -> np.ndarray:
     """``blkdiag(Q, .., Q, P)`` (``N`` copies of ``Q``) acting on ``X``."""
+    if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
+        raise ModelError('N', f'horizon must be a positive integer, got {N!r}')
+    Q, P = _as_matrix(Q, 'Q'), _as_matrix(P, 'P')
+    if P.shape != Q.shape:
+        raise ModelError('P', f'expected the shape of Q {Q.shape}, got {P.shape}')
     return block_diag(*([Q] * N + [P]))

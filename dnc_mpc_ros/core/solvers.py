@@ -26,13 +26,17 @@ import osqp
 import scipy.sparse as sp
 
 from .design import DnCDesign
-from .errors import SolverError
+from .errors import ModelError, SolverError
+from .model import check_index, check_vector
 
 OK_STATUSES = ('solved',)
 #: Status of a sample whose unconstrained optimum satisfies every constraint: it is then the
 #: exact QP solution (convexity), found with one matrix-vector product and no OSQP call.
 UNCONSTRAINED = 'solved (unconstrained optimum feasible)'
 INACCURATE_STATUSES = ('solved inaccurate',)
+#: Status of a sample whose QP data (linear term or bounds) is not finite: not solved.
+NONFINITE = 'not solved: non-finite QP data'
+
 #: Tolerance on constraint violation for accepting an inaccurate solution.
 FEASIBILITY_TOL = 1e-6
 
@@ -100,10 +104,19 @@ def _solve_sample(solver: osqp.OSQP, Hinv: np.ndarray, q: np.ndarray, lb: np.nda
     time)``. An inaccurate OSQP answer is accepted only if ``residual(x)`` (the largest
     constraint violation) is at most :data:`FEASIBILITY_TOL`.
     """
+    if not (np.isfinite(q).all() and np.isfinite(u_all).all()):
+        # never hand OSQP data it cannot take: a failed update would leave the previous
+        # solution in place, and its status would still read 'solved'
+        return None, NONFINITE, 0, time.perf_counter() - t0
     U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, u_all[lb.size:])
     if U is not None:
         return U, UNCONSTRAINED, 0, time.perf_counter() - t0
-    solver.update(q=q, u=u_all)
+    try:
+        failed = solver.update(q=q, u=u_all)
+    except Exception as exc:  # noqa: BLE001 - reported in the status, never a stale result
+        return None, f'OSQP update failed: {exc}', 0, time.perf_counter() - t0
+    if failed:  # a nonzero exit code (bindings that return one)
+        return None, f'OSQP update failed (code {failed})', 0, time.perf_counter() - t0
     res = solver.solve(raise_error=False)
     elapsed = time.perf_counter() - t0
     status, x = str(res.info.status), res.x
@@ -113,14 +126,51 @@ def _solve_sample(solver: osqp.OSQP, Hinv: np.ndarray, q: np.ndarray, lb: np.nda
     return (np.clip(x, lb, ub) if ok else None), status, int(res.info.iter), elapsed
 
 
+def _check_design(design) -> None:
+    if not isinstance(design, DnCDesign):
+        raise ModelError('design', f'expected a DnCDesign, got {type(design).__name__}')
+
+
+def _check_parts(design: DnCDesign, parts, field: str) -> list[np.ndarray]:
+    """``[xbar_1, .., xbar_M]``: ``M`` finite vectors of sizes ``nbar_j`` (one check each)."""
+    try:
+        count = len(parts)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence of {design.M} vectors') from exc
+    if count != design.M:
+        raise ModelError(field, f'expected {design.M} parts, got {count}')
+    return [check_vector(parts[j], f'{field}[{j}]', design.predictions[j].n)
+            for j in range(design.M)]
+
+
+def _check_plans(design: DnCDesign, U, field: str) -> list[np.ndarray]:
+    """``[U_1, .., U_M]``: ``M`` finite plans of ``N m_j`` entries (any shape that ravels)."""
+    try:
+        count = len(U)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence of {design.M} plans') from exc
+    if count != design.M:
+        raise ModelError(field, f'expected {design.M} plans, got {count}')
+    out = []
+    for j in range(design.M):
+        try:
+            u = np.asarray(U[j], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f'{field}[{j}]', f'not a numeric plan ({exc})') from exc
+        check_vector(np.ravel(u), f'{field}[{j}]', design.N * design.predictions[j].m)
+        out.append(u)
+    return out
+
+
 class LocalQP:
     """Node ``j``'s QP, set up once: ``min U_j' H_j U_j + 2 q' U_j`` s.t. ``U_j in U_j^N``,
     ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (``(local)``)."""
 
     def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None,
                  coupling: bool = False):
+        _check_design(design)
         self.design = design
-        self.j = j
+        self.j = j = check_index(j, 'j', design.M)
         self.settings = settings or SolverSettings()
         pred = design.predictions[j]
         self.pred = pred
@@ -193,12 +243,15 @@ class LocalQP:
                          np.max(term) if term.size else 0.0))
 
     def solve(self, xbar_j0: np.ndarray, coupling: np.ndarray | None = None) -> LocalSolution:
-        """Solve for ``xbar_j0`` (and the coupling vector, for cooperative iterations)."""
+        """Solve for ``xbar_j0`` (and the coupling vector, for cooperative iterations).
+
+        ModelError naming ``xbar_j0`` or ``coupling`` unless a finite vector of its size.
+        """
         t0 = time.perf_counter()
-        x0 = np.asarray(xbar_j0, dtype=float)
+        x0 = check_vector(xbar_j0, 'xbar_j0', self.n)
         q = 2.0 * (self.F @ x0)
         if coupling is not None:
-            q += 2.0 * coupling
+            q += 2.0 * check_vector(coupling, 'coupling', self.N * self.m)
         self._u[self.lb.size:] = self.hf - self.Hf_Phi @ x0
         x, status, iters, elapsed = _solve_sample(
             self._solver, self._Hinv, q, self.lb, self.ub, self.Hf_Gamma, self._u,
@@ -248,6 +301,7 @@ class CentralizedQP:
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
                  modified: bool = False):
+        _check_design(design)
         self.design = design
         self.settings = settings or SolverSettings()
         M, N = design.M, design.N
@@ -300,8 +354,10 @@ class CentralizedQP:
 
     def solve(self, xbar0_parts: Sequence[np.ndarray]) -> LocalSolution:
         """Solve for the plant-wide ``xbar0`` given as its parts ``[xbar_1, .., xbar_M]``;
-        ``U`` of the result is the flat ``[U_1; ..; U_M]``."""
+        ``U`` of the result is the flat ``[U_1; ..; U_M]``. ModelError naming
+        ``xbar0_parts[j]`` unless each part is a finite vector of its size."""
         t0 = time.perf_counter()
+        xbar0_parts = _check_parts(self.design, xbar0_parts, 'xbar0_parts')
         M = self.design.M
         q = np.concatenate([2.0 * sum(self.F[j][l] @ xbar0_parts[l] for l in range(M))
                             for j in range(M)])
@@ -401,12 +457,15 @@ class DnCMPC:
 
     def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
+        j = check_index(j, 'j', self.design.M)
         U, status, fb, t = self.nodes[j].dnc_plan(xbar_j0)
         self.nodes[j].commit(xbar_j0, U)
         return U, status, fb, t
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
         outs = [self.solve_node(j, parts[j]) for j in range(self.design.M)]
         return StepResult(U=[o[0] for o in outs], status=[o[1] for o in outs],
                           fallback=[o[2] for o in outs], node_times=[[o[3]] for o in outs])
@@ -436,7 +495,9 @@ class CentralizedMPC:
         return [self.memory.coast(qp) for qp in self._fallback_qps]
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
         sol = self.qp.solve(parts)
         if sol.ok:
             U = self.qp.split(sol.U)
@@ -466,6 +527,10 @@ class CooperativeNode:
 
     def __init__(self, design: DnCDesign, j: int, weight: float,
                  settings: SolverSettings | None = None, qp: LocalQP | None = None):
+        _check_design(design)
+        j = check_index(j, 'j', design.M)
+        if not (np.isfinite(weight) and 0.0 < weight <= 1.0):
+            raise ModelError('weight', f'must be in (0, 1], got {weight!r}')
         self.design, self.j, self.w = design, j, float(weight)
         self.qp = qp or LocalQP(design, j, settings, coupling=True)
         self.memory = _PlanMemory(design.M)
@@ -505,6 +570,8 @@ class CooperativeNode:
         A failed solve keeps the current iterate (feasible), and says so. ``state_term``:
         :meth:`state_term` of this sample (computed here when not given).
         """
+        parts = _check_parts(self.design, parts, 'parts')
+        U = _check_plans(self.design, U, 'U')
         c = self.qp.coupling_vector(parts, U, state_term=state_term)
         sol = self.qp.solve(parts[self.j], coupling=c)
         cand = sol.U if sol.ok else np.asarray(U[self.j])
@@ -535,14 +602,20 @@ class CooperativeMPC:
     def __init__(self, design: DnCDesign, iterations: int, init: str = 'shifted',
                  weights: Sequence[float] | None = None,
                  settings: SolverSettings | None = None):
+        _check_design(design)
         if init not in ('shifted', 'dnc'):
-            raise ValueError(f"init must be 'shifted' or 'dnc', got {init!r}")
-        if iterations < 0:
-            raise ValueError(f'iterations must be >= 0, got {iterations}')
+            raise ModelError('init', f"must be 'shifted' or 'dnc', got {init!r}")
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
+                or iterations < 0:
+            raise ModelError('iterations', f'must be an integer >= 0, got {iterations!r}')
         M = design.M
-        w = np.full(M, 1.0 / M) if weights is None else np.asarray(weights, dtype=float)
-        if w.shape != (M,) or np.any(w <= 0) or abs(w.sum() - 1.0) > 1e-12:
-            raise ValueError(f'weights must be {M} positive numbers summing to 1, got {w}')
+        try:
+            w = np.full(M, 1.0 / M) if weights is None else np.asarray(weights, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError('weights', f'not numeric ({exc})') from exc
+        if w.shape != (M,) or not np.isfinite(w).all() or np.any(w <= 0) \
+                or abs(w.sum() - 1.0) > 1e-12:
+            raise ModelError('weights', f'must be {M} positive numbers summing to 1, got {w}')
         self.design, self.p, self.init, self.w = design, int(iterations), init, w
         self.name = f"{'coop' if init == 'shifted' else 'dnc_iter'}{self.p}"
         self.nodes = [CooperativeNode(design, j, w[j], settings) for j in range(M)]
@@ -569,8 +642,10 @@ class CooperativeMPC:
     def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
         """``p`` Jacobi iterations from ``U0``: ``(U, per-node times, statuses)``."""
-        parts = self.design.reform.split(xbar0)
-        U = [np.array(u, dtype=float) for u in U0]
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 0:
+            raise ModelError('p', f'must be an integer >= 0, got {p!r}')
+        U = [np.array(u, dtype=float) for u in _check_plans(self.design, U0, 'U0')]
         M = self.design.M
         times: list[list[float]] = [[] for _ in range(M)]
         status = ['init'] * M
@@ -584,7 +659,9 @@ class CooperativeMPC:
         return U, times, status
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
         U0, t_init, fb, how = self.initial_plan(parts)
         U, times, status = self.iterate(xbar0, U0, self.p)
         for n in self.nodes:
@@ -615,4 +692,4 @@ def make_strategy(design: DnCDesign, mode: str, iterations: int = 5,
         return CooperativeMPC(design, iterations, init='dnc', settings=settings)
     if mode == 'coop':
         return CooperativeMPC(design, iterations, init='shifted', settings=settings)
-    raise ValueError(f"mode must be one of centralized, dnc, dnc_iter, coop; got {mode!r}")
+    raise ModelError('mode', f'must be one of centralized, dnc, dnc_iter, coop; got {mode!r}')

@@ -14,14 +14,30 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import block_diag
 
-from .model import DistributedProblem, _frozen
+from .errors import ModelError
+from .model import DistributedProblem, _frozen, check_index, check_vector
+
+
+def _block_sizes(n) -> np.ndarray:
+    try:
+        arr = np.asarray(n)
+        ints = arr.astype(int)
+    except (TypeError, ValueError) as exc:
+        raise ModelError('n', f'not an integer matrix ({exc})') from exc
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1] or not np.array_equal(ints, arr) \
+            or np.any(ints < 0):
+        raise ModelError('n', f'block sizes must be a square matrix of non-negative '
+                              f'integers, got {arr.tolist()}')
+    return ints
 
 
 def block_offsets(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Offsets of block ``x_ij`` in ``x`` (subsystem-major) and in ``xbar`` (input-major).
 
-    Returns ``(off_x, off_xbar)``, both ``M x M`` integer arrays.
+    Returns ``(off_x, off_xbar)``, both ``M x M`` integer arrays. ModelError (field ``n``)
+    unless ``n`` is a square matrix of non-negative integers.
     """
+    n = _block_sizes(n)
     M = n.shape[0]
     off_x = np.zeros((M, M), dtype=int)
     off_xbar = np.zeros((M, M), dtype=int)
@@ -40,7 +56,7 @@ def block_offsets(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def permutation_indices(n: np.ndarray) -> np.ndarray:
     """``perm`` with ``xbar = x[perm]`` (equivalently ``T[perm[k], k] = 1``)."""
-    n = np.asarray(n, dtype=int)
+    n = _block_sizes(n)
     off_x, _ = block_offsets(n)
     M = n.shape[0]
     return np.concatenate([np.arange(off_x[i, j], off_x[i, j] + n[i, j])
@@ -79,6 +95,9 @@ class Reformulation:
 
     @classmethod
     def of(cls, problem: DistributedProblem) -> 'Reformulation':
+        if not isinstance(problem, DistributedProblem):
+            raise ModelError('problem', f'expected a DistributedProblem, got '
+                                        f'{type(problem).__name__}')
         n = problem.n_blocks
         T = permutation_matrix(n)
         perm = permutation_indices(n)
@@ -98,17 +117,20 @@ class Reformulation:
 
     def to_xbar(self, x: np.ndarray) -> np.ndarray:
         """``xbar = T' x`` (``(transformation)``)."""
-        return np.asarray(x, dtype=float)[self.perm]
+        return check_vector(x, 'x', self.perm.size)[self.perm]
 
     def to_x(self, xbar: np.ndarray) -> np.ndarray:
         """``x = T xbar`` ``(transformation)``."""
-        x = np.empty_like(np.asarray(xbar, dtype=float))
+        xbar = check_vector(xbar, 'xbar', self.perm.size)
+        x = np.empty_like(xbar)
         x[self.perm] = xbar
         return x
 
-    def split(self, xbar: np.ndarray) -> list[np.ndarray]:
-        """``[xbar_1, .., xbar_M]``."""
-        return [np.asarray(xbar)[s] for s in self.slices]
+    def split(self, xbar: np.ndarray, field: str = 'xbar') -> list[np.ndarray]:
+        """``[xbar_1, .., xbar_M]`` (ModelError naming ``field`` unless a finite vector of the
+        plant-wide size)."""
+        xbar = check_vector(xbar, field, self.perm.size)
+        return [xbar[s] for s in self.slices]
 
     def Abar_full(self) -> np.ndarray:
         """``Abar = T' A T = diag(Abar_1, .., Abar_M)`` ``(reformu)``."""
@@ -116,6 +138,7 @@ class Reformulation:
 
     def Bbar(self, j: int) -> np.ndarray:
         """``Bbar_j = T' B_j``: ``Btilde_j`` in the rows of ``xbar_j``, zero elsewhere."""
+        j = check_index(j, 'j', self.M)
         out = np.zeros((self.T.shape[0], self.Btilde[j].shape[1]))
         out[self.slices[j]] = self.Btilde[j]
         return out
@@ -127,7 +150,12 @@ class Reformulation:
 
     def partition(self, Wbar: np.ndarray, i: int, j: int) -> np.ndarray:
         """The ``(i, j)`` partition of a weight in ``xbar`` coordinates ``(weights)``."""
-        return np.asarray(Wbar)[self.slices[i], self.slices[j]]
+        i, j = check_index(i, 'i', self.M), check_index(j, 'j', self.M)
+        Wbar = np.asarray(Wbar)
+        if Wbar.shape != (self.perm.size, self.perm.size):
+            raise ModelError('Wbar', f'expected shape {(self.perm.size, self.perm.size)}, got '
+                                     f'{Wbar.shape}')
+        return Wbar[self.slices[i], self.slices[j]]
 
     def block_diagonal_part(self, Wbar: np.ndarray) -> np.ndarray:
         """``Wbar_a = diag(Wbar_11, .., Wbar_MM)`` (``(modcent)``)."""
