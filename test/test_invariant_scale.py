@@ -39,6 +39,14 @@ def _assert_proven(poly: Polytope, A_K, K, lo, hi):
         # the old defect, leaves by O(1))
         rel_out = np.max((Hw @ (Aw @ w) - hw) / (np.abs(Hw) @ np.abs(Aw @ w) + np.abs(hw)))
         assert rel_out <= 1e-5
+    # the invariance LPs again, independent of the module: max H_r A_K x <= h_r for every row,
+    # over all of R^n, in the extent-scaled coordinates (the set spans [-1, 1] on each axis,
+    # rows have unit infinity norm: 1e-6 is a millionth of the set's size, in any units)
+    HAw = Hw @ Aw
+    for r in range(Hw.shape[0]):
+        res = linprog(-HAw[r], A_ub=Hw, b_ub=hw, bounds=(None, None), method='highs')
+        assert res.status == 0, res.message
+        assert -res.fun <= hw[r] + 1e-6, (r, -res.fun - hw[r])
         assert np.all(Kw @ w <= hi * (1 + 1e-7)) and np.all(Kw @ w >= lo * (1 + 1e-7))
 
 
