@@ -85,6 +85,7 @@ def test_local_and_centralized_qp_check_their_vectors(design):
     _raises('xbar0_parts[2]', cq.solve, bad)
 
 
+@pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')
 def test_nonfinite_qp_data_is_never_solved(design):
     """The per-sample path itself: non-finite data gives no plan and says why (it never
     reaches OSQP's update, whose failure left the previous 'solved' result in place)."""

@@ -104,13 +104,13 @@ def _solve_sample(solver: osqp.OSQP, Hinv: np.ndarray, q: np.ndarray, lb: np.nda
     time)``. An inaccurate OSQP answer is accepted only if ``residual(x)`` (the largest
     constraint violation) is at most :data:`FEASIBILITY_TOL`.
     """
+    U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, u_all[lb.size:])
+    if U is not None:  # never non-finite: NaN and inf fail the (finite) box comparisons
+        return U, UNCONSTRAINED, 0, time.perf_counter() - t0
     if not (np.isfinite(q).all() and np.isfinite(u_all).all()):
         # never hand OSQP data it cannot take: a failed update would leave the previous
         # solution in place, and its status would still read 'solved'
         return None, NONFINITE, 0, time.perf_counter() - t0
-    U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, u_all[lb.size:])
-    if U is not None:
-        return U, UNCONSTRAINED, 0, time.perf_counter() - t0
     try:
         failed = solver.update(q=q, u=u_all)
     except Exception as exc:  # noqa: BLE001 - reported in the status, never a stale result
@@ -249,9 +249,16 @@ class LocalQP:
         """
         t0 = time.perf_counter()
         x0 = check_vector(xbar_j0, 'xbar_j0', self.n)
+        if coupling is not None:
+            coupling = check_vector(coupling, 'coupling', self.N * self.m)
+        return self._solve(x0, coupling, t0)
+
+    def _solve(self, x0: np.ndarray, coupling: np.ndarray | None, t0: float) -> LocalSolution:
+        """:meth:`solve` on arguments already checked (the strategies check once per sample;
+        non-finite QP data is still caught by :func:`_solve_sample`)."""
         q = 2.0 * (self.F @ x0)
         if coupling is not None:
-            q += 2.0 * check_vector(coupling, 'coupling', self.N * self.m)
+            q += 2.0 * coupling
         self._u[self.lb.size:] = self.hf - self.Hf_Phi @ x0
         x, status, iters, elapsed = _solve_sample(
             self._solver, self._Hinv, q, self.lb, self.ub, self.Hf_Gamma, self._u,
@@ -357,7 +364,10 @@ class CentralizedQP:
         ``U`` of the result is the flat ``[U_1; ..; U_M]``. ModelError naming
         ``xbar0_parts[j]`` unless each part is a finite vector of its size."""
         t0 = time.perf_counter()
-        xbar0_parts = _check_parts(self.design, xbar0_parts, 'xbar0_parts')
+        return self._solve(_check_parts(self.design, xbar0_parts, 'xbar0_parts'), t0)
+
+    def _solve(self, xbar0_parts: Sequence[np.ndarray], t0: float) -> LocalSolution:
+        """:meth:`solve` on parts already checked."""
         M = self.design.M
         q = np.concatenate([2.0 * sum(self.F[j][l] @ xbar0_parts[l] for l in range(M))
                             for j in range(M)])
@@ -458,7 +468,11 @@ class DnCMPC:
     def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
         j = check_index(j, 'j', self.design.M)
-        U, status, fb, t = self.nodes[j].dnc_plan(xbar_j0)
+        return self._solve_node(j, check_vector(xbar_j0, 'xbar_j0',
+                                                self.design.predictions[j].n))
+
+    def _solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        U, status, fb, t = self.nodes[j]._dnc_plan(xbar_j0)
         self.nodes[j].commit(xbar_j0, U)
         return U, status, fb, t
 
@@ -466,7 +480,7 @@ class DnCMPC:
         """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
         finite vector of size ``nhat``)."""
         parts = self.design.reform.split(xbar0, 'xbar0')
-        outs = [self.solve_node(j, parts[j]) for j in range(self.design.M)]
+        outs = [self._solve_node(j, parts[j]) for j in range(self.design.M)]
         return StepResult(U=[o[0] for o in outs], status=[o[1] for o in outs],
                           fallback=[o[2] for o in outs], node_times=[[o[3]] for o in outs])
 
@@ -498,7 +512,7 @@ class CentralizedMPC:
         """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
         finite vector of size ``nhat``)."""
         parts = self.design.reform.split(xbar0, 'xbar0')
-        sol = self.qp.solve(parts)
+        sol = self.qp._solve(parts, time.perf_counter())
         if sol.ok:
             U = self.qp.split(sol.U)
             for j in range(self.design.M):
@@ -540,7 +554,10 @@ class CooperativeNode:
 
     def dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """``(local)`` from ``xbar_j`` alone, with the fallback: ``(U_j, status, fb, time)``."""
-        sol = self.qp.solve(xbar_j0)
+        return self._dnc_plan(check_vector(xbar_j0, 'xbar_j0', self.qp.n))
+
+    def _dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        sol = self.qp._solve(xbar_j0, None, time.perf_counter())
         if sol.ok:
             return sol.U, sol.status, False, sol.solve_time
         U, why = self.memory.fallback(self.qp, xbar_j0)
@@ -572,8 +589,15 @@ class CooperativeNode:
         """
         parts = _check_parts(self.design, parts, 'parts')
         U = _check_plans(self.design, U, 'U')
+        if state_term is not None:
+            state_term = check_vector(state_term, 'state_term', self.qp.N * self.qp.m)
+        return self._iterate(parts, U, state_term)
+
+    def _iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray],
+                 state_term: np.ndarray | None) -> tuple[np.ndarray, str, float]:
+        """:meth:`iterate` on arguments already checked."""
         c = self.qp.coupling_vector(parts, U, state_term=state_term)
-        sol = self.qp.solve(parts[self.j], coupling=c)
+        sol = self.qp._solve(parts[self.j], c, time.perf_counter())
         cand = sol.U if sol.ok else np.asarray(U[self.j])
         status = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
         return self.w * cand + (1.0 - self.w) * np.asarray(U[self.j]), status, sol.solve_time
@@ -636,7 +660,8 @@ class CooperativeMPC:
         if self.init == 'shifted' and all(n.has_previous_plan() for n in self.nodes):
             return [n.shifted_plan() for n in self.nodes], [[] for _ in range(M)], \
                 [False] * M, 'shifted'
-        outs = [n.dnc_plan(parts[n.j]) for n in self.nodes]
+        outs = [n._dnc_plan(p) for n, p in zip(self.nodes, _check_parts(
+            self.design, parts, 'parts'))]
         return [o[0] for o in outs], [[o[3]] for o in outs], [o[2] for o in outs], 'dnc'
 
     def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
@@ -645,13 +670,18 @@ class CooperativeMPC:
         parts = self.design.reform.split(xbar0, 'xbar0')
         if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 0:
             raise ModelError('p', f'must be an integer >= 0, got {p!r}')
-        U = [np.array(u, dtype=float) for u in _check_plans(self.design, U0, 'U0')]
+        return self._iterate(parts, _check_plans(self.design, U0, 'U0'), p)
+
+    def _iterate(self, parts: list[np.ndarray], U0: Sequence[np.ndarray], p: int
+                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
+        """:meth:`iterate` on arguments already checked (once per sample, not per round)."""
+        U = [np.array(u, dtype=float) for u in U0]
         M = self.design.M
         times: list[list[float]] = [[] for _ in range(M)]
         status = ['init'] * M
         terms = [n.state_term(parts) for n in self.nodes] if p else []
         for _ in range(p):
-            outs = [n.iterate(parts, U, terms[n.j]) for n in self.nodes]
+            outs = [n._iterate(parts, U, terms[n.j]) for n in self.nodes]
             U = [o[0] for o in outs]
             for j, o in enumerate(outs):
                 status[j] = o[1]
@@ -663,7 +693,7 @@ class CooperativeMPC:
         finite vector of size ``nhat``)."""
         parts = self.design.reform.split(xbar0, 'xbar0')
         U0, t_init, fb, how = self.initial_plan(parts)
-        U, times, status = self.iterate(xbar0, U0, self.p)
+        U, times, status = self._iterate(parts, U0, self.p)
         for n in self.nodes:
             n.commit(parts[n.j], U[n.j])
         return StepResult(U=U, status=status, fallback=fb,
