@@ -29,13 +29,16 @@ import numpy as np
 import scipy.sparse as sp
 
 from .design import DnCDesign
-from .errors import SolverError
+from .errors import ModelError, SolverError
+from .model import check_index, check_vector
 from .qp_backends import BACKENDS, SOLVED, make_backend
 
 OK_STATUSES = (SOLVED,)
 #: Status of a sample whose unconstrained optimum satisfies every constraint: it is then the
 #: exact QP solution (convexity), found with one matrix-vector product and no solver call.
 UNCONSTRAINED = 'solved (unconstrained optimum feasible)'
+#: Status of a sample whose QP data (linear term or bounds) is not finite: not solved.
+NONFINITE = 'not solved: non-finite QP data'
 #: Tolerance on constraint violation for accepting an inaccurate (OSQP) solution.
 FEASIBILITY_TOL = 1e-6
 
@@ -135,11 +138,55 @@ def _solve_sample(backend, Hinv: np.ndarray, q: np.ndarray, lb: np.ndarray,
     """
     if shortcut:
         U = _unconstrained_if_feasible(Hinv, q, lb, ub, Ht, ht)
-        if U is not None:
+        if U is not None:  # never non-finite: NaN and inf fail the (finite) box comparisons
             return U, UNCONSTRAINED, 0, time.perf_counter() - t0
-    x, status, iters = backend.solve(q, ht, residual)
+    if not (np.isfinite(q).all() and np.isfinite(ht).all()):
+        # never hand a backend data it cannot take (OSQP would keep its previous solution
+        # and still read 'solved'): not solved, and the caller's fallback says so
+        return None, NONFINITE, 0, time.perf_counter() - t0
+    try:
+        x, status, iters = backend.solve(q, ht, residual)
+    except Exception as exc:  # noqa: BLE001 - reported in the status, never a stale result
+        return None, f'{type(exc).__name__} in the QP backend: {exc}', 0, \
+            time.perf_counter() - t0
     elapsed = time.perf_counter() - t0
     return (None if x is None else np.clip(x, lb, ub)), status, iters, elapsed
+
+
+def _check_design(design) -> None:
+    if not isinstance(design, DnCDesign):
+        raise ModelError('design', f'expected a DnCDesign, got {type(design).__name__}')
+
+
+def _check_parts(design: DnCDesign, parts, field: str) -> list[np.ndarray]:
+    """``[xbar_1, .., xbar_M]``: ``M`` finite vectors of sizes ``nbar_j`` (one check each)."""
+    try:
+        count = len(parts)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence of {design.M} vectors') from exc
+    if count != design.M:
+        raise ModelError(field, f'expected {design.M} parts, got {count}')
+    return [check_vector(parts[j], f'{field}[{j}]', design.predictions[j].n)
+            for j in range(design.M)]
+
+
+def _check_plans(design: DnCDesign, U, field: str) -> list[np.ndarray]:
+    """``[U_1, .., U_M]``: ``M`` finite plans of ``N m_j`` entries (any shape that ravels)."""
+    try:
+        count = len(U)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence of {design.M} plans') from exc
+    if count != design.M:
+        raise ModelError(field, f'expected {design.M} plans, got {count}')
+    out = []
+    for j in range(design.M):
+        try:
+            u = np.asarray(U[j], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f'{field}[{j}]', f'not a numeric plan ({exc})') from exc
+        check_vector(np.ravel(u), f'{field}[{j}]', design.N * design.predictions[j].m)
+        out.append(u)
+    return out
 
 
 class LocalQP:
@@ -148,8 +195,9 @@ class LocalQP:
 
     def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None,
                  coupling: bool = False):
+        _check_design(design)
         self.design = design
-        self.j = j
+        self.j = j = check_index(j, 'j', design.M)
         self.settings = settings or SolverSettings()
         pred = design.predictions[j]
         self.pred = pred
@@ -217,9 +265,19 @@ class LocalQP:
                          np.max(term) if term.size else 0.0))
 
     def solve(self, xbar_j0: np.ndarray, coupling: np.ndarray | None = None) -> LocalSolution:
-        """Solve for ``xbar_j0`` (and the coupling vector, for cooperative iterations)."""
+        """Solve for ``xbar_j0`` (and the coupling vector, for cooperative iterations).
+
+        ModelError naming ``xbar_j0`` or ``coupling`` unless a finite vector of its size.
+        """
         t0 = time.perf_counter()
-        x0 = np.asarray(xbar_j0, dtype=float)
+        x0 = check_vector(xbar_j0, 'xbar_j0', self.n)
+        if coupling is not None:
+            coupling = check_vector(coupling, 'coupling', self.N * self.m)
+        return self._solve(x0, coupling, t0)
+
+    def _solve(self, x0: np.ndarray, coupling: np.ndarray | None, t0: float) -> LocalSolution:
+        """:meth:`solve` on arguments already checked (the strategies check once per sample;
+        non-finite QP data is still caught by :func:`_solve_sample`)."""
         q = 2.0 * (self.F @ x0)
         if coupling is not None:
             q += 2.0 * coupling
@@ -272,6 +330,7 @@ class CentralizedQP:
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
                  modified: bool = False):
+        _check_design(design)
         self.design = design
         self.settings = settings or SolverSettings()
         M, N = design.M, design.N
@@ -320,8 +379,13 @@ class CentralizedQP:
 
     def solve(self, xbar0_parts: Sequence[np.ndarray]) -> LocalSolution:
         """Solve for the plant-wide ``xbar0`` given as its parts ``[xbar_1, .., xbar_M]``;
-        ``U`` of the result is the flat ``[U_1; ..; U_M]``."""
+        ``U`` of the result is the flat ``[U_1; ..; U_M]``. ModelError naming
+        ``xbar0_parts[j]`` unless each part is a finite vector of its size."""
         t0 = time.perf_counter()
+        return self._solve(_check_parts(self.design, xbar0_parts, 'xbar0_parts'), t0)
+
+    def _solve(self, xbar0_parts: Sequence[np.ndarray], t0: float) -> LocalSolution:
+        """:meth:`solve` on parts already checked."""
         M = self.design.M
         q = np.concatenate([2.0 * sum(self.F[j][l] @ xbar0_parts[l] for l in range(M))
                             for j in range(M)])
@@ -421,13 +485,20 @@ class DnCMPC:
 
     def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
-        U, status, fb, t = self.nodes[j].dnc_plan(xbar_j0)
+        j = check_index(j, 'j', self.design.M)
+        return self._solve_node(j, check_vector(xbar_j0, 'xbar_j0',
+                                                self.design.predictions[j].n))
+
+    def _solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        U, status, fb, t = self.nodes[j]._dnc_plan(xbar_j0)
         self.nodes[j].commit(xbar_j0, U)
         return U, status, fb, t
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
-        outs = [self.solve_node(j, parts[j]) for j in range(self.design.M)]
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        outs = [self._solve_node(j, parts[j]) for j in range(self.design.M)]
         return StepResult(U=[o[0] for o in outs], status=[o[1] for o in outs],
                           fallback=[o[2] for o in outs], node_times=[[o[3]] for o in outs])
 
@@ -456,8 +527,10 @@ class CentralizedMPC:
         return [self.memory.coast(qp) for qp in self._fallback_qps]
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
-        sol = self.qp.solve(parts)
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        sol = self.qp._solve(parts, time.perf_counter())
         if sol.ok:
             U = self.qp.split(sol.U)
             for j in range(self.design.M):
@@ -486,6 +559,10 @@ class CooperativeNode:
 
     def __init__(self, design: DnCDesign, j: int, weight: float,
                  settings: SolverSettings | None = None, qp: LocalQP | None = None):
+        _check_design(design)
+        j = check_index(j, 'j', design.M)
+        if not (np.isfinite(weight) and 0.0 < weight <= 1.0):
+            raise ModelError('weight', f'must be in (0, 1], got {weight!r}')
         self.design, self.j, self.w = design, j, float(weight)
         self.qp = qp or LocalQP(design, j, settings, coupling=True)
         self.memory = _PlanMemory(design.M)
@@ -495,7 +572,10 @@ class CooperativeNode:
 
     def dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
         """``(local)`` from ``xbar_j`` alone, with the fallback: ``(U_j, status, fb, time)``."""
-        sol = self.qp.solve(xbar_j0)
+        return self._dnc_plan(check_vector(xbar_j0, 'xbar_j0', self.qp.n))
+
+    def _dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+        sol = self.qp._solve(xbar_j0, None, time.perf_counter())
         if sol.ok:
             return sol.U, sol.status, False, sol.solve_time
         U, why = self.memory.fallback(self.qp, xbar_j0)
@@ -525,8 +605,17 @@ class CooperativeNode:
         A failed solve keeps the current iterate (feasible), and says so. ``state_term``:
         :meth:`state_term` of this sample (computed here when not given).
         """
+        parts = _check_parts(self.design, parts, 'parts')
+        U = _check_plans(self.design, U, 'U')
+        if state_term is not None:
+            state_term = check_vector(state_term, 'state_term', self.qp.N * self.qp.m)
+        return self._iterate(parts, U, state_term)
+
+    def _iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray],
+                 state_term: np.ndarray | None) -> tuple[np.ndarray, str, float]:
+        """:meth:`iterate` on arguments already checked."""
         c = self.qp.coupling_vector(parts, U, state_term=state_term)
-        sol = self.qp.solve(parts[self.j], coupling=c)
+        sol = self.qp._solve(parts[self.j], c, time.perf_counter())
         cand = sol.U if sol.ok else np.asarray(U[self.j])
         status = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
         return self.w * cand + (1.0 - self.w) * np.asarray(U[self.j]), status, sol.solve_time
@@ -555,14 +644,20 @@ class CooperativeMPC:
     def __init__(self, design: DnCDesign, iterations: int, init: str = 'shifted',
                  weights: Sequence[float] | None = None,
                  settings: SolverSettings | None = None):
+        _check_design(design)
         if init not in ('shifted', 'dnc'):
-            raise ValueError(f"init must be 'shifted' or 'dnc', got {init!r}")
-        if iterations < 0:
-            raise ValueError(f'iterations must be >= 0, got {iterations}')
+            raise ModelError('init', f"must be 'shifted' or 'dnc', got {init!r}")
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
+                or iterations < 0:
+            raise ModelError('iterations', f'must be an integer >= 0, got {iterations!r}')
         M = design.M
-        w = np.full(M, 1.0 / M) if weights is None else np.asarray(weights, dtype=float)
-        if w.shape != (M,) or np.any(w <= 0) or abs(w.sum() - 1.0) > 1e-12:
-            raise ValueError(f'weights must be {M} positive numbers summing to 1, got {w}')
+        try:
+            w = np.full(M, 1.0 / M) if weights is None else np.asarray(weights, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError('weights', f'not numeric ({exc})') from exc
+        if w.shape != (M,) or not np.isfinite(w).all() or np.any(w <= 0) \
+                or abs(w.sum() - 1.0) > 1e-12:
+            raise ModelError('weights', f'must be {M} positive numbers summing to 1, got {w}')
         self.design, self.p, self.init, self.w = design, int(iterations), init, w
         self.name = f"{'coop' if init == 'shifted' else 'dnc_iter'}{self.p}"
         self.nodes = [CooperativeNode(design, j, w[j], settings) for j in range(M)]
@@ -583,20 +678,28 @@ class CooperativeMPC:
         if self.init == 'shifted' and all(n.has_previous_plan() for n in self.nodes):
             return [n.shifted_plan() for n in self.nodes], [[] for _ in range(M)], \
                 [False] * M, 'shifted'
-        outs = [n.dnc_plan(parts[n.j]) for n in self.nodes]
+        outs = [n._dnc_plan(p) for n, p in zip(self.nodes, _check_parts(
+            self.design, parts, 'parts'))]
         return [o[0] for o in outs], [[o[3]] for o in outs], [o[2] for o in outs], 'dnc'
 
     def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
         """``p`` Jacobi iterations from ``U0``: ``(U, per-node times, statuses)``."""
-        parts = self.design.reform.split(xbar0)
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 0:
+            raise ModelError('p', f'must be an integer >= 0, got {p!r}')
+        return self._iterate(parts, _check_plans(self.design, U0, 'U0'), p)
+
+    def _iterate(self, parts: list[np.ndarray], U0: Sequence[np.ndarray], p: int
+                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
+        """:meth:`iterate` on arguments already checked (once per sample, not per round)."""
         U = [np.array(u, dtype=float) for u in U0]
         M = self.design.M
         times: list[list[float]] = [[] for _ in range(M)]
         status = ['init'] * M
         terms = [n.state_term(parts) for n in self.nodes] if p else []
         for _ in range(p):
-            outs = [n.iterate(parts, U, terms[n.j]) for n in self.nodes]
+            outs = [n._iterate(parts, U, terms[n.j]) for n in self.nodes]
             U = [o[0] for o in outs]
             for j, o in enumerate(outs):
                 status[j] = o[1]
@@ -604,9 +707,11 @@ class CooperativeMPC:
         return U, times, status
 
     def step(self, xbar0: np.ndarray) -> StepResult:
-        parts = self.design.reform.split(xbar0)
+        """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
+        finite vector of size ``nhat``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
         U0, t_init, fb, how = self.initial_plan(parts)
-        U, times, status = self.iterate(xbar0, U0, self.p)
+        U, times, status = self._iterate(parts, U0, self.p)
         for n in self.nodes:
             n.commit(parts[n.j], U[n.j])
         return StepResult(U=U, status=status, fallback=fb,
@@ -635,4 +740,4 @@ def make_strategy(design: DnCDesign, mode: str, iterations: int = 5,
         return CooperativeMPC(design, iterations, init='dnc', settings=settings)
     if mode == 'coop':
         return CooperativeMPC(design, iterations, init='shifted', settings=settings)
-    raise ValueError(f"mode must be one of centralized, dnc, dnc_iter, coop; got {mode!r}")
+    raise ModelError('mode', f'must be one of centralized, dnc, dnc_iter, coop; got {mode!r}')
