@@ -64,9 +64,9 @@ CENTRAL_DIAG = 'centralized_controller'
 #: the simulator waits for the recorder (as dnc-mpc run) and for the harness's probe, so the
 #: probe hears every sample from sample 0 on
 WAIT_FOR = 'bag_recorder,' + PROBE_NODE
-NEW_WRITER = 'single legitimate writer (main)'
-NEW_RECORDING = 'recording without silent loss (main)'
-NEW_CRASH_SAFE = 'crash-safe bags and dnc-mpc bag repair (main)'
+NEW_WRITER = 'single legitimate writer'
+NEW_RECORDING = 'recording without silent loss'
+NEW_CRASH_SAFE = 'crash-safe bags and dnc-mpc bag repair'
 
 
 # ====================================================================== rigs
