@@ -169,7 +169,7 @@ class Case:
         body: ``body(ctx, ev)`` runs the case, adding checks to ``ev``.
         quick: in ``--quick`` and in the pytest subset (CI).
         timeout: the case's deadline, s (every wait ends at it; processes killed after).
-        needs: '' for behaviour that exists, else the feature on main it checks.
+        needs: '' for behaviour that existed before the suite, else the later feature it checks.
     """
 
     name: str
