@@ -41,9 +41,13 @@ class DnCDesign:
 
     @classmethod
     def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
-              method: str = 'lmi', objective: str = 'closest') -> 'DnCDesign':
+              method: str = 'lmi', objective: str = 'closest', fallback: bool = True
+              ) -> 'DnCDesign':
+        """Design with the fallback chain of :func:`~dnc_mpc_ros.core.terminal.design_terminal`
+        (``terminal.method`` / ``terminal.info['route']`` say which route produced it)."""
         reform = Reformulation.of(problem)
-        terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
+        terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
+                                   fallback=fallback)
         return cls.from_terminal(problem, reform, terminal)
 
     @classmethod
@@ -105,6 +109,8 @@ class DnCDesign:
         t = self.terminal
         return {
             'method': t.method,
+            'route': t.info.get('route', t.method),
+            'requested': t.info.get('requested', t.info.get('route', t.method)),
             'K': [k.tolist() for k in t.K],
             'P': [p.tolist() for p in t.P],
             'Phat_norm': float(np.linalg.norm(t.Phat)),

@@ -2,9 +2,12 @@
 design (seconds for the vehicle), and every node of a run designs the same thing.
 
 The key is a SHA-256 of the problem (every matrix, rounded to 12 significant digits), the
-LQR weights and the method. A cached design is never trusted: its ``P_i`` are re-certified
-in numpy (:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-checked by
-LP (:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
+LQR weights and the requested method and objective; the entry records the route of the
+fallback chain that actually produced the design (``method``, ``info['route']``), so a
+design requested as ``lmi/closest`` may be stored as ``lmi/min_trace``, and says so.
+A cached design is never trusted: its ``P_i`` are re-certified in numpy
+(:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-checked by LP
+(:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
 """
 from __future__ import annotations
 
@@ -130,7 +133,8 @@ def load_stored(problem: DistributedProblem, reform: Reformulation,
         data = json.loads(path.read_text())
         terminal = design_from_P(problem, reform, [np.asarray(k) for k in data['K']],
                                  [np.asarray(p) for p in data['P']],
-                                 method=data['method'] + ' (cached, re-certified)')
+                                 method=data['method'] + ' (cached, re-certified)',
+                                 info=dict(data.get('info', {}), cached=True))
         sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']))
                 for s in data['terminal_sets']]
         return DnCDesign.from_terminal(problem, reform, terminal, sets)
@@ -145,7 +149,10 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
     design = DnCDesign.from_terminal(problem, reform, terminal)
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
-        payload = {'method': terminal.method, 'K': [k.tolist() for k in terminal.K],
+        info = {k: terminal.info[k] for k in ('route', 'requested', 'attempts', 'fallback')
+                if k in terminal.info}
+        payload = {'method': terminal.method, 'info': info,
+                   'K': [k.tolist() for k in terminal.K],
                    'P': [p.tolist() for p in terminal.P],
                    'terminal_sets': [s.to_dict() for s in design.sets]}
         fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix='.tmp')

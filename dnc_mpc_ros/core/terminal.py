@@ -32,6 +32,23 @@ from .transform import Reformulation
 CERTIFICATE_RTOL = 1e-9
 
 
+class NumericalDesignError(DesignError):
+    """A route that failed for numerics (solver error, inaccurate status, failed certificate):
+    no statement about feasibility, so the fallback chain tries the next route."""
+
+
+class InfeasibleDesignError(DesignError):
+    """``(requirement1)`` has no structured solution, with the evidence.
+
+    Attributes:
+        evidence: the numpy-checked Farkas certificate (:func:`infeasibility_certificate`).
+    """
+
+    def __init__(self, message: str, evidence: dict):
+        self.evidence = evidence
+        super().__init__(message)
+
+
 def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Discrete LQR gain ``K`` for ``u = K x`` (note the sign: ``A + B K`` is Schur)."""
     X = solve_discrete_are(A, B, Q, R)
@@ -88,7 +105,11 @@ class TerminalDesign:
         Pbar: ``T' diag(rho_i P_i) T``.
         Phat: the solution of ``(ARECen)``.
         certificate: the independent check.
-        method: ``'lmi'`` or ``'dd'`` (Corollary 1), and its objective.
+        method: the route that produced it: ``'lmi/closest'``, ``'lmi/min_trace'`` or
+            ``'dd/min_trace'`` (Corollary 1).
+        info: ``route`` (with the solver, e.g. ``'lmi/min_trace/clarabel'``), ``requested``
+            (the first route asked for), ``attempts`` (the routes that failed before, with
+            their messages), ``fallback`` (whether any did), and the solver's status.
     """
 
     K: tuple[np.ndarray, ...]
@@ -174,23 +195,46 @@ def _subsystem_Pbar_maps(problem: DistributedProblem, reform: Reformulation):
     return [inv[offsets[i]:offsets[i + 1]] for i in range(problem.M)]
 
 
+#: the solvers the fallback chain can use for the SDP, with their settings
+_SDP_SOLVERS = {'clarabel': ('CLARABEL', {}),
+                'scs': ('SCS', {'eps_abs': 1e-9, 'eps_rel': 1e-9, 'max_iters': 20_000})}
+
+#: the infeasibility certificate counts when it proves every solution has
+#: ``trace(Pbar) >= INFEASIBLE_TRACE_FACTOR * max(1, trace(Phat))`` (``Pbar >= Phat`` always)
+INFEASIBLE_TRACE_FACTOR = 1e3
+
+
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
-               objective: str = 'closest', margin: float = 1e-7) -> TerminalDesign:
-    """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy + Clarabel).
+               objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
+               normalize: bool = False) -> TerminalDesign:
+    """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy).
 
     Args:
         objective: ``'closest'`` minimizes ``||Pbar - Phat||_F``; ``'min_trace'`` minimizes
             ``trace(Pbar)``.
         margin: the LMI is imposed as ``<= -margin * scale * I`` and ``P_i >= margin * scale * I``
             so that solver tolerances cannot push the certificate over zero.
+        solver: ``'clarabel'`` (interior point) or ``'scs'`` (first order).
+        normalize: solve for ``P / scale`` (the data ``W``, ``Phat`` divided by ``scale``), a
+            better conditioned but equivalent problem (the LMI is homogeneous in ``(P, W)``).
+
+    Raises:
+        NumericalDesignError: the solver failed or gave an inaccurate status, or its answer
+            fails the numpy certificate.
+        InfeasibleDesignError: the solver reports infeasibility and the Farkas certificate of
+            :func:`infeasibility_certificate` confirms it.
     """
     import cvxpy as cp
 
     if objective not in ('closest', 'min_trace'):
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
+    if solver not in _SDP_SOLVERS:
+        raise ModelError('solver', f'must be one of {sorted(_SDP_SOLVERS)}, got {solver!r}')
+    route = f'lmi/{objective}/{solver}' + ('/normalized' if normalize else '')
     Phat = solve_phat(reform, K)
     W = lyapunov_weight(reform, K)
     scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    unit = scale if normalize else 1.0          # the data are divided by this
     AK = block_diag(*closed_loops(reform, K))
     nh = reform.T.shape[0]
     idx = _subsystem_Pbar_maps(problem, reform)
@@ -201,27 +245,107 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         S = np.zeros((len(ix), nh))
         S[np.arange(len(ix)), ix] = 1.0
         Pbar = Pbar + problem.rho[i] * (S.T @ Pvars[i] @ S)
-    L = AK.T @ Pbar @ AK - Pbar + W
-    cons = [0.5 * (L + L.T) << -margin * scale * np.eye(nh)]
-    cons += [p >> margin * scale * np.eye(p.shape[0]) for p in Pvars]
+    L = AK.T @ Pbar @ AK - Pbar + W / unit
+    m_eff = margin * scale / unit
+    cons = [0.5 * (L + L.T) << -m_eff * np.eye(nh)]
+    cons += [p >> m_eff * np.eye(p.shape[0]) for p in Pvars]
     if objective == 'closest':
-        obj = cp.Minimize(cp.norm(Pbar - Phat, 'fro'))
+        obj = cp.Minimize(cp.norm(Pbar - Phat / unit, 'fro'))
     else:
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
+    name, opts = _SDP_SOLVERS[solver]
     try:
         with warnings.catch_warnings():
             # 'optimal_inaccurate' is reported in info; the numpy certificate decides.
             warnings.simplefilter('ignore', UserWarning)
-            prob.solve(solver=cp.CLARABEL)
+            prob.solve(solver=getattr(cp, name), **opts)
     except cp.error.SolverError as exc:
-        raise DesignError(f'LMI (requirement1): solver failed: {exc}') from exc
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
+    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+        evidence = infeasibility_certificate(problem, reform, K, margin=margin)
+        if evidence['certified']:
+            raise InfeasibleDesignError(
+                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
+                'satisfies it for these weights and gains; Farkas certificate: '
+                f"trace(Pbar) >= {evidence['trace_lower_bound']:.3g} for any solution, "
+                f"<Z, W> = {evidence['Z_dot_W']:.3g}, min eig Z = {evidence['Z_min_eig']:.2g}, "
+                f"min eig G_i = {evidence['G_min_eig']:.2g}", evidence)
+        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
+                                   f'infeasibility is not certified ({evidence["reason"]})')
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
-        raise DesignError(f'LMI (requirement1) is {prob.status}: no structured P_i satisfies it '
-                          'for these weights and gains')
-    P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
-    return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
-                   {'solver_status': prob.status, 'objective_value': float(prob.value)})
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+    P = tuple(_frozen(unit * 0.5 * (p.value + p.value.T)) for p in Pvars)
+    try:
+        return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
+                       {'route': route, 'solver_status': prob.status,
+                        'objective_value': float(prob.value) * unit})
+    except DesignError as exc:
+        raise NumericalDesignError(str(exc)) from exc
+
+
+def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
+                              K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """A Farkas certificate that ``(requirement1)`` has no structured solution, checked in numpy.
+
+    ``Z >= 0`` with ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i' >= 0`` for every subsystem ``i``
+    (``S_i`` selects ``x_i``'s rows of ``xbar``) and ``<Z, W> > 0`` proves infeasibility: for any
+    ``P_i > 0`` with ``L(P) <= 0``, ``0 <= <Z, -L(P)> = -<Z, W> - sum_i rho_i <G_i, P_i>``.
+    With the solver's ``Z`` (projected onto the PSD cone) ``G_i >= -eps I`` only, and the same
+    identity gives a rigorous lower bound ``trace(Pbar) >= (<Z, W> + margin) / eps`` on every
+    solution (``Pbar >= Phat`` always: the certificate is exact when ``eps = 0``). It counts
+    when that bound exceeds :data:`INFEASIBLE_TRACE_FACTOR` ``* max(1, trace(Phat))``, i.e. no
+    solution exists below that size. The SDP for ``Z`` is solved by Clarabel, then SCS.
+    """
+    import cvxpy as cp
+
+    W = lyapunov_weight(reform, K)
+    scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    idx = _subsystem_Pbar_maps(problem, reform)
+    Z = cp.Variable((nh, nh), PSD=True)
+    D = AK @ Z @ AK.T - Z
+    cons = [cp.trace(Z) == 1.0]
+    for ix in idx:
+        Gi = D[ix][:, ix]
+        cons.append(0.5 * (Gi + Gi.T) >> 0)
+    prob = cp.Problem(cp.Maximize(cp.trace(W @ Z) / scale), cons)
+    reasons = []
+    for name in ('clarabel', 'scs'):
+        solver, opts = _SDP_SOLVERS[name]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                prob.solve(solver=getattr(cp, solver), **opts)
+        except cp.error.SolverError as exc:
+            reasons.append(f'certificate SDP ({name}) failed: {exc}')
+            continue
+        if Z.value is not None and prob.status in ('optimal', 'optimal_inaccurate'):
+            break
+        reasons.append(f'certificate SDP ({name}) {prob.status}')
+    else:
+        return {'certified': False, 'reason': '; '.join(reasons)}
+    # numpy check, independent of the solver: project Z onto the PSD cone, recompute G_i
+    lam, V = np.linalg.eigh(0.5 * (Z.value + Z.value.T))
+    Zp = (V * np.clip(lam, 0.0, None)) @ V.T
+    Zp = Zp / np.trace(Zp)
+    Dp = AK @ Zp @ AK.T - Zp
+    g_min = min(float(np.linalg.eigvalsh(0.5 * (Dp[np.ix_(ix, ix)] + Dp[np.ix_(ix, ix)].T)).min())
+                for ix in idx)
+    zw = float(np.sum(W * Zp))
+    # sum_i rho_i <G_i, P_i> >= -eps sum_i rho_i tr P_i = -eps trace(Pbar), so any solution
+    # has trace(Pbar) >= (<Z, W> + margin * scale) / eps
+    eps = max(0.0, -g_min)
+    bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
+    Phat = solve_phat(reform, K)
+    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(Phat)))
+    certified = zw > 0 and bound >= threshold
+    return {'certified': bool(certified),
+            'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
+            'Z_min_eig': float(np.linalg.eigvalsh(Zp).min()), 'G_min_eig': g_min,
+            'Z_dot_W': zw, 'trace_lower_bound': float(bound), 'threshold': threshold,
+            'Z': Zp.tolist()}
 
 
 def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
@@ -329,7 +453,8 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
         P[i][r, c] = p[k]
         P[i][c, r] = p[k]
     return _finish(problem, reform, K, tuple(_frozen(x) for x in P), Phat, 'dd/min_trace',
-                   {'solver_status': res.message, 'objective_value': float(res.fun)})
+                   {'route': 'dd/min_trace/highs', 'solver_status': res.message,
+                    'objective_value': float(res.fun)})
 
 
 def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
@@ -340,21 +465,87 @@ def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
 
+def fallback_routes(method: str = 'lmi', objective: str = 'closest') -> list[dict]:
+    """The routes :func:`design_terminal` tries, in order: the requested one first, then the
+    other objective, the normalized SDP, the first-order solver, and Corollary 1's LP (or, for
+    ``method='dd'``, the LP first and the SDPs after)."""
+    other = 'min_trace' if objective == 'closest' else 'closest'
+    sdp = [{'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': False},
+           {'kind': 'lmi', 'objective': other, 'solver': 'clarabel', 'normalize': False},
+           {'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': True},
+           {'kind': 'lmi', 'objective': 'min_trace', 'solver': 'scs', 'normalize': True}]
+    dd = [{'kind': 'dd'}]
+    return dd + sdp if method == 'dd' else sdp + dd
+
+
+def _route_name(r: dict) -> str:
+    if r['kind'] == 'dd':
+        return 'dd/min_trace/highs'
+    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
+
+
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
-                    RL: Sequence, method: str = 'lmi', objective: str = 'closest'
-                    ) -> TerminalDesign:
-    """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``)."""
+                    RL: Sequence, method: str = 'lmi', objective: str = 'closest',
+                    fallback: bool = True) -> TerminalDesign:
+    """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
+
+    With ``fallback`` (the default) a route that fails for numerics is followed by the next
+    of :func:`fallback_routes`; every result is certified in numpy (:func:`certify`), and the
+    design records the route that produced it (``method``, ``info['route']``) and every
+    attempt before it (``info['attempts']``). The design is refused only when the SDP is
+    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate), or,
+    as a plain :class:`DesignError` listing every attempt, when no route succeeded and none
+    could certify infeasibility.
+    """
+    if method not in ('lmi', 'dd'):
+        raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
+    if objective not in ('closest', 'min_trace'):
+        raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
-    if method == 'lmi':
-        return design_lmi(problem, reform, K, objective=objective)
-    if method == 'dd':
-        return design_diagonal_dominance(problem, reform, K)
-    raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
+    routes = fallback_routes(method, objective)
+    if not fallback:
+        routes = routes[:1]
+    requested = _route_name(routes[0])
+    attempts = []
+    for r in routes:
+        name = _route_name(r)
+        try:
+            if r['kind'] == 'dd':
+                d = design_diagonal_dominance(problem, reform, K)
+            else:
+                d = design_lmi(problem, reform, K, objective=r['objective'], solver=r['solver'],
+                               normalize=r['normalize'])
+        except InfeasibleDesignError as exc:
+            attempts.append({'route': name, 'outcome': 'infeasible', 'message': str(exc)})
+            exc.attempts = attempts
+            raise
+        except DesignError as exc:
+            if not fallback:
+                raise
+            attempts.append({'route': name, 'outcome': 'failed', 'message': str(exc)})
+            continue
+        info = dict(d.info, route=name, requested=requested, attempts=attempts,
+                    fallback=bool(attempts))
+        return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
+                              certificate=d.certificate, method=d.method, info=info)
+    # no route produced a certified design and no SDP reported infeasibility: ask directly
+    evidence = infeasibility_certificate(problem, reform, K)
+    lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
+    if evidence['certified']:
+        exc = InfeasibleDesignError(
+            'LMI (requirement1) is infeasible: no structured P_i satisfies it for these weights '
+            f"and gains; Farkas certificate: trace(Pbar) >= {evidence['trace_lower_bound']:.3g} "
+            f"for any solution, <Z, W> = {evidence['Z_dot_W']:.3g}; attempts: {lines}", evidence)
+        exc.attempts = attempts
+        raise exc
+    raise DesignError(f'no route produced a certified design, and infeasibility could not be '
+                      f"certified ({evidence['reason']}); attempts: {lines}")
 
 
 def design_from_P(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
-                  P: Sequence[np.ndarray], method: str = 'given') -> TerminalDesign:
+                  P: Sequence[np.ndarray], method: str = 'given', info: dict | None = None
+                  ) -> TerminalDesign:
     """Wrap given ``P_i`` (e.g. read from JSON) in a certified design, refusing a failed one."""
     P_ = tuple(_frozen(np.asarray(p, dtype=float)) for p in P)
     return _finish(problem, reform, tuple(_frozen(np.asarray(k)) for k in K), P_,
-                   solve_phat(reform, K), method, {})
+                   solve_phat(reform, K), method, dict(info or {}))

@@ -1,0 +1,33 @@
+"""Generated distributed problems: seeded random instances (for the design's fallback chain)
+and the neighbour-coupled chain plant of the scaling study (``dnc-mpc bench --scaling``)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.model import DistributedProblem
+
+
+def random_problem(seed: int, M: int = 4, n_max: int = 2, a_scale: float = 0.6,
+                   q_coupling: float = 0.2, q_diag: float = 1.0, N: int = 5
+                   ) -> DistributedProblem:
+    """A dense random problem: every input acts on every subsystem (``n_ij`` in
+    ``1..n_max``), ``A_ij`` of spectral scale about ``a_scale``, ``Q_i = q_coupling G G' +
+    q_diag I`` with a Gaussian ``G`` (coupled states), ``R_j = (0.5 + j) I``, one input per
+    subsystem, ``rho`` uniform in ``[0.5, 2]``.
+
+    ``random_problem(14)`` is an instance where the default objective ('closest') stops with
+    Clarabel's numerical error while 'min_trace' certifies; with ``a_scale=0.9,
+    q_coupling=1.0, q_diag=0.5`` most seeds (e.g. 3) are certified infeasible.
+    """
+    rng = np.random.default_rng(seed)
+    n = rng.integers(1, n_max + 1, size=(M, M))
+    A = [[a_scale * rng.standard_normal((n[i][j], n[i][j])) / np.sqrt(n[i][j])
+          for j in range(M)] for i in range(M)]
+    B = [[rng.standard_normal((n[i][j], 1)) for j in range(M)] for i in range(M)]
+    Q = []
+    for i in range(M):
+        G = rng.standard_normal((n[i].sum(), n[i].sum()))
+        Q.append(q_coupling * G @ G.T + q_diag * np.eye(n[i].sum()))
+    R = [np.eye(1) * (0.5 + j) for j in range(M)]
+    return DistributedProblem.create(A, B, Q, R, rho=rng.uniform(0.5, 2, M),
+                                     u_lower=[-np.ones(1)] * M, u_upper=[np.ones(1)] * M, N=N)
