@@ -32,6 +32,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='alternations of floor and runs (default 2)')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations p of the dnc_iter row (default 5)')
+    parser.add_argument('--scaling', action='store_true',
+                        help='only the scaling study: design, certificate, node and '
+                             'centralized solve against the number of subsystems M')
+    parser.add_argument('--scaling-m', type=int, nargs='+', default=None, metavar='M',
+                        help='the M of the scaling study (default 2 4 8 16 32 64)')
+    parser.add_argument('--scaling-samples', type=int, default=100,
+                        help='states per M in the scaling study (default 100)')
+    parser.add_argument('--png', default='bench_scaling.png',
+                        help='the scaling study\'s figure (default bench_scaling.png)')
 
 
 def bench_design(design, states: list[np.ndarray]) -> dict:
@@ -130,6 +139,19 @@ def _print_ros(r: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     from .examples.academic import load_academic
 
+    if args.scaling:
+        from .bench_scaling import DEFAULT_MS, run_scaling
+        print('scaling study: neighbour-coupled plant, nhat = 3M - 2, N = 8 (one process per M)')
+        res = run_scaling(tuple(args.scaling_m or DEFAULT_MS), args.scaling_samples, args.seed,
+                          png=args.png)
+        if 'local_median_growth' in res:
+            a, b = res['local_growth_span']
+            print(f'D&C node median, M = {b} over M = {a}: {res["local_median_growth"]:.2f}x')
+        print(f'wrote {args.png}')
+        if args.json_path:
+            Path(args.json_path).write_text(json.dumps({'scaling': res}, indent=1))
+            print(f'wrote {args.json_path}')
+        return 0
     if args.ros_only:
         results = {'ros': bench_ros(args.ros_repeats, args.iterations)}
         _print_ros(results['ros'])

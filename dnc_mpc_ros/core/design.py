@@ -41,13 +41,13 @@ class DnCDesign:
 
     @classmethod
     def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
-              method: str = 'lmi', objective: str = 'closest', fallback: bool = True
-              ) -> 'DnCDesign':
+              method: str = 'lmi', objective: str = 'closest', fallback: bool = True,
+              structure: str = 'auto') -> 'DnCDesign':
         """Design with the fallback chain of :func:`~dnc_mpc_ros.core.terminal.design_terminal`
         (``terminal.method`` / ``terminal.info['route']`` say which route produced it)."""
         reform = Reformulation.of(problem)
         terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
-                                   fallback=fallback)
+                                   fallback=fallback, structure=structure)
         return cls.from_terminal(problem, reform, terminal)
 
     @classmethod

@@ -465,15 +465,31 @@ def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
 
-def fallback_routes(method: str = 'lmi', objective: str = 'closest') -> list[dict]:
+#: above this ``nhat`` the dense infeasibility certificate is skipped (one ``nhat x nhat``
+#: PSD variable: Clarabel's dense cone block has about ``(nhat^2 / 2)^2`` entries)
+DENSE_CERTIFICATE_MAX_NHAT = 120
+#: above this ``nhat`` the Corollary 1 LP is skipped (its constraint matrix is built dense,
+#: about ``nhat^4 / 2`` entries)
+DD_LP_MAX_NHAT = 80
+#: ``structure='auto'`` uses the chordal decomposition from this ``nhat`` on, when it splits
+#: the LMI (largest clique at most half of ``nhat``)
+CHORDAL_MIN_NHAT = 48
+
+
+def fallback_routes(method: str = 'lmi', objective: str = 'closest',
+                    chordal: bool = False) -> list[dict]:
     """The routes :func:`design_terminal` tries, in order: the requested one first, then the
     other objective, the normalized SDP, the first-order solver, and Corollary 1's LP (or, for
-    ``method='dd'``, the LP first and the SDPs after)."""
+    ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
+    (:mod:`~dnc_mpc_ros.core.chordal`) comes first, with both objectives."""
     other = 'min_trace' if objective == 'closest' else 'closest'
     sdp = [{'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': False},
            {'kind': 'lmi', 'objective': other, 'solver': 'clarabel', 'normalize': False},
            {'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': True},
            {'kind': 'lmi', 'objective': 'min_trace', 'solver': 'scs', 'normalize': True}]
+    if chordal:
+        sdp = [{'kind': 'chordal', 'objective': objective, 'solver': 'clarabel'},
+               {'kind': 'chordal', 'objective': other, 'solver': 'clarabel'}] + sdp
     dd = [{'kind': 'dd'}]
     return dd + sdp if method == 'dd' else sdp + dd
 
@@ -481,12 +497,28 @@ def fallback_routes(method: str = 'lmi', objective: str = 'closest') -> list[dic
 def _route_name(r: dict) -> str:
     if r['kind'] == 'dd':
         return 'dd/min_trace/highs'
+    if r['kind'] == 'chordal':
+        return f"lmi-chordal/{r['objective']}/{r['solver']}"
     return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
+
+
+def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structure: str) -> bool:
+    if structure == 'dense':
+        return False
+    if structure == 'chordal':
+        return True
+    if structure != 'auto':
+        raise ModelError('structure', f"must be 'auto', 'dense' or 'chordal', got {structure!r}")
+    nh = reform.T.shape[0]
+    if nh < CHORDAL_MIN_NHAT:
+        return False
+    from .chordal import chordal_cliques, lmi_pattern
+    return max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K))) <= nh // 2
 
 
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
                     RL: Sequence, method: str = 'lmi', objective: str = 'closest',
-                    fallback: bool = True) -> TerminalDesign:
+                    fallback: bool = True, structure: str = 'auto') -> TerminalDesign:
     """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
 
     With ``fallback`` (the default) a route that fails for numerics is followed by the next
@@ -496,22 +528,37 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
     certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate), or,
     as a plain :class:`DesignError` listing every attempt, when no route succeeded and none
     could certify infeasibility.
+
+    ``structure``: ``'dense'`` (one LMI), ``'chordal'`` (the decomposed LMI first) or
+    ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
+    beyond :data:`DD_LP_MAX_NHAT` is skipped (recorded as such in the attempts); a route that
+    runs out of memory counts as failed and the next one is tried.
     """
     if method not in ('lmi', 'dd'):
         raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
     if objective not in ('closest', 'min_trace'):
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
-    routes = fallback_routes(method, objective)
+    nh = reform.T.shape[0]
+    routes = fallback_routes(method, objective, _use_chordal(problem, reform, K, structure))
     if not fallback:
         routes = routes[:1]
     requested = _route_name(routes[0])
     attempts = []
     for r in routes:
         name = _route_name(r)
+        limit = DD_LP_MAX_NHAT if r['kind'] == 'dd' else None
+        if limit is not None and nh > limit and len(routes) > 1:
+            attempts.append({'route': name, 'outcome': 'skipped',
+                             'message': f'nhat = {nh} > {limit} (memory)'})
+            continue
         try:
             if r['kind'] == 'dd':
                 d = design_diagonal_dominance(problem, reform, K)
+            elif r['kind'] == 'chordal':
+                from .chordal import design_lmi_chordal
+                d = design_lmi_chordal(problem, reform, K, objective=r['objective'],
+                                       solver=r['solver'])
             else:
                 d = design_lmi(problem, reform, K, objective=r['objective'], solver=r['solver'],
                                normalize=r['normalize'])
@@ -519,17 +566,23 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
             attempts.append({'route': name, 'outcome': 'infeasible', 'message': str(exc)})
             exc.attempts = attempts
             raise
-        except DesignError as exc:
+        except (DesignError, MemoryError) as exc:
+            # MemoryError: a dense SDP too large for this machine (the next route may fit)
             if not fallback:
                 raise
-            attempts.append({'route': name, 'outcome': 'failed', 'message': str(exc)})
+            attempts.append({'route': name, 'outcome': 'failed',
+                             'message': str(exc) or type(exc).__name__})
             continue
         info = dict(d.info, route=name, requested=requested, attempts=attempts,
                     fallback=bool(attempts))
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
     # no route produced a certified design and no SDP reported infeasibility: ask directly
-    evidence = infeasibility_certificate(problem, reform, K)
+    if nh > DENSE_CERTIFICATE_MAX_NHAT:
+        evidence = {'certified': False,
+                    'reason': f'the dense certificate SDP is skipped for nhat = {nh}'}
+    else:
+        evidence = infeasibility_certificate(problem, reform, K)
     lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
     if evidence['certified']:
         exc = InfeasibleDesignError(

@@ -31,3 +31,35 @@ def random_problem(seed: int, M: int = 4, n_max: int = 2, a_scale: float = 0.6,
     R = [np.eye(1) * (0.5 + j) for j in range(M)]
     return DistributedProblem.create(A, B, Q, R, rho=rng.uniform(0.5, 2, M),
                                      u_lower=[-np.ones(1)] * M, u_upper=[np.ones(1)] * M, N=N)
+
+
+def neighbour_plant(M: int, seed: int = 0, N: int = 8, coupling: float = 0.1
+                    ) -> DistributedProblem:
+    """The scaling study's plant: ``M`` subsystems on a line, input ``u_j`` acting on its own
+    subsystem and its neighbours' (``n_ij = 1`` for ``|i - j| <= 1``, ``0`` beyond: the
+    framework's sparsity), so ``nhat = 3M - 2`` and every virtual subsystem has at most 3
+    states. ``A_jj`` in ``[0.95, 1.05]`` (some open-loop unstable), ``A_ij`` in ``[0.6, 0.9]``,
+    ``B_jj = 1``, ``B_ij`` in ``+-[0.2, 0.5]``; ``Q_i = I + coupling (11' - I)`` (the states of
+    one subsystem coupled), ``R_j = 1``, ``rho_i = 1``, ``|u_j| <= 1``."""
+    rng = np.random.default_rng(seed)
+    near = [[abs(i - j) <= 1 for j in range(M)] for i in range(M)]
+    A, B = [], []
+    for i in range(M):
+        A.append([])
+        B.append([])
+        for j in range(M):
+            if not near[i][j]:
+                A[i].append(np.zeros((0, 0)))
+                B[i].append(np.zeros((0, 1)))
+            elif i == j:
+                A[i].append(np.array([[rng.uniform(0.95, 1.05)]]))
+                B[i].append(np.array([[1.0]]))
+            else:
+                A[i].append(np.array([[rng.uniform(0.6, 0.9)]]))
+                B[i].append(np.array([[rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.5)]]))
+    Q = []
+    for i in range(M):
+        n_i = sum(near[i])
+        Q.append(np.eye(n_i) + coupling * (np.ones((n_i, n_i)) - np.eye(n_i)))
+    return DistributedProblem.create(A, B, Q, [np.eye(1)] * M, rho=np.ones(M),
+                                     u_lower=[-np.ones(1)] * M, u_upper=[np.ones(1)] * M, N=N)

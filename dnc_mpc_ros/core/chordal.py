@@ -1,0 +1,168 @@
+"""``(requirement1)`` as a chordally decomposed LMI: the SDP route that scales.
+
+The LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K'RK <= 0`` has a fixed sparsity
+pattern: ``Abar_K`` is block diagonal by virtual subsystem and ``Pbar = T' diag(rho_i P_i) T``
+couples only the states of one subsystem, so ``L_ab`` can be nonzero only when the virtual
+subsystems of ``a`` and ``b`` share a subsystem (plus the pattern of ``Qbar``). When each input
+acts on its own and its neighbours' subsystems (``n_ij = 0`` beyond them), the pattern is a
+band. By Agler's theorem a matrix with a chordal pattern is negative semidefinite iff it is
+``-sum_k E_k' Y_k E_k`` with ``Y_k >= 0`` on the maximal cliques ``C_k`` of the pattern's chordal
+extension: many small PSD cones instead of one ``nhat x nhat`` cone, and the problem's size
+grows linearly with the number of subsystems for banded coupling. The same ``P_i`` and the
+same certificate (:func:`~dnc_mpc_ros.core.terminal.certify`, dense numpy) as the dense route.
+"""
+from __future__ import annotations
+
+import warnings
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import block_diag
+
+from .errors import DesignError, ModelError
+from .model import DistributedProblem, _frozen
+from .terminal import (_SDP_SOLVERS, NumericalDesignError, TerminalDesign, _finish,
+                       _subsystem_Pbar_maps, closed_loops, lyapunov_weight, solve_phat)
+from .transform import Reformulation
+
+
+def lmi_pattern(problem: DistributedProblem, reform: Reformulation,
+                K: Sequence[np.ndarray]) -> np.ndarray:
+    """Boolean ``nhat x nhat``: where ``L(P)`` can be nonzero for some ``P_i``."""
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    S = np.zeros((nh, nh), dtype=bool)
+    for ix in _subsystem_Pbar_maps(problem, reform):
+        S[np.ix_(ix, ix)] = True
+    A = (np.abs(AK) > 0).astype(float)
+    pat = (A.T @ S.astype(float) @ A > 0) | S | (lyapunov_weight(reform, K) != 0)
+    return pat | pat.T | np.eye(nh, dtype=bool)
+
+
+def chordal_cliques(pattern: np.ndarray) -> list[np.ndarray]:
+    """Maximal cliques of a chordal extension of ``pattern`` (greedy minimum-degree
+    elimination), each a sorted index array; every entry of ``pattern`` lies in one."""
+    n = pattern.shape[0]
+    adj = [set(np.flatnonzero(pattern[v])) - {v} for v in range(n)]
+    alive = set(range(n))
+    cliques: list[set] = []
+    while alive:
+        v = min(alive, key=lambda u: (len(adj[u] & alive), u))
+        nb = adj[v] & alive
+        c = nb | {v}
+        if not any(c <= d for d in cliques):
+            cliques.append(c)
+        for a in nb:                        # fill: the neighbours become a clique
+            adj[a] |= nb - {a}
+        alive.discard(v)
+    maximal = [c for c in cliques if not any(c < d for d in cliques)]
+    return [np.array(sorted(c), dtype=int) for c in maximal]
+
+
+def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
+                       K: Sequence[np.ndarray], objective: str = 'closest',
+                       margin: float = 1e-7, solver: str = 'clarabel') -> TerminalDesign:
+    """The structured LMI of :func:`~dnc_mpc_ros.core.terminal.design_lmi`, decomposed on the
+    cliques of :func:`chordal_cliques` (same objectives, margin and certificate).
+
+    Raises:
+        NumericalDesignError: the solver failed or is not optimal, or the certificate fails
+            (infeasibility is not concluded here: the dense route or the Farkas certificate of
+            :func:`~dnc_mpc_ros.core.terminal.infeasibility_certificate` decide that).
+    """
+    import cvxpy as cp
+
+    if objective not in ('closest', 'min_trace'):
+        raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
+    route = f'lmi-chordal/{objective}/{solver}'
+    W = lyapunov_weight(reform, K)
+    scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    idx = _subsystem_Pbar_maps(problem, reform)
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    # the entries (upper triangle) the equality is imposed on: the union of the cliques
+    ent: dict[tuple[int, int], int] = {}
+    for c in cliques:
+        for s in range(len(c)):
+            for t in range(s, len(c)):
+                ent.setdefault((int(c[s]), int(c[t])), len(ent))
+    ne = len(ent)
+    # L(P) on those entries, as a sparse map of the stacked vec(P_i) (column-major)
+    AKs = sp.csr_matrix(AK)
+    rows, cols, vals = [], [], []
+    col0 = 0
+    for i, ix in enumerate(idx):
+        ni = len(ix)
+        for r in range(ni):
+            for c in range(r, ni):
+                a, b = int(ix[r]), int(ix[c])
+                E = sp.coo_matrix(([problem.rho[i]], ([a], [b])), shape=(nh, nh)).tocsr()
+                if a != b:
+                    E = E + E.T
+                G = (AKs.T @ E @ AKs - E).tocoo()
+                for x, y, v in zip(G.row, G.col, G.data):
+                    if x <= y and v != 0.0:
+                        e = ent.get((int(x), int(y)))
+                        if e is None:
+                            raise DesignError(f'{route}: entry ({x}, {y}) outside the pattern')
+                        rows.append(e)
+                        cols.append(col0 + c * ni + r)
+                        vals.append(v)
+        col0 += ni * ni
+    Lp = sp.csr_matrix((vals, (rows, cols)), shape=(ne, col0))
+    w = np.zeros(ne)
+    diag = np.zeros(ne)
+    for (x, y), e in ent.items():
+        w[e] = W[x, y]
+        diag[e] = 1.0 if x == y else 0.0
+    # sum_k E_k' Y_k E_k on the same entries
+    yrows, ycols = [], []
+    y0 = 0
+    for c in cliques:
+        nc = len(c)
+        for s in range(nc):
+            for t in range(s, nc):
+                yrows.append(ent[(int(c[s]), int(c[t]))])
+                ycols.append(y0 + t * nc + s)
+        y0 += nc * nc
+    Ly = sp.csr_matrix((np.ones(len(yrows)), (yrows, ycols)), shape=(ne, y0))
+    Pvars = [cp.Variable((len(ix), len(ix)), symmetric=True) for ix in idx]
+    Yvars = [cp.Variable((len(c), len(c)), PSD=True) for c in cliques]
+    pvec = cp.hstack([cp.vec(p, order='F') for p in Pvars])
+    yvec = cp.hstack([cp.vec(y, order='F') for y in Yvars])
+    m = margin * scale
+    # L(P) + m I = -sum_k E_k' Y_k E_k  (so L(P) <= -m I)
+    cons = [Lp @ pvec + Ly @ yvec == -w - m * diag]
+    cons += [p >> m * np.eye(p.shape[0]) for p in Pvars]
+    Phat = solve_phat(reform, K)
+    if objective == 'closest':
+        # ||Pbar - Phat||_F^2 = sum_i ||rho_i P_i - Phat[x_i, x_i]||_F^2 + const
+        obj = cp.Minimize(cp.norm(cp.hstack([
+            cp.vec(problem.rho[i] * Pvars[i] - Phat[np.ix_(ix, ix)], order='F')
+            for i, ix in enumerate(idx)]), 2))
+    else:
+        obj = cp.Minimize(sum(problem.rho[i] * cp.trace(Pvars[i]) for i in range(len(idx))))
+    prob = cp.Problem(obj, cons)
+    name, opts = _SDP_SOLVERS[solver]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', UserWarning)
+            prob.solve(solver=getattr(cp, name), **opts)
+    except cp.error.SolverError as exc:
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
+    if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+    P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
+    # the objective over the whole matrix (the SDP's 'closest' leaves out the constant part)
+    Pbar_val = reform.Pbar(problem, list(P))
+    value = (float(np.linalg.norm(Pbar_val - Phat)) if objective == 'closest'
+             else float(np.trace(Pbar_val)))
+    info = {'route': route, 'solver_status': prob.status, 'objective_value': value,
+            'cliques': len(cliques), 'max_clique': int(max(len(c) for c in cliques)),
+            'nhat': nh}
+    try:
+        return _finish(problem, reform, K, P, Phat, f'lmi/{objective}', info)
+    except DesignError as exc:
+        raise NumericalDesignError(str(exc)) from exc

@@ -1,0 +1,76 @@
+"""The chordally decomposed LMI against the dense one, and the scaling study's rows."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from dnc_mpc_ros.core.chordal import chordal_cliques, design_lmi_chordal, lmi_pattern
+from dnc_mpc_ros.core.design import DnCDesign
+from dnc_mpc_ros.core.terminal import certify, design_lmi, lmi_matrix, terminal_gains
+from dnc_mpc_ros.core.transform import Reformulation
+from dnc_mpc_ros.examples.generated import neighbour_plant
+
+
+def test_neighbour_plant_has_the_framework_sparsity():
+    p = neighbour_plant(6)
+    n = p.n_blocks
+    assert p.n_total == 3 * 6 - 2
+    assert all((n[i, j] == 1) == (abs(i - j) <= 1) for i in range(6) for j in range(6))
+
+
+def test_cliques_cover_the_pattern_of_every_lmi():
+    p = neighbour_plant(10)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * 10, [1.0] * 10)
+    pat = lmi_pattern(p, r, K)
+    cl = chordal_cliques(pat)
+    covered = np.zeros_like(pat)
+    for c in cl:
+        covered[np.ix_(c, c)] = True
+    assert np.all(covered[pat])
+    assert max(len(c) for c in cl) < p.n_total // 2      # a real decomposition
+    # the pattern holds L(P) for random structured P
+    rng = np.random.default_rng(0)
+    P = []
+    for i in range(10):
+        G = rng.standard_normal((int(p.n_sub[i]),) * 2)
+        P.append(G @ G.T)
+    L = lmi_matrix(r, K, r.Pbar(p, P))
+    assert np.all(np.abs(L[~pat]) < 1e-12)
+
+
+def test_chordal_route_certifies_and_matches_the_dense_optimum():
+    p = neighbour_plant(12)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * 12, [1.0] * 12)
+    for obj in ('min_trace', 'closest'):
+        ch = design_lmi_chordal(p, r, K, objective=obj)
+        de = design_lmi(p, r, K, objective=obj)
+        assert ch.certificate.ok and certify(p, r, ch.K, ch.P).ok
+        assert ch.info['route'] == f'lmi-chordal/{obj}/clarabel'
+        # the same problem: the same optimum (to solver tolerance)
+        assert abs(ch.info['objective_value'] - de.info['objective_value']) <= (
+            1e-5 * max(1.0, abs(de.info['objective_value'])))
+        assert np.abs(ch.Pbar - de.Pbar).max() <= 1e-4 * np.abs(de.Pbar).max()
+
+
+def test_auto_structure_picks_the_chordal_route_when_it_splits():
+    p = neighbour_plant(20)                     # nhat = 58 >= CHORDAL_MIN_NHAT
+    d = DnCDesign.build(p, [1.0] * 20, [1.0] * 20)
+    assert d.terminal.info['route'] == 'lmi-chordal/closest/clarabel'
+    assert d.terminal.method == 'lmi/closest' and d.terminal.certificate.ok
+    small = DnCDesign.build(neighbour_plant(4), [1.0] * 4, [1.0] * 4)
+    assert small.terminal.info['route'] == 'lmi/closest/clarabel'
+
+
+def test_scaling_rows_have_the_documented_fields(tmp_path):
+    from dnc_mpc_ros.bench_scaling import run_scaling, scaling_row
+    row = scaling_row(3, samples=5)
+    for k in ('M', 'design_s', 'certify_s', 'local_median_us', 'centralized_median_us',
+              'route', 'nhat', 'peak_rss_mb'):
+        assert k in row
+    assert row['certificate_ok']
+    out = run_scaling((2, 3), samples=5, png=str(tmp_path / 's.png'), log=lambda s: None)
+    assert [r['M'] for r in out['rows']] == [2, 3] and (tmp_path / 's.png').stat().st_size > 0
+    json.dumps(out)
