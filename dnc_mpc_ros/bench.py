@@ -3,8 +3,11 @@
 Speed is measured here, never asserted in unit tests. For each design (the academic example
 and the vehicle) it times, over the same set of states: one node's ``(local)`` solve, the
 centralized solve, and one cooperative iteration of one node; and the plant's one-sample
-integration. States are drawn so that both regimes appear: "active" samples where a
-constraint binds (OSQP runs) and "free" samples where the unconstrained optimum is feasible.
+integration. For the vehicle, the same centralized MPC through do-mpc when it is installed
+(``requirements/bench.txt``; :mod:`.bench_dompc`), else that row is skipped with its reason.
+``--scaling`` runs only the scaling study (:mod:`.bench_scaling`). States are drawn so
+that both regimes appear: "active" samples where a constraint binds (OSQP runs) and "free"
+samples where the unconstrained optimum is feasible.
 """
 from __future__ import annotations
 
@@ -175,6 +178,10 @@ def run(args: argparse.Namespace) -> int:
         vstates = [np.concatenate(est.update(rng.uniform(-1, 1, 7) * scale))
                    for _ in range(args.samples)]
         results['vehicle'] = bench_design(ctrl.design, vstates)
+        from .bench_dompc import bench_dompc
+        results['vehicle']['do_mpc'] = bench_dompc(
+            ctrl.design, vstates, {k: results['vehicle'][k]['median_us']
+                                   for k in ('centralized', 'local')})
         results['vehicle']['plant_step_median_ms'] = 1e3 * benchmark_step(50, plant)
     _print(results)
     if not args.skip_ros:
@@ -197,6 +204,16 @@ def _print(results: dict) -> None:
                   f'{v["median_free_us"]:>9.1f}')
         print(f'{dname:<10} centralized / local median ratio: '
               f'{r["ratio_centralized_over_local"]:.2f}')
+        dm = r.get('do_mpc')
+        if dm and 'skipped' in dm:
+            print(f'{dname:<10} do-mpc row skipped: {dm["skipped"]}')
+        elif dm:
+            print(f'{dname:<10} do-mpc {dm["do_mpc_version"]} (IPOPT), the same centralized '
+                  f'MPC: median {dm["median_us"]:.1f} us, p99 {dm["p99_us"]:.1f} us over '
+                  f'{dm["count"]} states (plan = ours to {dm["plan_error_max"]:.1e} of the '
+                  f'torque span); do-mpc / our centralized = '
+                  f'{dm["ratio_dompc_over_centralized"]:.1f}, do-mpc / our D&C node = '
+                  f'{dm["ratio_dompc_over_local"]:.1f}')
         if 'plant_step_median_ms' in r:
             print(f'{dname:<10} plant one-sample integration (CVODES) median: '
                   f'{r["plant_step_median_ms"]:.3f} ms')
