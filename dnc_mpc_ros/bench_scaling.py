@@ -126,7 +126,10 @@ def plot_scaling(rows: list[dict], png: str) -> None:
     a2.set_ylabel('us per solve')
     a2.set_title('per-sample solve')
     a2.legend()
+    from matplotlib.ticker import NullLocator
     for a in (a1, a2):
+        a.set_xscale('log', base=2)
+        a.xaxis.set_minor_locator(NullLocator())
         a.set_xticks(M)
         a.set_xticklabels([str(m) for m in M])
         a.grid(True, which='both', alpha=0.3)
