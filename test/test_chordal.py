@@ -74,3 +74,37 @@ def test_scaling_rows_have_the_documented_fields(tmp_path):
     out = run_scaling((2, 3), samples=5, png=str(tmp_path / 's.png'), log=lambda s: None)
     assert [r['M'] for r in out['rows']] == [2, 3] and (tmp_path / 's.png').stat().st_size > 0
     json.dumps(out)
+
+
+def test_sparse_infeasible_problem_is_refused_with_a_chordal_farkas_certificate():
+    import pytest
+
+    from dnc_mpc_ros.core.chordal import chordal_infeasibility_certificate
+    from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, _subsystem_Pbar_maps,
+                                           closed_loops, infeasibility_certificate,
+                                           lyapunov_weight, solve_phat)
+    from scipy.linalg import block_diag
+    M = 20                                      # nhat = 58: the chordal route
+    p = neighbour_plant(M, coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2))
+    r = Reformulation.of(p)
+    with pytest.raises(InfeasibleDesignError, match='chordal') as info:
+        DnCDesign.build(p, [1.0] * M, [1.0] * M)
+    ev = info.value.evidence
+    assert ev['certified'] and ev['chordal']
+    # numpy: the partial Z's clique blocks are PSD (Grone: a PSD completion exists); the G_i
+    # and <Z, W> need only its entries; the bound exceeds 1e3 trace(Phat)
+    K = terminal_gains(r, [1.0] * M, [1.0] * M)
+    Z = np.zeros((p.n_total,) * 2)
+    for k, v in ev['Z_entries'].items():
+        x, y = map(int, k.split(','))
+        Z[x, y] = Z[y, x] = v
+    for c in chordal_cliques(lmi_pattern(p, r, K)):
+        assert np.linalg.eigvalsh(Z[np.ix_(c, c)]).min() >= 0.0
+    AK = block_diag(*closed_loops(r, K))
+    D = AK @ Z @ AK.T - Z
+    eps = -min(np.linalg.eigvalsh(D[np.ix_(ix, ix)]).min() for ix in _subsystem_Pbar_maps(p, r))
+    zw = float(np.sum(lyapunov_weight(r, K) * Z))
+    assert zw > 0 and zw / max(eps, 1e-300) >= 1e3 * np.trace(solve_phat(r, K))
+    # the dense certificate agrees on this size
+    assert infeasibility_certificate(p, r, K)['certified']
+    assert chordal_infeasibility_certificate(p, r, K)['certified']

@@ -22,8 +22,9 @@ from scipy.linalg import block_diag
 
 from .errors import DesignError, ModelError
 from .model import DistributedProblem, _frozen
-from .terminal import (_SDP_SOLVERS, NumericalDesignError, TerminalDesign, _finish,
-                       _subsystem_Pbar_maps, closed_loops, lyapunov_weight, solve_phat)
+from .terminal import (_SDP_SOLVERS, InfeasibleDesignError, NumericalDesignError,
+                       TerminalDesign, _finish, _subsystem_Pbar_maps, closed_loops,
+                       lyapunov_weight, solve_phat)
 from .transform import Reformulation
 
 
@@ -67,9 +68,9 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
     cliques of :func:`chordal_cliques` (same objectives, margin and certificate).
 
     Raises:
-        NumericalDesignError: the solver failed or is not optimal, or the certificate fails
-            (infeasibility is not concluded here: the dense route or the Farkas certificate of
-            :func:`~dnc_mpc_ros.core.terminal.infeasibility_certificate` decide that).
+        NumericalDesignError: the solver failed or is not optimal, or the certificate fails.
+        InfeasibleDesignError: the solver reports infeasibility and
+            :func:`chordal_infeasibility_certificate` confirms it.
     """
     import cvxpy as cp
 
@@ -152,6 +153,17 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
             prob.solve(solver=getattr(cp, name), **opts)
     except cp.error.SolverError as exc:
         raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
+    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+        ev = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+        if ev['certified']:
+            raise InfeasibleDesignError(
+                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
+                'satisfies it for these weights and gains; Farkas certificate on the chordal '
+                f"pattern: trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution, "
+                f"<Z, W> = {ev['Z_dot_W']:.3g}, min eig of Z's clique blocks = "
+                f"{ev['Z_min_eig']:.2g}, min eig G_i = {ev['G_min_eig']:.2g}", ev)
+        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
+                                   f'infeasibility is not certified ({ev["reason"]})')
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
         raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
     P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
@@ -166,3 +178,105 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
         return _finish(problem, reform, K, P, Phat, f'lmi/{objective}', info)
     except DesignError as exc:
         raise NumericalDesignError(str(exc)) from exc
+
+
+def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
+                                      K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """The Farkas certificate of :func:`~dnc_mpc_ros.core.terminal.infeasibility_certificate`
+    on the chordal pattern: ``Z`` only on the entries of the cliques, each clique's block
+    ``>= 0`` (so, by Grone's theorem, ``Z`` has a PSD completion; ``L(P)`` and the ``G_i`` only
+    see the pattern's entries, so the completion is never needed). Checked in numpy: the
+    solver's ``Z`` is shifted by ``delta I`` until every clique block is PSD, then ``G_i`` and
+    the bound ``trace(Pbar) >= (<Z, W> + margin trace Z) / eps`` are recomputed from it."""
+    import cvxpy as cp
+
+    from .terminal import INFEASIBLE_TRACE_FACTOR
+
+    W = lyapunov_weight(reform, K)
+    scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    idx = _subsystem_Pbar_maps(problem, reform)
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    ent: dict[tuple[int, int], int] = {}
+    for c in cliques:
+        for s in range(len(c)):
+            for t in range(s, len(c)):
+                ent.setdefault((int(c[s]), int(c[t])), len(ent))
+    ne = len(ent)
+
+    def key(x: int, y: int) -> int:
+        return ent[(x, y) if x <= y else (y, x)]
+
+    z = cp.Variable(ne)
+    cons = []
+    for c in cliques:                      # Z_C as a linear map of z
+        nc = len(c)
+        rows = [s + t * nc for t in range(nc) for s in range(nc)]
+        cols = [key(int(c[s]), int(c[t])) for t in range(nc) for s in range(nc)]
+        Mc = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(nc * nc, ne))
+        Zc = cp.reshape(Mc @ z, (nc, nc), order='F')
+        cons.append(0.5 * (Zc + Zc.T) >> 0)
+    AKs = sp.csr_matrix(AK)
+    G_maps = []
+    for ix in idx:                         # G_i = S_i (AK Z AK' - Z) S_i' as a map of z
+        ni = len(ix)
+        rows, cols, vals = [], [], []
+        for r in range(ni):
+            for c in range(ni):
+                a, b = int(ix[r]), int(ix[c])
+                ra, rb = AKs.getrow(a), AKs.getrow(b)
+                for x, vx in zip(ra.indices, ra.data):
+                    for y, vy in zip(rb.indices, rb.data):
+                        rows.append(r + c * ni)
+                        cols.append(key(int(x), int(y)))
+                        vals.append(vx * vy)
+                rows.append(r + c * ni)
+                cols.append(key(a, b))
+                vals.append(-1.0)
+        Mg = sp.csr_matrix((vals, (rows, cols)), shape=(ni * ni, ne))
+        G_maps.append((ni, Mg))
+        Gi = cp.reshape(Mg @ z, (ni, ni), order='F')
+        cons.append(0.5 * (Gi + Gi.T) >> 0)
+    diag = np.zeros(ne)
+    wv = np.zeros(ne)                       # <Z, W> = sum over entries, off-diagonal twice
+    for (x, y), e in ent.items():
+        diag[e] = 1.0 if x == y else 0.0
+        wv[e] = W[x, y] * (1.0 if x == y else 2.0)
+    cons.append(diag @ z == 1.0)
+    prob = cp.Problem(cp.Maximize(wv @ z / scale), cons)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', UserWarning)
+            prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as exc:
+        return {'certified': False, 'reason': f'chordal certificate SDP failed: {exc}'}
+    if z.value is None or prob.status not in ('optimal', 'optimal_inaccurate'):
+        return {'certified': False, 'reason': f'chordal certificate SDP {prob.status}'}
+    # numpy check: shift until every clique block is PSD, recompute G_i and the bound
+    zv = np.array(z.value, dtype=float)
+
+    def clique_min(v):
+        out = np.inf
+        for c in cliques:
+            Zc = np.array([[v[key(int(a), int(b))] for b in c] for a in c])
+            out = min(out, float(np.linalg.eigvalsh(Zc).min()))
+        return out
+    delta = max(0.0, -clique_min(zv))
+    if delta > 0:
+        zv = zv + (delta * (1.0 + 1e-6) + 1e-15) * diag
+    zv = zv / float(diag @ zv)
+    g_min = min(float(np.linalg.eigvalsh(
+        0.5 * ((Mg @ zv).reshape(ni, ni, order='F') + (Mg @ zv).reshape(ni, ni, order='F').T)
+    ).min()) for ni, Mg in G_maps)
+    zw = float(wv @ zv)
+    eps = max(0.0, -g_min)
+    bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
+    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(solve_phat(reform, K))))
+    certified = zw > 0 and bound >= threshold and clique_min(zv) >= 0.0
+    return {'certified': bool(certified),
+            'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
+            'Z_min_eig': clique_min(zv), 'G_min_eig': g_min, 'Z_dot_W': zw,
+            'trace_lower_bound': float(bound), 'threshold': threshold,
+            'cliques': len(cliques), 'nhat': nh, 'chordal': True,
+            'Z_entries': {f'{x},{y}': float(zv[e]) for (x, y), e in ent.items()}}

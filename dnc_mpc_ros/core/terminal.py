@@ -540,7 +540,8 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
     nh = reform.T.shape[0]
-    routes = fallback_routes(method, objective, _use_chordal(problem, reform, K, structure))
+    chordal = _use_chordal(problem, reform, K, structure)
+    routes = fallback_routes(method, objective, chordal)
     if not fallback:
         routes = routes[:1]
     requested = _route_name(routes[0])
@@ -578,7 +579,10 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
     # no route produced a certified design and no SDP reported infeasibility: ask directly
-    if nh > DENSE_CERTIFICATE_MAX_NHAT:
+    if chordal:
+        from .chordal import chordal_infeasibility_certificate
+        evidence = chordal_infeasibility_certificate(problem, reform, K)
+    elif nh > DENSE_CERTIFICATE_MAX_NHAT:
         evidence = {'certified': False,
                     'reason': f'the dense certificate SDP is skipped for nhat = {nh}'}
     else:

@@ -33,14 +33,17 @@ def random_problem(seed: int, M: int = 4, n_max: int = 2, a_scale: float = 0.6,
                                      u_lower=[-np.ones(1)] * M, u_upper=[np.ones(1)] * M, N=N)
 
 
-def neighbour_plant(M: int, seed: int = 0, N: int = 8, coupling: float = 0.1
-                    ) -> DistributedProblem:
+def neighbour_plant(M: int, seed: int = 0, N: int = 8, coupling: float = 0.1,
+                    a_neighbour: tuple[float, float] = (0.6, 0.9),
+                    b_neighbour: tuple[float, float] = (0.2, 0.5)) -> DistributedProblem:
     """The scaling study's plant: ``M`` subsystems on a line, input ``u_j`` acting on its own
     subsystem and its neighbours' (``n_ij = 1`` for ``|i - j| <= 1``, ``0`` beyond: the
     framework's sparsity), so ``nhat = 3M - 2`` and every virtual subsystem has at most 3
-    states. ``A_jj`` in ``[0.95, 1.05]`` (some open-loop unstable), ``A_ij`` in ``[0.6, 0.9]``,
-    ``B_jj = 1``, ``B_ij`` in ``+-[0.2, 0.5]``; ``Q_i = I + coupling (11' - I)`` (the states of
-    one subsystem coupled), ``R_j = 1``, ``rho_i = 1``, ``|u_j| <= 1``."""
+    states. ``A_jj`` in ``[0.95, 1.05]`` (some open-loop unstable), ``A_ij`` in
+    ``a_neighbour``, ``B_jj = 1``, ``B_ij`` in ``+-b_neighbour``; ``Q_i = I + coupling (11' -
+    I)`` (the states of one subsystem coupled), ``R_j = 1``, ``rho_i = 1``, ``|u_j| <= 1``.
+    With ``coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2)`` the LMI is
+    infeasible (certified, on the chordal pattern)."""
     rng = np.random.default_rng(seed)
     near = [[abs(i - j) <= 1 for j in range(M)] for i in range(M)]
     A, B = [], []
@@ -55,8 +58,8 @@ def neighbour_plant(M: int, seed: int = 0, N: int = 8, coupling: float = 0.1
                 A[i].append(np.array([[rng.uniform(0.95, 1.05)]]))
                 B[i].append(np.array([[1.0]]))
             else:
-                A[i].append(np.array([[rng.uniform(0.6, 0.9)]]))
-                B[i].append(np.array([[rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.5)]]))
+                A[i].append(np.array([[rng.uniform(*a_neighbour)]]))
+                B[i].append(np.array([[rng.choice([-1.0, 1.0]) * rng.uniform(*b_neighbour)]]))
     Q = []
     for i in range(M):
         n_i = sum(near[i])
