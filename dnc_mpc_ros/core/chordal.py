@@ -245,14 +245,21 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
         wv[e] = W[x, y] * (1.0 if x == y else 2.0)
     cons.append(diag @ z == 1.0)
     prob = cp.Problem(cp.Maximize(wv @ z / scale), cons)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter('ignore', UserWarning)
-            prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:
-        return {'certified': False, 'reason': f'chordal certificate SDP failed: {exc}'}
-    if z.value is None or prob.status not in ('optimal', 'optimal_inaccurate'):
-        return {'certified': False, 'reason': f'chordal certificate SDP {prob.status}'}
+    reasons = []
+    for name in ('clarabel', 'scs'):
+        solver, opts = _SDP_SOLVERS[name]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                prob.solve(solver=getattr(cp, solver), **opts)
+        except cp.error.SolverError as exc:
+            reasons.append(f'chordal certificate SDP ({name}) failed: {exc}')
+            continue
+        if z.value is not None and prob.status in ('optimal', 'optimal_inaccurate'):
+            break
+        reasons.append(f'chordal certificate SDP ({name}) {prob.status}')
+    else:
+        return {'certified': False, 'reason': '; '.join(reasons)}
     # numpy check: shift until every clique block is PSD, recompute G_i and the bound
     zv = np.array(z.value, dtype=float)
 

@@ -263,7 +263,7 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
     except cp.error.SolverError as exc:
         raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
     if prob.status in ('infeasible', 'infeasible_inaccurate'):
-        evidence = infeasibility_certificate(problem, reform, K, margin=margin)
+        evidence = certify_infeasible(problem, reform, K, margin=margin)
         if evidence['certified']:
             raise InfeasibleDesignError(
                 f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
@@ -282,6 +282,21 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
                         'objective_value': float(prob.value) * unit})
     except DesignError as exc:
         raise NumericalDesignError(str(exc)) from exc
+
+
+def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
+                       K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """The Farkas certificate the design uses: on the chordal pattern
+    (:func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: only the cliques'
+    entries of ``Z``, sparse maps) when its largest clique has at most
+    :data:`DENSE_CERTIFICATE_MAX_NHAT` states, else skipped (not certified, with the reason)."""
+    from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
+
+    biggest = max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    if biggest > DENSE_CERTIFICATE_MAX_NHAT:
+        return {'certified': False, 'reason': f'the certificate SDP is skipped: a clique of '
+                                              f'{biggest} > {DENSE_CERTIFICATE_MAX_NHAT} states'}
+    return chordal_infeasibility_certificate(problem, reform, K, margin=margin)
 
 
 def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
@@ -465,8 +480,9 @@ def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
 
-#: above this ``nhat`` the dense infeasibility certificate is skipped (one ``nhat x nhat``
-#: PSD variable: Clarabel's dense cone block has about ``(nhat^2 / 2)^2`` entries)
+#: the infeasibility certificate is skipped when the LMI pattern's largest clique is bigger
+#: (a PSD variable of that size: Clarabel's dense cone block has about ``(n^2 / 2)^2`` entries;
+#: the dense cvxpy form of :func:`infeasibility_certificate` took 17 GB at ``nhat = 190``)
 DENSE_CERTIFICATE_MAX_NHAT = 120
 #: above this ``nhat`` the Corollary 1 LP is skipped (its constraint matrix is built dense,
 #: about ``nhat^4 / 2`` entries)
@@ -579,14 +595,7 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
     # no route produced a certified design and no SDP reported infeasibility: ask directly
-    if chordal:
-        from .chordal import chordal_infeasibility_certificate
-        evidence = chordal_infeasibility_certificate(problem, reform, K)
-    elif nh > DENSE_CERTIFICATE_MAX_NHAT:
-        evidence = {'certified': False,
-                    'reason': f'the dense certificate SDP is skipped for nhat = {nh}'}
-    else:
-        evidence = infeasibility_certificate(problem, reform, K)
+    evidence = certify_infeasible(problem, reform, K)
     lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
     if evidence['certified']:
         exc = InfeasibleDesignError(
