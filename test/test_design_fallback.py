@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag
 
+from dnc_mpc_ros.core.chordal import chordal_cliques, lmi_pattern
 from dnc_mpc_ros.core.design import DnCDesign
 from dnc_mpc_ros.core.design_cache import build_cached, cache_path
 from dnc_mpc_ros.core.errors import DesignError
@@ -126,8 +127,13 @@ def test_infeasible_problem_is_refused_with_a_farkas_certificate():
     # check the certificate in numpy: Z >= 0, G_i = S_i(AK Z AK' - Z)S_i' >= -eps I,
     # <Z, W> > 0, so any solution has trace(Pbar) >= (<Z, W>) / eps, far above trace(Phat)
     K = terminal_gains(r, ONES, ONES)
-    Z = np.array(ev['Z'])
-    assert np.linalg.eigvalsh(Z).min() >= -1e-12 and abs(np.trace(Z) - 1) < 1e-9
+    Z = np.zeros((p.n_total,) * 2)      # Z on the LMI pattern's cliques (here: one clique)
+    for k, v in ev['Z_entries'].items():
+        x, y = map(int, k.split(','))
+        Z[x, y] = Z[y, x] = v
+    for c in chordal_cliques(lmi_pattern(p, r, K)):
+        assert np.linalg.eigvalsh(Z[np.ix_(c, c)]).min() >= 0.0
+    assert abs(np.trace(Z) - 1) < 1e-9
     AK = block_diag(*closed_loops(r, K))
     D = AK @ Z @ AK.T - Z
     eps = -min(np.linalg.eigvalsh(D[np.ix_(ix, ix)]).min() for ix in _subsystem_Pbar_maps(p, r))

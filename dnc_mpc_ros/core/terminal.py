@@ -318,6 +318,9 @@ def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation
     scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
     AK = block_diag(*closed_loops(reform, K))
     nh = AK.shape[0]
+    if nh > DENSE_CERTIFICATE_MAX_NHAT:
+        return {'certified': False, 'reason': f'the dense certificate SDP is skipped for '
+                                              f'nhat = {nh} > {DENSE_CERTIFICATE_MAX_NHAT}'}
     idx = _subsystem_Pbar_maps(problem, reform)
     Z = cp.Variable((nh, nh), PSD=True)
     D = AK @ Z @ AK.T - Z
