@@ -139,3 +139,13 @@ def test_infeasible_problem_is_refused_with_a_farkas_certificate():
     eps = -min(np.linalg.eigvalsh(D[np.ix_(ix, ix)]).min() for ix in _subsystem_Pbar_maps(p, r))
     zw = float(np.sum(lyapunov_weight(r, K) * Z))
     assert zw > 0 and zw / max(eps, 1e-300) >= 1e3 * np.trace(solve_phat(r, K))
+
+
+def test_chordal_route_falls_back_too(monkeypatch):
+    p = random_problem(2)
+    _fail_first_solves(monkeypatch, 1)
+    t = design_terminal(p, Reformulation.of(p), ONES, ONES, structure='chordal')
+    assert t.info['requested'] == 'lmi-chordal/closest/clarabel'
+    assert t.info['route'] == 'lmi-chordal/min_trace/clarabel' and t.certificate.ok
+    with pytest.raises(ValueError, match='structure'):
+        design_terminal(p, Reformulation.of(p), ONES, ONES, structure='banded')
