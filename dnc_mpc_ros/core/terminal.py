@@ -388,76 +388,83 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
                 var_r.append(r)
                 var_c.append(c)
     nv = len(var_i)
-    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k
+    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k; every
+    # matrix below is sparse (the G_k are local), so the LP's size is O(nhat^2) nonzeros
     tri = np.triu_indices(nh)
-    Gcols = np.empty((tri[0].size, nv))
+    ne = tri[0].size
+    pos = np.full((nh, nh), -1, dtype=np.int64)
+    pos[tri] = np.arange(ne)
+    AKs = sp.csr_matrix(AK)
+    g_rows, g_cols, g_vals = [], [], []
     trace_cost = np.empty(nv)
     for k in range(nv):
         i, r, c = var_i[k], var_r[k], var_c[k]
-        E = np.zeros((nh, nh))
-        a, b = idx[i][r], idx[i][c]
-        E[a, b] += problem.rho[i]
+        a, b = int(idx[i][r]), int(idx[i][c])
+        E = sp.coo_matrix(([problem.rho[i]], ([a], [b])), shape=(nh, nh)).tocsr()
         if a != b:
-            E[b, a] += problem.rho[i]
-        G = E - AK.T @ E @ AK
-        Gcols[:, k] = G[tri]
-        trace_cost[k] = np.trace(E)
+            E = E + E.T
+        G = (E - AKs.T @ E @ AKs).tocoo()
+        keep = (G.row <= G.col) & (G.data != 0.0)
+        g_rows.append(pos[G.row[keep], G.col[keep]])
+        g_cols.append(np.full(int(keep.sum()), k))
+        g_vals.append(G.data[keep])
+        trace_cost[k] = problem.rho[i] * (1.0 if a == b else 0.0)
+    Gm = sp.csr_matrix((np.concatenate(g_vals), (np.concatenate(g_rows),
+                                                 np.concatenate(g_cols))), shape=(ne, nv))
     D0 = -(Phat - AK.T @ Phat @ AK)
     d0 = D0[tri]
     diag_mask = tri[0] == tri[1]
     off = np.flatnonzero(~diag_mask)
+    diag_pos = np.flatnonzero(diag_mask)
     # auxiliaries: t_e >= |D_e| for each off-diagonal entry e of D
     n_t = off.size
-    rows, rhs = [], []
+    t_index = np.full(ne, -1, dtype=np.int64)
+    t_index[off] = np.arange(n_t)
+    I_t = sp.identity(n_t, format='csr')
     # +-(d0 + G p)_e - t_e <= 0  ->  +-G_e p - t_e <= -+d0_e
-    A1 = np.hstack([Gcols[off], -np.eye(n_t)])
-    A2 = np.hstack([-Gcols[off], -np.eye(n_t)])
-    rows += [A1, A2]
-    rhs += [-d0[off], d0[off]]
+    A1 = sp.hstack([Gm[off], -I_t])
+    A2 = sp.hstack([-Gm[off], -I_t])
     # diagonal dominance: sum_{c != r} t_rc - D_rr <= 0
-    pos_of = {(int(a), int(b)): e for e, (a, b) in enumerate(zip(tri[0][off], tri[1][off]))}
-    diag_pos = np.flatnonzero(diag_mask)
-    A3 = np.zeros((nh, nv + n_t))
-    b3 = np.zeros(nh)
-    for rr, e_d in enumerate(diag_pos):
-        r = int(tri[0][e_d])
-        A3[rr, :nv] = -Gcols[e_d]
-        b3[rr] = d0[e_d]
-        for c in range(nh):
-            if c != r:
-                A3[rr, nv + pos_of[(min(r, c), max(r, c))]] = 1.0
-    rows.append(A3)
-    rhs.append(b3)
+    r3, c3 = [], []
+    for r in range(nh):
+        cs = np.delete(np.arange(nh), r)
+        r3.append(np.full(cs.size, r))
+        c3.append(t_index[pos[np.minimum(r, cs), np.maximum(r, cs)]])
+    T3 = sp.csr_matrix((np.ones(sum(x.size for x in r3)),
+                        (np.concatenate(r3), np.concatenate(c3))), shape=(nh, n_t))
+    A3 = sp.hstack([-Gm[diag_pos], T3])
+    b3 = d0[diag_pos]
     # each P_i diagonally dominant with diagonal >= margin: |P_rc| <= s_rc, sum s - P_rr <= -m
-    n_s = sum(1 for k in range(nv) if var_r[k] != var_c[k])
-    A_all = np.vstack(rows)
-    A_all = np.hstack([A_all, np.zeros((A_all.shape[0], n_s))])
-    b_all = np.concatenate(rhs)
-    s_index = {}
-    s_rows, s_rhs = [], []
-    s_pos = nv + n_t
-    for k in range(nv):
-        if var_r[k] != var_c[k]:
-            s_index[k] = s_pos
-            for sign in (1.0, -1.0):
-                row = np.zeros(nv + n_t + n_s)
-                row[k] = sign
-                row[s_pos] = -1.0
-                s_rows.append(row)
-                s_rhs.append(0.0)
-            s_pos += 1
+    off_vars = [k for k in range(nv) if var_r[k] != var_c[k]]
+    n_s = len(off_vars)
+    ncol = nv + n_t + n_s
+    s_index = {k: nv + n_t + q for q, k in enumerate(off_vars)}
+    sr, sc, sv, s_rhs = [], [], [], []
+    row = 0
+    for k, sp_k in s_index.items():
+        for sign in (1.0, -1.0):
+            sr += [row, row]
+            sc += [k, sp_k]
+            sv += [sign, -1.0]
+            s_rhs.append(0.0)
+            row += 1
     diag_var = {(var_i[k], var_r[k]): k for k in range(nv) if var_r[k] == var_c[k]}
     for i, ix in enumerate(idx):
         for r in range(len(ix)):
-            row = np.zeros(nv + n_t + n_s)
-            row[diag_var[(i, r)]] = -1.0
+            sr.append(row)
+            sc.append(diag_var[(i, r)])
+            sv.append(-1.0)
             for k, sp_k in s_index.items():
                 if var_i[k] == i and (var_r[k] == r or var_c[k] == r):
-                    row[sp_k] = 1.0
-            s_rows.append(row)
+                    sr.append(row)
+                    sc.append(sp_k)
+                    sv.append(1.0)
             s_rhs.append(-margin)
-    A_ub = sp.csr_matrix(np.vstack([A_all] + ([np.array(s_rows)] if s_rows else [])))
-    b_ub = np.concatenate([b_all, np.array(s_rhs)])
+            row += 1
+    A_s = sp.csr_matrix((sv, (sr, sc)), shape=(row, ncol))
+    pad = sp.csr_matrix((2 * n_t + nh, n_s))
+    A_ub = sp.vstack([sp.hstack([sp.vstack([A1, A2, A3]), pad]), A_s]).tocsr()
+    b_ub = np.concatenate([-d0[off], d0[off], b3, np.array(s_rhs)])
     cost = np.concatenate([trace_cost, np.zeros(n_t + n_s)])
     bounds = [(None, None)] * nv + [(0, None)] * (n_t + n_s)
     res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method='highs')
@@ -487,9 +494,9 @@ def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
 #: (a PSD variable of that size: Clarabel's dense cone block has about ``(n^2 / 2)^2`` entries;
 #: the dense cvxpy form of :func:`infeasibility_certificate` took 17 GB at ``nhat = 190``)
 DENSE_CERTIFICATE_MAX_NHAT = 120
-#: above this ``nhat`` the Corollary 1 LP is skipped (its constraint matrix is built dense,
-#: about ``nhat^4 / 2`` entries)
-DD_LP_MAX_NHAT = 80
+#: above this ``nhat`` the Corollary 1 LP is skipped (sparse, but with ``nhat^2`` rows and
+#: dense ``nhat x nhat`` data: 0.4 s at ``nhat = 190``)
+DD_LP_MAX_NHAT = 2000
 #: ``structure='auto'`` uses the chordal decomposition from this ``nhat`` on, when it splits
 #: the LMI (largest clique at most half of ``nhat``)
 CHORDAL_MIN_NHAT = 48
