@@ -7,7 +7,9 @@ side (:data:`VARIANTS`); and the plant's one-sample integration. States are draw
 both regimes appear: "active" samples where a constraint binds (the QP solver runs) and
 "free" samples where the unconstrained optimum is feasible (the shortcut answers, where it
 is on). ``vehicle_x3``: the vehicle's states at three times the spread, for more "active"
-samples.
+samples. For the vehicle, the same centralized MPC through do-mpc when it is installed
+(``requirements/bench.txt``; :mod:`.bench_dompc`), else that row is skipped with its reason.
+``--scaling`` runs only the scaling study (:mod:`.bench_scaling`).
 """
 from __future__ import annotations
 
@@ -35,6 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='alternations of floor and runs (default 2)')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations p of the dnc_iter row (default 5)')
+    parser.add_argument('--scaling', action='store_true',
+                        help='only the scaling study: design, certificate, node and '
+                             'centralized solve against the number of subsystems M')
+    parser.add_argument('--scaling-m', type=int, nargs='+', default=None, metavar='M',
+                        help='the M of the scaling study (default 2 4 8 16 32 64)')
+    parser.add_argument('--scaling-samples', type=int, default=100,
+                        help='states per M in the scaling study (default 100)')
+    parser.add_argument('--png', default='bench_scaling.png',
+                        help='the scaling study\'s figure (default bench_scaling.png)')
 
 
 #: The solver variants timed side by side: (label, qp_backend, unconstrained shortcut; None:
@@ -170,6 +181,19 @@ def _print_ros(r: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     from .examples.academic import load_academic
 
+    if args.scaling:
+        from .bench_scaling import DEFAULT_MS, run_scaling
+        print('scaling study: neighbour-coupled plant, nhat = 3M - 2, N = 8 (one process per M)')
+        res = run_scaling(tuple(args.scaling_m or DEFAULT_MS), args.scaling_samples, args.seed,
+                          png=args.png)
+        if 'local_median_growth' in res:
+            a, b = res['local_growth_span']
+            print(f'D&C node median, M = {b} over M = {a}: {res["local_median_growth"]:.2f}x')
+        print(f'wrote {args.png}')
+        if args.json_path:
+            Path(args.json_path).write_text(json.dumps({'scaling': res}, indent=1))
+            print(f'wrote {args.json_path}')
+        return 0
     if args.ros_only:
         results = {'ros': bench_ros(args.ros_repeats, args.iterations)}
         _print_ros(results['ros'])
@@ -196,6 +220,10 @@ def run(args: argparse.Namespace) -> int:
         # the same states at 3 times the spread: constraints bind in about a fifth of the
         # local solves (against 2 %), so the "active" columns rest on more samples
         results['vehicle_x3'] = bench_design(ctrl.design, [3.0 * x for x in vstates])
+        from .bench_dompc import bench_dompc
+        ours = results['vehicle']['daqp']   # the default backend (config/controller.yaml)
+        results['vehicle']['do_mpc'] = bench_dompc(
+            ctrl.design, vstates, {k: ours[k]['median_us'] for k in ('centralized', 'local')})
         results['vehicle']['plant_step_median_ms'] = 1e3 * benchmark_step(50, plant)
     _print(results)
     if not args.skip_ros:
@@ -224,6 +252,16 @@ def _print(results: dict) -> None:
                       f'{v["median_free_us"]:>9.1f} {base / v["median_active_us"]:>7.2f}')
         print(f'{dname:<10} largest deviation between the solvers\' solutions (input units): '
               f'{r["max_solution_deviation"]:.1e}')
+        dm = r.get('do_mpc')
+        if dm and 'skipped' in dm:
+            print(f'{dname:<10} do-mpc row skipped: {dm["skipped"]}')
+        elif dm:
+            print(f'{dname:<10} do-mpc {dm["do_mpc_version"]} (IPOPT), the same centralized '
+                  f'MPC: median {dm["median_us"]:.1f} us, p99 {dm["p99_us"]:.1f} us over '
+                  f'{dm["count"]} states (plan = ours to {dm["plan_error_max"]:.1e} of the '
+                  f'torque span); do-mpc / our centralized (daqp) = '
+                  f'{dm["ratio_dompc_over_centralized"]:.1f}, do-mpc / our D&C node = '
+                  f'{dm["ratio_dompc_over_local"]:.1f}')
         if 'plant_step_median_ms' in r:
             print(f'{dname:<10} plant one-sample integration (CVODES) median: '
                   f'{r["plant_step_median_ms"]:.3f} ms')

@@ -41,8 +41,12 @@ class DnCDesign:
 
     @classmethod
     def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
-              method: str = 'lmi', objective: str = 'closest') -> 'DnCDesign':
-        """ModelError naming the argument: ``problem`` a DistributedProblem, ``QL`` (``Q_L``)
+              method: str = 'lmi', objective: str = 'closest', fallback: bool = True,
+              structure: str = 'auto') -> 'DnCDesign':
+        """Design with the fallback chain of :func:`~dnc_mpc_ros.core.terminal.design_terminal`
+        (``terminal.method`` / ``terminal.info['route']`` say which route produced it).
+
+        ModelError naming the argument: ``problem`` a DistributedProblem, ``QL`` (``Q_L``)
         and ``RL`` (``R_L``) one weight per virtual subsystem (shapes are checked by
         :func:`.terminal.terminal_gains`)."""
         if not isinstance(problem, DistributedProblem):
@@ -58,7 +62,8 @@ class DnCDesign:
                 raise ModelError(name, f'needs one weight per virtual subsystem '
                                        f'({problem.M}), got {count}')
         reform = Reformulation.of(problem)
-        terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
+        terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
+                                   fallback=fallback, structure=structure)
         return cls.from_terminal(problem, reform, terminal)
 
     @classmethod
@@ -124,6 +129,8 @@ class DnCDesign:
         t = self.terminal
         return {
             'method': t.method,
+            'route': t.info.get('route', t.method),
+            'requested': t.info.get('requested', t.info.get('route', t.method)),
             'K': [k.tolist() for k in t.K],
             'P': [p.tolist() for p in t.P],
             'Phat_norm': float(np.linalg.norm(t.Phat)),

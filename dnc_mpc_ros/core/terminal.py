@@ -32,6 +32,23 @@ from .transform import Reformulation
 CERTIFICATE_RTOL = 1e-9
 
 
+class NumericalDesignError(DesignError):
+    """A route that failed for numerics (solver error, inaccurate status, failed certificate):
+    no statement about feasibility, so the fallback chain tries the next route."""
+
+
+class InfeasibleDesignError(DesignError):
+    """``(requirement1)`` has no structured solution, with the evidence.
+
+    Attributes:
+        evidence: the numpy-checked Farkas certificate (:func:`infeasibility_certificate`).
+    """
+
+    def __init__(self, message: str, evidence: dict):
+        self.evidence = evidence
+        super().__init__(message)
+
+
 def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Discrete LQR gain ``K`` for ``u = K x`` (note the sign: ``A + B K`` is Schur)."""
     X = solve_discrete_are(A, B, Q, R)
@@ -88,7 +105,11 @@ class TerminalDesign:
         Pbar: ``T' diag(rho_i P_i) T``.
         Phat: the solution of ``(ARECen)``.
         certificate: the independent check.
-        method: ``'lmi'`` or ``'dd'`` (Corollary 1), and its objective.
+        method: the route that produced it: ``'lmi/closest'``, ``'lmi/min_trace'`` or
+            ``'dd/min_trace'`` (Corollary 1).
+        info: ``route`` (with the solver, e.g. ``'lmi/min_trace/clarabel'``), ``requested``
+            (the first route asked for), ``attempts`` (the routes that failed before, with
+            their messages), ``fallback`` (whether any did), and the solver's status.
     """
 
     K: tuple[np.ndarray, ...]
@@ -174,23 +195,46 @@ def _subsystem_Pbar_maps(problem: DistributedProblem, reform: Reformulation):
     return [inv[offsets[i]:offsets[i + 1]] for i in range(problem.M)]
 
 
+#: the solvers the fallback chain can use for the SDP, with their settings
+_SDP_SOLVERS = {'clarabel': ('CLARABEL', {}),
+                'scs': ('SCS', {'eps_abs': 1e-9, 'eps_rel': 1e-9, 'max_iters': 20_000})}
+
+#: the infeasibility certificate counts when it proves every solution has
+#: ``trace(Pbar) >= INFEASIBLE_TRACE_FACTOR * max(1, trace(Phat))`` (``Pbar >= Phat`` always)
+INFEASIBLE_TRACE_FACTOR = 1e3
+
+
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
-               objective: str = 'closest', margin: float = 1e-7) -> TerminalDesign:
-    """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy + Clarabel).
+               objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
+               normalize: bool = False) -> TerminalDesign:
+    """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy).
 
     Args:
         objective: ``'closest'`` minimizes ``||Pbar - Phat||_F``; ``'min_trace'`` minimizes
             ``trace(Pbar)``.
         margin: the LMI is imposed as ``<= -margin * scale * I`` and ``P_i >= margin * scale * I``
             so that solver tolerances cannot push the certificate over zero.
+        solver: ``'clarabel'`` (interior point) or ``'scs'`` (first order).
+        normalize: solve for ``P / scale`` (the data ``W``, ``Phat`` divided by ``scale``), a
+            better conditioned but equivalent problem (the LMI is homogeneous in ``(P, W)``).
+
+    Raises:
+        NumericalDesignError: the solver failed or gave an inaccurate status, or its answer
+            fails the numpy certificate.
+        InfeasibleDesignError: the solver reports infeasibility and the Farkas certificate of
+            :func:`infeasibility_certificate` confirms it.
     """
     import cvxpy as cp
 
     if objective not in ('closest', 'min_trace'):
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
+    if solver not in _SDP_SOLVERS:
+        raise ModelError('solver', f'must be one of {sorted(_SDP_SOLVERS)}, got {solver!r}')
+    route = f'lmi/{objective}/{solver}' + ('/normalized' if normalize else '')
     Phat = solve_phat(reform, K)
     W = lyapunov_weight(reform, K)
     scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    unit = scale if normalize else 1.0          # the data are divided by this
     AK = block_diag(*closed_loops(reform, K))
     nh = reform.T.shape[0]
     idx = _subsystem_Pbar_maps(problem, reform)
@@ -201,27 +245,125 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         S = np.zeros((len(ix), nh))
         S[np.arange(len(ix)), ix] = 1.0
         Pbar = Pbar + problem.rho[i] * (S.T @ Pvars[i] @ S)
-    L = AK.T @ Pbar @ AK - Pbar + W
-    cons = [0.5 * (L + L.T) << -margin * scale * np.eye(nh)]
-    cons += [p >> margin * scale * np.eye(p.shape[0]) for p in Pvars]
+    L = AK.T @ Pbar @ AK - Pbar + W / unit
+    m_eff = margin * scale / unit
+    cons = [0.5 * (L + L.T) << -m_eff * np.eye(nh)]
+    cons += [p >> m_eff * np.eye(p.shape[0]) for p in Pvars]
     if objective == 'closest':
-        obj = cp.Minimize(cp.norm(Pbar - Phat, 'fro'))
+        obj = cp.Minimize(cp.norm(Pbar - Phat / unit, 'fro'))
     else:
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
+    name, opts = _SDP_SOLVERS[solver]
     try:
         with warnings.catch_warnings():
             # 'optimal_inaccurate' is reported in info; the numpy certificate decides.
             warnings.simplefilter('ignore', UserWarning)
-            prob.solve(solver=cp.CLARABEL)
+            prob.solve(solver=getattr(cp, name), **opts)
     except cp.error.SolverError as exc:
-        raise DesignError(f'LMI (requirement1): solver failed: {exc}') from exc
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
+    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+        evidence = certify_infeasible(problem, reform, K, margin=margin)
+        if evidence['certified']:
+            raise InfeasibleDesignError(
+                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
+                'satisfies it for these weights and gains; Farkas certificate: '
+                f"trace(Pbar) >= {evidence['trace_lower_bound']:.3g} for any solution, "
+                f"<Z, W> = {evidence['Z_dot_W']:.3g}, min eig Z = {evidence['Z_min_eig']:.2g}, "
+                f"min eig G_i = {evidence['G_min_eig']:.2g}", evidence)
+        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
+                                   f'infeasibility is not certified ({evidence["reason"]})')
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
-        raise DesignError(f'LMI (requirement1) is {prob.status}: no structured P_i satisfies it '
-                          'for these weights and gains')
-    P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
-    return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
-                   {'solver_status': prob.status, 'objective_value': float(prob.value)})
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+    P = tuple(_frozen(unit * 0.5 * (p.value + p.value.T)) for p in Pvars)
+    try:
+        return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
+                       {'route': route, 'solver_status': prob.status,
+                        'objective_value': float(prob.value) * unit})
+    except DesignError as exc:
+        raise NumericalDesignError(str(exc)) from exc
+
+
+def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
+                       K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """The Farkas certificate the design uses: on the chordal pattern
+    (:func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: only the cliques'
+    entries of ``Z``, sparse maps) when its largest clique has at most
+    :data:`DENSE_CERTIFICATE_MAX_NHAT` states, else skipped (not certified, with the reason)."""
+    from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
+
+    biggest = max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    if biggest > DENSE_CERTIFICATE_MAX_NHAT:
+        return {'certified': False, 'reason': f'the certificate SDP is skipped: a clique of '
+                                              f'{biggest} > {DENSE_CERTIFICATE_MAX_NHAT} states'}
+    return chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+
+
+def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
+                              K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """A Farkas certificate that ``(requirement1)`` has no structured solution, checked in numpy.
+
+    ``Z >= 0`` with ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i' >= 0`` for every subsystem ``i``
+    (``S_i`` selects ``x_i``'s rows of ``xbar``) and ``<Z, W> > 0`` proves infeasibility: for any
+    ``P_i > 0`` with ``L(P) <= 0``, ``0 <= <Z, -L(P)> = -<Z, W> - sum_i rho_i <G_i, P_i>``.
+    With the solver's ``Z`` (projected onto the PSD cone) ``G_i >= -eps I`` only, and the same
+    identity gives a rigorous lower bound ``trace(Pbar) >= (<Z, W> + margin) / eps`` on every
+    solution (``Pbar >= Phat`` always: the certificate is exact when ``eps = 0``). It counts
+    when that bound exceeds :data:`INFEASIBLE_TRACE_FACTOR` ``* max(1, trace(Phat))``, i.e. no
+    solution exists below that size. The SDP for ``Z`` is solved by Clarabel, then SCS.
+    """
+    import cvxpy as cp
+
+    W = lyapunov_weight(reform, K)
+    scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    if nh > DENSE_CERTIFICATE_MAX_NHAT:
+        return {'certified': False, 'reason': f'the dense certificate SDP is skipped for '
+                                              f'nhat = {nh} > {DENSE_CERTIFICATE_MAX_NHAT}'}
+    idx = _subsystem_Pbar_maps(problem, reform)
+    Z = cp.Variable((nh, nh), PSD=True)
+    D = AK @ Z @ AK.T - Z
+    cons = [cp.trace(Z) == 1.0]
+    for ix in idx:
+        Gi = D[ix][:, ix]
+        cons.append(0.5 * (Gi + Gi.T) >> 0)
+    prob = cp.Problem(cp.Maximize(cp.trace(W @ Z) / scale), cons)
+    reasons = []
+    for name in ('clarabel', 'scs'):
+        solver, opts = _SDP_SOLVERS[name]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                prob.solve(solver=getattr(cp, solver), **opts)
+        except cp.error.SolverError as exc:
+            reasons.append(f'certificate SDP ({name}) failed: {exc}')
+            continue
+        if Z.value is not None and prob.status in ('optimal', 'optimal_inaccurate'):
+            break
+        reasons.append(f'certificate SDP ({name}) {prob.status}')
+    else:
+        return {'certified': False, 'reason': '; '.join(reasons)}
+    # numpy check, independent of the solver: project Z onto the PSD cone, recompute G_i
+    lam, V = np.linalg.eigh(0.5 * (Z.value + Z.value.T))
+    Zp = (V * np.clip(lam, 0.0, None)) @ V.T
+    Zp = Zp / np.trace(Zp)
+    Dp = AK @ Zp @ AK.T - Zp
+    g_min = min(float(np.linalg.eigvalsh(0.5 * (Dp[np.ix_(ix, ix)] + Dp[np.ix_(ix, ix)].T)).min())
+                for ix in idx)
+    zw = float(np.sum(W * Zp))
+    # sum_i rho_i <G_i, P_i> >= -eps sum_i rho_i tr P_i = -eps trace(Pbar), so any solution
+    # has trace(Pbar) >= (<Z, W> + margin * scale) / eps
+    eps = max(0.0, -g_min)
+    bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
+    Phat = solve_phat(reform, K)
+    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(Phat)))
+    certified = zw > 0 and bound >= threshold
+    return {'certified': bool(certified),
+            'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
+            'Z_min_eig': float(np.linalg.eigvalsh(Zp).min()), 'G_min_eig': g_min,
+            'Z_dot_W': zw, 'trace_lower_bound': float(bound), 'threshold': threshold,
+            'Z': Zp.tolist()}
 
 
 def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
@@ -246,76 +388,83 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
                 var_r.append(r)
                 var_c.append(c)
     nv = len(var_i)
-    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k
+    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k; every
+    # matrix below is sparse (the G_k are local), so the LP's size is O(nhat^2) nonzeros
     tri = np.triu_indices(nh)
-    Gcols = np.empty((tri[0].size, nv))
+    ne = tri[0].size
+    pos = np.full((nh, nh), -1, dtype=np.int64)
+    pos[tri] = np.arange(ne)
+    AKs = sp.csr_matrix(AK)
+    g_rows, g_cols, g_vals = [], [], []
     trace_cost = np.empty(nv)
     for k in range(nv):
         i, r, c = var_i[k], var_r[k], var_c[k]
-        E = np.zeros((nh, nh))
-        a, b = idx[i][r], idx[i][c]
-        E[a, b] += problem.rho[i]
+        a, b = int(idx[i][r]), int(idx[i][c])
+        E = sp.coo_matrix(([problem.rho[i]], ([a], [b])), shape=(nh, nh)).tocsr()
         if a != b:
-            E[b, a] += problem.rho[i]
-        G = E - AK.T @ E @ AK
-        Gcols[:, k] = G[tri]
-        trace_cost[k] = np.trace(E)
+            E = E + E.T
+        G = (E - AKs.T @ E @ AKs).tocoo()
+        keep = (G.row <= G.col) & (G.data != 0.0)
+        g_rows.append(pos[G.row[keep], G.col[keep]])
+        g_cols.append(np.full(int(keep.sum()), k))
+        g_vals.append(G.data[keep])
+        trace_cost[k] = problem.rho[i] * (1.0 if a == b else 0.0)
+    Gm = sp.csr_matrix((np.concatenate(g_vals), (np.concatenate(g_rows),
+                                                 np.concatenate(g_cols))), shape=(ne, nv))
     D0 = -(Phat - AK.T @ Phat @ AK)
     d0 = D0[tri]
     diag_mask = tri[0] == tri[1]
     off = np.flatnonzero(~diag_mask)
+    diag_pos = np.flatnonzero(diag_mask)
     # auxiliaries: t_e >= |D_e| for each off-diagonal entry e of D
     n_t = off.size
-    rows, rhs = [], []
+    t_index = np.full(ne, -1, dtype=np.int64)
+    t_index[off] = np.arange(n_t)
+    I_t = sp.identity(n_t, format='csr')
     # +-(d0 + G p)_e - t_e <= 0  ->  +-G_e p - t_e <= -+d0_e
-    A1 = np.hstack([Gcols[off], -np.eye(n_t)])
-    A2 = np.hstack([-Gcols[off], -np.eye(n_t)])
-    rows += [A1, A2]
-    rhs += [-d0[off], d0[off]]
+    A1 = sp.hstack([Gm[off], -I_t])
+    A2 = sp.hstack([-Gm[off], -I_t])
     # diagonal dominance: sum_{c != r} t_rc - D_rr <= 0
-    pos_of = {(int(a), int(b)): e for e, (a, b) in enumerate(zip(tri[0][off], tri[1][off]))}
-    diag_pos = np.flatnonzero(diag_mask)
-    A3 = np.zeros((nh, nv + n_t))
-    b3 = np.zeros(nh)
-    for rr, e_d in enumerate(diag_pos):
-        r = int(tri[0][e_d])
-        A3[rr, :nv] = -Gcols[e_d]
-        b3[rr] = d0[e_d]
-        for c in range(nh):
-            if c != r:
-                A3[rr, nv + pos_of[(min(r, c), max(r, c))]] = 1.0
-    rows.append(A3)
-    rhs.append(b3)
+    r3, c3 = [], []
+    for r in range(nh):
+        cs = np.delete(np.arange(nh), r)
+        r3.append(np.full(cs.size, r))
+        c3.append(t_index[pos[np.minimum(r, cs), np.maximum(r, cs)]])
+    T3 = sp.csr_matrix((np.ones(sum(x.size for x in r3)),
+                        (np.concatenate(r3), np.concatenate(c3))), shape=(nh, n_t))
+    A3 = sp.hstack([-Gm[diag_pos], T3])
+    b3 = d0[diag_pos]
     # each P_i diagonally dominant with diagonal >= margin: |P_rc| <= s_rc, sum s - P_rr <= -m
-    n_s = sum(1 for k in range(nv) if var_r[k] != var_c[k])
-    A_all = np.vstack(rows)
-    A_all = np.hstack([A_all, np.zeros((A_all.shape[0], n_s))])
-    b_all = np.concatenate(rhs)
-    s_index = {}
-    s_rows, s_rhs = [], []
-    s_pos = nv + n_t
-    for k in range(nv):
-        if var_r[k] != var_c[k]:
-            s_index[k] = s_pos
-            for sign in (1.0, -1.0):
-                row = np.zeros(nv + n_t + n_s)
-                row[k] = sign
-                row[s_pos] = -1.0
-                s_rows.append(row)
-                s_rhs.append(0.0)
-            s_pos += 1
+    off_vars = [k for k in range(nv) if var_r[k] != var_c[k]]
+    n_s = len(off_vars)
+    ncol = nv + n_t + n_s
+    s_index = {k: nv + n_t + q for q, k in enumerate(off_vars)}
+    sr, sc, sv, s_rhs = [], [], [], []
+    row = 0
+    for k, sp_k in s_index.items():
+        for sign in (1.0, -1.0):
+            sr += [row, row]
+            sc += [k, sp_k]
+            sv += [sign, -1.0]
+            s_rhs.append(0.0)
+            row += 1
     diag_var = {(var_i[k], var_r[k]): k for k in range(nv) if var_r[k] == var_c[k]}
     for i, ix in enumerate(idx):
         for r in range(len(ix)):
-            row = np.zeros(nv + n_t + n_s)
-            row[diag_var[(i, r)]] = -1.0
+            sr.append(row)
+            sc.append(diag_var[(i, r)])
+            sv.append(-1.0)
             for k, sp_k in s_index.items():
                 if var_i[k] == i and (var_r[k] == r or var_c[k] == r):
-                    row[sp_k] = 1.0
-            s_rows.append(row)
+                    sr.append(row)
+                    sc.append(sp_k)
+                    sv.append(1.0)
             s_rhs.append(-margin)
-    A_ub = sp.csr_matrix(np.vstack([A_all] + ([np.array(s_rows)] if s_rows else [])))
-    b_ub = np.concatenate([b_all, np.array(s_rhs)])
+            row += 1
+    A_s = sp.csr_matrix((sv, (sr, sc)), shape=(row, ncol))
+    pad = sp.csr_matrix((2 * n_t + nh, n_s))
+    A_ub = sp.vstack([sp.hstack([sp.vstack([A1, A2, A3]), pad]), A_s]).tocsr()
+    b_ub = np.concatenate([-d0[off], d0[off], b3, np.array(s_rhs)])
     cost = np.concatenate([trace_cost, np.zeros(n_t + n_s)])
     bounds = [(None, None)] * nv + [(0, None)] * (n_t + n_s)
     res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method='highs')
@@ -329,7 +478,8 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
         P[i][r, c] = p[k]
         P[i][c, r] = p[k]
     return _finish(problem, reform, K, tuple(_frozen(x) for x in P), Phat, 'dd/min_trace',
-                   {'solver_status': res.message, 'objective_value': float(res.fun)})
+                   {'route': 'dd/min_trace/highs', 'solver_status': res.message,
+                    'objective_value': float(res.fun)})
 
 
 def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
@@ -340,21 +490,138 @@ def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
 
+#: the infeasibility certificate is skipped when the LMI pattern's largest clique is bigger
+#: (a PSD variable of that size: Clarabel's dense cone block has about ``(n^2 / 2)^2`` entries;
+#: the dense cvxpy form of :func:`infeasibility_certificate` took 17 GB at ``nhat = 190``)
+DENSE_CERTIFICATE_MAX_NHAT = 120
+#: above this ``nhat`` the Corollary 1 LP is skipped (sparse, but with ``nhat^2`` rows and
+#: dense ``nhat x nhat`` data: 0.4 s at ``nhat = 190``)
+DD_LP_MAX_NHAT = 2000
+#: ``structure='auto'`` uses the chordal decomposition from this ``nhat`` on, when it splits
+#: the LMI (largest clique at most half of ``nhat``)
+CHORDAL_MIN_NHAT = 48
+
+
+def fallback_routes(method: str = 'lmi', objective: str = 'closest',
+                    chordal: bool = False) -> list[dict]:
+    """The routes :func:`design_terminal` tries, in order: the requested one first, then the
+    other objective, the normalized SDP, the first-order solver, and Corollary 1's LP (or, for
+    ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
+    (:mod:`~dnc_mpc_ros.core.chordal`) comes first, with both objectives."""
+    other = 'min_trace' if objective == 'closest' else 'closest'
+    sdp = [{'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': False},
+           {'kind': 'lmi', 'objective': other, 'solver': 'clarabel', 'normalize': False},
+           {'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': True},
+           {'kind': 'lmi', 'objective': 'min_trace', 'solver': 'scs', 'normalize': True}]
+    if chordal:
+        sdp = [{'kind': 'chordal', 'objective': objective, 'solver': 'clarabel'},
+               {'kind': 'chordal', 'objective': other, 'solver': 'clarabel'}] + sdp
+    dd = [{'kind': 'dd'}]
+    return dd + sdp if method == 'dd' else sdp + dd
+
+
+def _route_name(r: dict) -> str:
+    if r['kind'] == 'dd':
+        return 'dd/min_trace/highs'
+    if r['kind'] == 'chordal':
+        return f"lmi-chordal/{r['objective']}/{r['solver']}"
+    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
+
+
+def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structure: str) -> bool:
+    if structure == 'dense':
+        return False
+    if structure == 'chordal':
+        return True
+    if structure != 'auto':
+        raise ModelError('structure', f"must be 'auto', 'dense' or 'chordal', got {structure!r}")
+    nh = reform.T.shape[0]
+    if nh < CHORDAL_MIN_NHAT:
+        return False
+    from .chordal import chordal_cliques, lmi_pattern
+    return max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K))) <= nh // 2
+
+
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
-                    RL: Sequence, method: str = 'lmi', objective: str = 'closest'
-                    ) -> TerminalDesign:
-    """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``)."""
+                    RL: Sequence, method: str = 'lmi', objective: str = 'closest',
+                    fallback: bool = True, structure: str = 'auto') -> TerminalDesign:
+    """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
+
+    With ``fallback`` (the default) a route that fails for numerics is followed by the next
+    of :func:`fallback_routes`; every result is certified in numpy (:func:`certify`), and the
+    design records the route that produced it (``method``, ``info['route']``) and every
+    attempt before it (``info['attempts']``). The design is refused only when the SDP is
+    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate), or,
+    as a plain :class:`DesignError` listing every attempt, when no route succeeded and none
+    could certify infeasibility.
+
+    ``structure``: ``'dense'`` (one LMI), ``'chordal'`` (the decomposed LMI first) or
+    ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
+    beyond :data:`DD_LP_MAX_NHAT` is skipped (recorded as such in the attempts); a route that
+    runs out of memory counts as failed and the next one is tried.
+    """
+    if method not in ('lmi', 'dd'):
+        raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
+    if objective not in ('closest', 'min_trace'):
+        raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
-    if method == 'lmi':
-        return design_lmi(problem, reform, K, objective=objective)
-    if method == 'dd':
-        return design_diagonal_dominance(problem, reform, K)
-    raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
+    nh = reform.T.shape[0]
+    chordal = _use_chordal(problem, reform, K, structure)
+    routes = fallback_routes(method, objective, chordal)
+    if not fallback:
+        routes = routes[:1]
+    requested = _route_name(routes[0])
+    attempts = []
+    for r in routes:
+        name = _route_name(r)
+        limit = DD_LP_MAX_NHAT if r['kind'] == 'dd' else None
+        if limit is not None and nh > limit and len(routes) > 1:
+            attempts.append({'route': name, 'outcome': 'skipped',
+                             'message': f'nhat = {nh} > {limit} (memory)'})
+            continue
+        try:
+            if r['kind'] == 'dd':
+                d = design_diagonal_dominance(problem, reform, K)
+            elif r['kind'] == 'chordal':
+                from .chordal import design_lmi_chordal
+                d = design_lmi_chordal(problem, reform, K, objective=r['objective'],
+                                       solver=r['solver'])
+            else:
+                d = design_lmi(problem, reform, K, objective=r['objective'], solver=r['solver'],
+                               normalize=r['normalize'])
+        except InfeasibleDesignError as exc:
+            attempts.append({'route': name, 'outcome': 'infeasible', 'message': str(exc)})
+            exc.attempts = attempts
+            raise
+        except (DesignError, MemoryError) as exc:
+            # MemoryError: a dense SDP too large for this machine (the next route may fit)
+            if not fallback:
+                raise
+            attempts.append({'route': name, 'outcome': 'failed',
+                             'message': str(exc) or type(exc).__name__})
+            continue
+        info = dict(d.info, route=name, requested=requested, attempts=attempts,
+                    fallback=bool(attempts))
+        return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
+                              certificate=d.certificate, method=d.method, info=info)
+    # no route produced a certified design and no SDP reported infeasibility: ask directly
+    evidence = certify_infeasible(problem, reform, K)
+    lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
+    if evidence['certified']:
+        exc = InfeasibleDesignError(
+            'LMI (requirement1) is infeasible: no structured P_i satisfies it for these weights '
+            f"and gains; Farkas certificate: trace(Pbar) >= {evidence['trace_lower_bound']:.3g} "
+            f"for any solution, <Z, W> = {evidence['Z_dot_W']:.3g}; attempts: {lines}", evidence)
+        exc.attempts = attempts
+        raise exc
+    raise DesignError(f'no route produced a certified design, and infeasibility could not be '
+                      f"certified ({evidence['reason']}); attempts: {lines}")
 
 
 def design_from_P(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
-                  P: Sequence[np.ndarray], method: str = 'given') -> TerminalDesign:
+                  P: Sequence[np.ndarray], method: str = 'given', info: dict | None = None
+                  ) -> TerminalDesign:
     """Wrap given ``P_i`` (e.g. read from JSON) in a certified design, refusing a failed one."""
     P_ = tuple(_frozen(np.asarray(p, dtype=float)) for p in P)
     return _finish(problem, reform, tuple(_frozen(np.asarray(k)) for k in K), P_,
-                   solve_phat(reform, K), method, {})
+                   solve_phat(reform, K), method, dict(info or {}))
