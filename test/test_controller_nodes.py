@@ -263,7 +263,7 @@ def test_gate_pairs_by_stamp_exactly_in_any_order():
     assert (s2.stamp_ns, s2.V, s2.beta, s2.yaw_rate, s2.index) == (2 * TS_NS, 12.0, 0.02, 0.8, 1)
     assert s2.wheel_speeds == WS[0] and s2.efforts == WS[1]
     assert g.counters() == {'samples': 2, 'stale': 0, 'duplicates': 0, 'future': 0,
-                            'incomplete': 0, 'rejected_inputs': 0}
+                            'incomplete': 0, 'off_grid': 0, 'rejected_inputs': 0}
 
 
 def test_gate_ignores_duplicates_replays_future_and_floods():
@@ -318,6 +318,28 @@ def test_gate_flood_never_evicts_the_set_in_progress():
         g.offer(ifc.TOPIC_VELOCITY, TS_NS + k * 1000, 11.0)
     s = g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, WS)
     assert s is not None and s.stamp_ns == TS_NS
+    assert g.off_grid == 29                             # off the k Ts grid: ignored
+
+
+@pytest.mark.parametrize('flood', ['off_grid', 'on_grid_behind_the_clock'])
+def test_gate_flood_between_samples_never_locks_the_node_out(flood):
+    """Eight velocity stamps between the last answered sample and the next (off the sample
+    grid, or on it but behind the clock) must not fill the pending sets for good: every
+    later sample is still answered."""
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(2 * TS_NS)
+    (s,) = _offer_all(g, 2 * TS_NS)
+    if flood == 'off_grid':
+        stamps = [2 * TS_NS + i * 1000 for i in range(1, 9)]
+    else:
+        g.last_released = 0          # as if the node were far behind: 1..9 Ts not answered
+        g.observe_clock(10 * TS_NS)
+        stamps = [k * TS_NS for k in range(1, 9)]
+    for stamp in stamps:
+        g.offer(ifc.TOPIC_VELOCITY, stamp, 11.0)
+    for k in (10, 11, 12):
+        g.observe_clock(k * TS_NS)
+        assert [x.stamp_ns for x in _offer_all(g, k * TS_NS)] == [k * TS_NS], k
 
 
 @pytest.mark.parametrize('topic, value, why', [

@@ -159,6 +159,7 @@ class SampleGate:
         self.duplicates = 0               # a topic repeated for a pending stamp
         self.future = 0                   # stamp ahead of the simulation clock
         self.incomplete = 0               # pending sets dropped: a member never came
+        self.off_grid = 0                 # stamp not a multiple of the sample time
         self.rejected_inputs = 0          # messages failing the structural/plausibility check
         self.last_reject: str = ''
         self.last_ignored: str = ''
@@ -221,6 +222,13 @@ class SampleGate:
             self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s already answered '
                                  f'(latest {self.last_released * 1e-9:.3f} s)')
             return None
+        if stamp_ns % self.sample_time_ns:
+            # the simulator stamps t_k = k Ts exactly: anything else never pairs, and a
+            # flood of such stamps must not fill the pending sets
+            self.off_grid += 1
+            self.last_ignored = (f'{topic}: stamp {stamp_ns} ns is not a multiple of the '
+                                 f'sample time ({self.sample_time_ns} ns)')
+            return None
         if stamp_ns > self.future_horizon():
             self.future += 1
             self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s is ahead of the '
@@ -229,13 +237,15 @@ class SampleGate:
         slots = self._pending.get(stamp_ns)
         if slots is None:
             if len(self._pending) >= MAX_PENDING:
-                # full (a flood of stamps): drop the set farthest ahead, never the one the
-                # simulator is waiting for (the oldest)
-                farthest = max(self._pending)
+                # full (a flood of stamps): drop a set behind the clock first (the simulator
+                # has moved past it), the oldest; else the one farthest ahead, never the one
+                # the simulator is waiting for (at the clock)
+                behind = [s for s in self._pending if s < self.clock_ns]
+                victim = min(behind) if behind else max(self._pending)
                 self.incomplete += 1
-                if stamp_ns > farthest:
+                if not behind and stamp_ns > victim:
                     return None
-                del self._pending[farthest]
+                del self._pending[victim]
             slots = self._pending[stamp_ns] = {}
         elif topic in slots:
             self.duplicates += 1
@@ -272,7 +282,7 @@ class SampleGate:
 
     def counters(self) -> dict[str, int]:
         return {'samples': self.samples, 'stale': self.stale, 'duplicates': self.duplicates,
-                'future': self.future, 'incomplete': self.incomplete,
+                'future': self.future, 'incomplete': self.incomplete, 'off_grid': self.off_grid,
                 'rejected_inputs': self.rejected_inputs}
 
 
