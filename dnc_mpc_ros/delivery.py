@@ -85,31 +85,43 @@ class DeliveryLedger:
                 reported[key[len(PUBLISHED_PREFIX):]] = int(value)
             except (TypeError, ValueError):
                 continue
-        if reported:
-            previous = self.reported.get(name, {})
-            if reported.get(DIAGNOSTICS_TOPIC, 1) <= previous.get(DIAGNOSTICS_TOPIC, 0):
-                # its own status count went back: the node restarted, its counts begin anew
-                self.restarts[name] += 1
-                carry = self.carry.setdefault(name, {})
-                for topic, n in previous.items():
-                    carry[topic] = carry.get(topic, 0) + n
-            self.reported[name] = reported
-            base = self.first.setdefault(name, dict(reported))
-            for topic, n in reported.items():
-                base.setdefault(topic, 0 if topic != DIAGNOSTICS_TOPIC else n)
+        if not reported:
+            return
+        previous = self.reported.get(name)
+        if previous is not None and reported.get(DIAGNOSTICS_TOPIC, 1) <= previous.get(
+                DIAGNOSTICS_TOPIC, 0):
+            # its own status count went back: the node restarted. What its earlier life
+            # published since its first recorded status is expected; the new life is counted
+            # from its own first recorded status (what it sent before the recorder matched it
+            # is not expected, as for the first life)
+            self.restarts[name] += 1
+            done = self.carry.setdefault(name, {})
+            for topic, n in self._since(name).items():
+                done[topic] = done.get(topic, 0) + n
+            del self.first[name]
+        self.reported[name] = reported
+        base = self.first.setdefault(name, dict(reported))
+        for topic in reported:
+            base.setdefault(topic, 0)     # a topic first published after the first status
+
+    def _since(self, name: str) -> dict[str, int]:
+        """What ``name``'s current life reported publishing since its first recorded status
+        (statuses: that one included)."""
+        first = self.first[name]
+        return {topic: n - first.get(topic, 0) + (1 if topic == DIAGNOSTICS_TOPIC else 0)
+                for topic, n in self.reported[name].items()}
 
     def gaps(self, topics: Iterable[str] | None = None) -> list[Gap]:
         """Every topic (of ``topics``, default every topic a publisher reported) whose
         recording holds fewer messages than its publishers reported."""
         wanted = None if topics is None else set(topics)
         per_topic: dict[str, list[tuple[str, int]]] = {}
-        for name, counts in self.reported.items():
-            first, carry = self.first[name], self.carry.get(name, {})
-            for topic in counts.keys() | carry.keys():
+        for name in self.reported:
+            since, done = self._since(name), self.carry.get(name, {})
+            for topic in since.keys() | done.keys():
                 if wanted is None or topic in wanted:
-                    since = (carry.get(topic, 0) + counts.get(topic, 0) - first.get(topic, 0)
-                             + (1 if topic == DIAGNOSTICS_TOPIC else 0))
-                    per_topic.setdefault(topic, []).append((name, since))
+                    per_topic.setdefault(topic, []).append(
+                        (name, since.get(topic, 0) + done.get(topic, 0)))
         out = []
         for topic, sources in sorted(per_topic.items()):
             if topic == DIAGNOSTICS_TOPIC:

@@ -80,3 +80,17 @@ def test_check_messages_reads_what_a_bag_reader_returns():
     (gap,) = check_messages(msgs, [V, D])
     assert (gap.published, gap.recorded) == (5, 4)
     assert check_messages(msgs, [D]) == []
+
+
+def test_a_restarted_node_is_not_expected_to_have_been_recorded_before_it_matched():
+    """A restarted node's first statuses go out before it has matched the recorder: its new
+    life is counted from its first recorded status, like the first life."""
+    ledger = DeliveryLedger()
+    for d in range(1, 6):
+        _status(ledger, 'sim', v=0, d=d)
+    for d in range(4, 8):                 # the new life: 1..3 went out before the match
+        _status(ledger, 'sim', v=0, d=d)
+    assert ledger.restarts['sim'] == 1 and ledger.gaps([D]) == []
+    _status(ledger, 'sim', v=0, d=9)      # 8 lost in the new life: still found
+    (gap,) = ledger.gaps([D])
+    assert (gap.published, gap.recorded) == (11, 10)
