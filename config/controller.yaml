@@ -18,6 +18,9 @@
     terminal_lqr_r: 1.0e-2           # R_Lj, per (N m)^2 (1e-4 gave terminal sets too small
                                      # for the cornering scenario: infeasible first samples)
     terminal_design: 'lmi'           # 'lmi' (SDP, closest to Phat) or 'dd' (Corollary 1)
+    # a route that fails is followed by the next one (other objective, scaling, solver, the
+    # LP; each result certified); false: only terminal_design's own route, else refuse
+    design_fallback: true
     realization_tol: 1.0e-9          # relative singular-value threshold of the minimal
                                      # realizations of (A_d, b_j, C_i)
     # how the measured deviation becomes each node's xbar_j:

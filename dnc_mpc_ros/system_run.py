@@ -94,6 +94,12 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     return cmds
 
 
+def expected_samples(spec: RunSpec) -> int:
+    """Samples 0 .. n of a complete run of ``spec``'s scenario (n = duration / Ts)."""
+    from vehicle_sim.scenario import load_scenario
+    return int(round(load_scenario(spec.scenario).duration / spec.sample_time)) + 1
+
+
 def first_disturbance(scenario_name: str) -> float:
     """Time of the scenario's first disturbance (its duration when it has none), s."""
     from vehicle_sim.scenario import load_scenario
@@ -171,6 +177,12 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
     if gaps:
         raise RuntimeError(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
     metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
+    expected = expected_samples(spec)
+    if metrics['samples'] < expected:
+        # what no publisher's own count can show: a recorder that was frozen until the
+        # simulator had gone never received its last status
+        raise RuntimeError(f'{spec.name}: the bag holds {metrics["samples"]} of the '
+                           f'{expected} samples of the run; see {run_dir}/bag_recorder.log')
     metrics.update(timing_metrics(metrics['diagnostics']))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
                     'bag': str(bag_dir), 'wall_time_s': wall, 'netns_bridge_bytes': bridge_bytes,

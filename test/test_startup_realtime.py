@@ -71,14 +71,16 @@ def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations):
 
 
 def test_a_design_that_fails_at_configure_ends_the_node_with_code_3(tmp_path):
-    """The Corollary 1 LP has no solution for the vehicle (terminal_design:=dd): configure
-    fails, the node says why in one line and exits 3, without a traceback."""
+    """The Corollary 1 LP has no solution for the vehicle (terminal_design:=dd, and no
+    fallback to the LMI routes): configure fails, the node says why in one line and exits 3,
+    without a traceback."""
     sim_args = ['--params-file', str(PARAMS_FILE), '-p', 'start_timeout:=60.0']
     with NodeProcess.module('vehicle_sim.node', tmp_path, ros_args=sim_args,
                             name='vehicle_sim'), \
             NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path,
                                ros_args=['-p', 'wheel:=front_left', '-p',
-                                         'terminal_design:=dd'], name='fl') as ctrl:
+                                         'terminal_design:=dd', '-p',
+                                         'design_fallback:=false'], name='fl') as ctrl:
         ctrl.wait_exit(60.0)
     assert ctrl.returncode == 3, ctrl.stderr
     assert 'cannot build the controller from vehicle/linear_model/*' in ctrl.stderr

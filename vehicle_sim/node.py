@@ -701,13 +701,40 @@ class VehicleSimNode(Node):
             f'{sum(self.wrong_stamp.values())}, rejected {sum(c["rejected"].values())}, '
             f'clamped {sum(c["clamped"].values())}{margin}; exit code {self.exit_code}'
             + (' (timeouts tolerated)' if late and self.tolerate_timeouts else ''))
-        if self.exit_on_done:
-            deadline = time.monotonic() + FINAL_ACK_TIMEOUT_S   # one budget for all topics
-            for p in self._sample_pubs:
-                left = deadline - time.monotonic()
-                if left <= 0.0 or not p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                    break
-            self.context.try_shutdown()
+        if not self.exit_on_done:
+            return
+        if self.paced_by and not self._unpaced and self.recorder_k < self.core.k:
+            # the recorder is behind: wait (at most recorder_timeout) until it has recorded
+            # the last sample, or its bag would lose the end of the run
+            self._drain_since = time.monotonic()
+            self._drain_timer = self.create_timer(TIMEOUT_POLL_S, self._on_drain_poll,
+                                                  clock=self._wall)
+            return
+        self._shutdown_when_acked()
+
+    def _on_drain_poll(self) -> None:
+        caught_up = self.recorder_k >= self.core.k
+        if not caught_up and time.monotonic() - self._drain_since < self.recorder_timeout:
+            return
+        self._drain_timer.cancel()
+        if not caught_up:
+            self.recorder_stalls += 1
+            self.get_logger().warning(
+                f'{self.paced_by} had recorded up to sample {self.recorder_k} of '
+                f'{self.core.k} after {self.recorder_timeout:g} s: ending anyway (its bag may '
+                'miss the last samples; it reports them)')
+            self.publish_diagnostics(force=True)
+        self._shutdown_when_acked()
+
+    def _shutdown_when_acked(self) -> None:
+        """Wait (at most FINAL_ACK_TIMEOUT_S in all) for the subscribers to acknowledge the
+        last messages, then end."""
+        deadline = time.monotonic() + FINAL_ACK_TIMEOUT_S   # one budget for all topics
+        for p in self._sample_pubs:
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                break
+        self.context.try_shutdown()
 
 
 def command_sources(controllers: Sequence[str], wheel: str) -> list[str]:

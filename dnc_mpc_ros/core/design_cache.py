@@ -38,7 +38,7 @@ def default_cache_dir() -> Path:
 
 
 def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str,
-               objective: str) -> str:
+               objective: str, fallback: bool = True) -> str:
     h = hashlib.sha256()
 
     def add(a) -> None:
@@ -56,15 +56,18 @@ def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: 
         for a in seq:
             add(a)
     add(problem.rho)
-    h.update(f'{problem.N}|{method}|{objective}'.encode())
+    # without the fallback chain only the requested route may produce the design
+    h.update(f'{problem.N}|{method}|{objective}{"" if fallback else "|strict"}'.encode())
     return h.hexdigest()[:32]
 
 
 def cache_path(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
-               objective: str = 'closest', cache_dir: Path | None = None) -> Path:
+               objective: str = 'closest', cache_dir: Path | None = None,
+               fallback: bool = True) -> Path:
     """Where the design of this problem is stored."""
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    return cache_dir / f'design_{design_key(problem, QL, RL, method, objective)}.json'
+    key = design_key(problem, QL, RL, method, objective, fallback)
+    return cache_dir / f'design_{key}.json'
 
 
 #: longest wait for another process's design of the same problem, s; then design here too
@@ -106,13 +109,14 @@ def _design_lock(path: Path, wait_s: float = LOCK_WAIT_S):
 
 
 def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
-                 objective: str = 'closest', cache_dir: Path | None = None) -> DnCDesign:
+                 objective: str = 'closest', cache_dir: Path | None = None,
+                 fallback: bool = True) -> DnCDesign:
     """:meth:`DnCDesign.build`, reusing a verified stored design when there is one.
 
     Processes designing the same problem at once take turns (a file lock): the first solves
     and stores, the others load and re-certify what it stored.
     """
-    path = cache_path(problem, QL, RL, method, objective, cache_dir)
+    path = cache_path(problem, QL, RL, method, objective, cache_dir, fallback)
     reform = Reformulation.of(problem)
     design = load_stored(problem, reform, path)     # the common case: no lock needed
     if design is not None:
@@ -120,7 +124,7 @@ def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method
     with _design_lock(path):
         # another process may have stored it while this one waited for the lock
         return load_stored(problem, reform, path) or _design_and_store(
-            problem, reform, QL, RL, method, objective, path)
+            problem, reform, QL, RL, method, objective, path, fallback)
 
 
 def load_stored(problem: DistributedProblem, reform: Reformulation,
@@ -143,9 +147,11 @@ def load_stored(problem: DistributedProblem, reform: Reformulation,
 
 
 def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
-                      RL: Sequence, method: str, objective: str, path: Path) -> DnCDesign:
+                      RL: Sequence, method: str, objective: str, path: Path,
+                      fallback: bool = True) -> DnCDesign:
     cache_dir = path.parent
-    terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective)
+    terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
+                               fallback=fallback)
     design = DnCDesign.from_terminal(problem, reform, terminal)
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,7 @@ from rclpy.exceptions import (
     ParameterUninitializedException,
 )
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -146,7 +147,14 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
     executor: Executor | None = None
     try:
         try:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            try:
+                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            except RCLError as exc:
+                # --ros-args rcl cannot parse (-p name without :=value, a missing params file)
+                name = getattr(node_factory, '__name__', 'node')
+                reason = ' '.join(str(exc).split())
+                print(f'[ERROR] {name}: bad --ros-args: {reason}', file=sys.stderr)
+                return EXIT_CONFIG_ERROR
             gate.phase = 'running'
             node = node_factory()
         except KeyboardInterrupt:

@@ -197,6 +197,7 @@ class ControllerNodeBase(LifecycleNode):
         self.internal_errors = 0         # unexpected exceptions in a per-sample callback
         self.rejected_models = 0
         self.model_mismatch: set[str] = set()   # linear-model topics that differ from the design
+        self._lm_unverified: dict[str, Float64MultiArray] = {}   # refused: publisher unnamed
         self.last_result: CommandResult | None = None
         self.plant_lost = False
         self.plant_losses = 0
@@ -258,6 +259,10 @@ class ControllerNodeBase(LifecycleNode):
         if self.ctrl is not None:
             self._wait_timer.cancel()
             return
+        for topic, msg in list(self._lm_unverified.items()):
+            if self.guard.settled() and topic not in self.guard.foreign:
+                del self._lm_unverified[topic]
+                self._on_linear_model(topic, msg, checked=True)
         now = time.monotonic()
         if now - self._t_start > self.linear_model_timeout:
             missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
@@ -266,11 +271,19 @@ class ControllerNodeBase(LifecycleNode):
         elif now - self._last_wait_log >= WAIT_LOG_PERIOD_S:
             self._log_waiting()
 
-    def _on_linear_model(self, topic: str, msg: Float64MultiArray) -> None:
-        if not self.guard.allows(self._lm_subs[topic]):
-            # a forged model and the real one cannot be told apart: wait until the foreign
-            # publisher is gone (the simulator republishes its model until it starts)
+    def _on_linear_model(self, topic: str, msg: Float64MultiArray,
+                         checked: bool = False) -> None:
+        if not checked and not self.guard.allows(self._lm_subs[topic]):
             self._lm.pop(topic, None)
+            if topic in self.guard.foreign:
+                # a forged model and the real one cannot be told apart: wait until the
+                # foreign publisher is gone (the simulator republishes until it starts)
+                self._lm_unverified.pop(topic, None)
+            else:
+                # its publisher is not named in the graph yet (a node that restarted while
+                # the run goes on gets the latched model once, before its graph knows
+                # vehicle_sim): kept, and taken once the graph names the publisher
+                self._lm_unverified[topic] = msg
             return
         if self.exit_code:
             return  # failed for good

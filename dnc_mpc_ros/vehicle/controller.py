@@ -55,6 +55,7 @@ class ControllerConfig:
     terminal_lqr_q: float = 1.0
     terminal_lqr_r: float = 1e-2
     terminal_design: str = 'lmi'
+    design_fallback: bool = True
     realization_tol: float = REALIZATION_TOL
     attribution: str = 'value_optimal'
     kalman_process_noise: float = 1e-2
@@ -111,6 +112,8 @@ class ControllerConfig:
             bad('qp_backend', f'must be one of {BACKENDS}, got {self.qp_backend!r}')
         if self.terminal_design not in ('lmi', 'dd'):
             bad('terminal_design', f"must be 'lmi' or 'dd', got {self.terminal_design!r}")
+        if not isinstance(self.design_fallback, bool):
+            bad('design_fallback', f'must be true or false, got {self.design_fallback!r}')
         for f in ('plausible_speed', 'plausible_sideslip', 'plausible_yaw_rate',
                   'plausible_wheel_speed', 'plausible_sample_time'):
             v = getattr(self, f)
@@ -226,12 +229,13 @@ class VehicleController:
         RL = [cfg.terminal_lqr_r] * st.M
         #: where the design of this model is stored (design_cache)
         self.design_path = cache_path(self.problem, QL, RL, method=cfg.terminal_design,
-                                      cache_dir=cache_dir)
+                                      cache_dir=cache_dir, fallback=cfg.design_fallback)
         if use_cache:   # the SDP takes seconds; every node of a run designs the same thing
             self.design = build_cached(self.problem, QL, RL, method=cfg.terminal_design,
-                                       cache_dir=cache_dir)
+                                       cache_dir=cache_dir, fallback=cfg.design_fallback)
         else:
-            self.design = DnCDesign.build(self.problem, QL, RL, method=cfg.terminal_design)
+            self.design = DnCDesign.build(self.problem, QL, RL, method=cfg.terminal_design,
+                                          fallback=cfg.design_fallback)
         self.S = [local_value_matrix(self.design, j) for j in range(st.M)]
         self.split_maps = {'equal': self._split_maps(value_weighted=False),
                            'value_optimal': self._split_maps(value_weighted=True)}
