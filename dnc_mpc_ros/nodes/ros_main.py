@@ -120,6 +120,32 @@ def default_executor() -> Executor:
     return EventsExecutor()
 
 
+def _init_quietly(args: list[str] | None) -> None:
+    """``rclpy.init`` without rcl's own stderr line on a parse failure ("Failed to parse
+    global arguments": the caller prints one line naming the argument); on success whatever
+    rcl wrote is passed on."""
+    import os
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        ok = False
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                captured.seek(0)
+                text = captured.read()
+                if text:
+                    sys.stderr.buffer.write(text)
+                    sys.stderr.flush()
+
+
 def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
               executor_factory: Callable[[], Executor] = default_executor) -> int:
     """Run one node until SIGINT/SIGTERM or context shutdown; return the exit code.
@@ -148,7 +174,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *
     try:
         try:
             try:
-                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+                _init_quietly(args)
             except RCLError as exc:
                 # --ros-args rcl cannot parse (-p name without :=value, a missing params file)
                 name = getattr(node_factory, '__name__', 'node')
