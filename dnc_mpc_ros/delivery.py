@@ -111,6 +111,22 @@ class DeliveryLedger:
         return {topic: n - first.get(topic, 0) + (1 if topic == DIAGNOSTICS_TOPIC else 0)
                 for topic, n in self.reported[name].items()}
 
+    def answered_samples(self, command_suffix: str = '/torque_cmd') -> int:
+        """The most samples any one command topic's publisher reported answering since its
+        first recorded status: every one of them was a sample the plant published."""
+        return max((n for name in self.reported for topic, n in self._since(name).items()
+                    if topic.endswith(command_suffix)), default=0)
+
+    def implied_gaps(self, sample_topics: Iterable[str], source: str) -> list[Gap]:
+        """Per-sample topics of the plant holding fewer messages than the samples the
+        controllers answered (less one: the first answer may be to a sample published before
+        the recording began). This catches a plant whose last status never reached the
+        recording (a recorder frozen until the plant had gone)."""
+        implied = self.answered_samples() - 1
+        return [Gap(topic, f'{source} (implied: the controllers answered {implied + 1} '
+                           'samples)', implied, self.counts[topic])
+                for topic in sample_topics if self.counts[topic] < implied]
+
     def gaps(self, topics: Iterable[str] | None = None) -> list[Gap]:
         """Every topic (of ``topics``, default every topic a publisher reported) whose
         recording holds fewer messages than its publishers reported."""

@@ -94,3 +94,20 @@ def test_a_restarted_node_is_not_expected_to_have_been_recorded_before_it_matche
     _status(ledger, 'sim', v=0, d=9)      # 8 lost in the new life: still found
     (gap,) = ledger.gaps([D])
     assert (gap.published, gap.recorded) == (11, 10)
+
+
+def test_the_controllers_answers_imply_what_the_plant_published():
+    """The plant's last status never reached the recording (it had gone): the controllers'
+    command counts still show that 600 samples were published."""
+    ledger = DeliveryLedger()
+    W = '/wheel/front_left/torque_cmd'
+    ledger.status('plant', {'published./vehicle/velocity': '0', 'published./diagnostics': '1'})
+    ledger.status('wheel', {f'published.{W}': '0', 'published./diagnostics': '1'})
+    ledger.recorded(V, 20)
+    ledger.status('plant', {'published./vehicle/velocity': '20', 'published./diagnostics': '2'})
+    ledger.status('wheel', {f'published.{W}': '600', 'published./diagnostics': '2'})
+    assert ledger.gaps([V]) == []                     # its last known count is 20
+    (gap,) = ledger.implied_gaps([V], 'plant')
+    assert (gap.published, gap.recorded) == (599, 20) and 'answered 600' in gap.source
+    ledger.recorded(V, 580)
+    assert ledger.implied_gaps([V], 'plant') == []

@@ -299,6 +299,11 @@ class BagRecorderNode(Node):
         per gap and set :attr:`exit_code` to :data:`EXIT_INCOMPLETE` if there is one."""
         recorded = [t for t in self._counts if t not in self._latched_last]
         self.gaps = self.ledger.gaps(recorded)
+        gapped = {g.topic for g in self.gaps}
+        plant_topics = [self.resolve_topic_name(t) for t in (ifc.TOPIC_CLOCK, *ifc.STATE_TOPICS)]
+        self.gaps += [g for g in self.ledger.implied_gaps(
+            [t for t in plant_topics if t in self._counts], ifc.SIMULATOR_NODE)
+            if g.topic not in gapped]
         for gap in self.gaps:
             self.get_logger().error(f'incomplete recording: {gap.line()}')
         if self.gaps:
