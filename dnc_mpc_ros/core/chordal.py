@@ -22,9 +22,9 @@ from scipy.linalg import block_diag
 
 from .errors import DesignError, ModelError
 from .model import DistributedProblem, _frozen
-from .terminal import (_SDP_SOLVERS, InfeasibleDesignError, NumericalDesignError,
-                       TerminalDesign, _finish, _subsystem_Pbar_maps, closed_loops,
-                       lyapunov_weight, solve_phat)
+from .terminal import (_SDP_SOLVERS, NumericalDesignError, TerminalDesign, _finish,
+                       _subsystem_Pbar_maps, closed_loops, lyapunov_weight, solve_lmi,
+                       solve_phat)
 from .transform import Reformulation
 
 
@@ -146,26 +146,9 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
     else:
         obj = cp.Minimize(sum(problem.rho[i] * cp.trace(Pvars[i]) for i in range(len(idx))))
     prob = cp.Problem(obj, cons)
-    name, opts = _SDP_SOLVERS[solver]
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter('ignore', UserWarning)
-            prob.solve(solver=getattr(cp, name), **opts)
-    except cp.error.SolverError as exc:
-        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
-    if prob.status in ('infeasible', 'infeasible_inaccurate'):
-        ev = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
-        if ev['certified']:
-            raise InfeasibleDesignError(
-                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
-                'satisfies it for these weights and gains; Farkas certificate on the chordal '
-                f"pattern: trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution, "
-                f"<Z, W> = {ev['Z_dot_W']:.3g}, min eig of Z's clique blocks = "
-                f"{ev['Z_min_eig']:.2g}, min eig G_i = {ev['G_min_eig']:.2g}", ev)
-        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
-                                   f'infeasibility is not certified ({ev["reason"]})')
-    if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
-        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+    solve_lmi(prob, Pvars, solver, route,
+              lambda: chordal_infeasibility_certificate(problem, reform, K, margin=margin),
+              pattern=' on the chordal pattern', z_label="of Z's clique blocks")
     P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
     # the objective over the whole matrix (the SDP's 'closest' leaves out the constant part)
     Pbar_val = reform.Pbar(problem, list(P))

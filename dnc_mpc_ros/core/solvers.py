@@ -158,26 +158,26 @@ def _check_design(design) -> None:
         raise ModelError('design', f'expected a DnCDesign, got {type(design).__name__}')
 
 
+def _check_count(design: DnCDesign, seq, field: str, items: str, noun: str) -> None:
+    """``seq`` is a sequence of one item per node (``M``)."""
+    try:
+        count = len(seq)
+    except TypeError as exc:
+        raise ModelError(field, f'must be a sequence of {design.M} {items}') from exc
+    if count != design.M:
+        raise ModelError(field, f'expected {design.M} {noun}, got {count}')
+
+
 def _check_parts(design: DnCDesign, parts, field: str) -> list[np.ndarray]:
     """``[xbar_1, .., xbar_M]``: ``M`` finite vectors of sizes ``nbar_j`` (one check each)."""
-    try:
-        count = len(parts)
-    except TypeError as exc:
-        raise ModelError(field, f'must be a sequence of {design.M} vectors') from exc
-    if count != design.M:
-        raise ModelError(field, f'expected {design.M} parts, got {count}')
+    _check_count(design, parts, field, 'vectors', 'parts')
     return [check_vector(parts[j], f'{field}[{j}]', design.predictions[j].n)
             for j in range(design.M)]
 
 
 def _check_plans(design: DnCDesign, U, field: str) -> list[np.ndarray]:
     """``[U_1, .., U_M]``: ``M`` finite plans of ``N m_j`` entries (any shape that ravels)."""
-    try:
-        count = len(U)
-    except TypeError as exc:
-        raise ModelError(field, f'must be a sequence of {design.M} plans') from exc
-    if count != design.M:
-        raise ModelError(field, f'expected {design.M} plans, got {count}')
+    _check_count(design, U, field, 'plans', 'plans')
     out = []
     for j in range(design.M):
         try:

@@ -204,6 +204,38 @@ _SDP_SOLVERS = {'clarabel': ('CLARABEL', {}),
 INFEASIBLE_TRACE_FACTOR = 1e3
 
 
+
+def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
+              pattern: str = '', z_label: str = 'Z') -> None:
+    """Solve the cvxpy SDP of ``(requirement1)`` with ``solver`` (a key of :data:`_SDP_SOLVERS`),
+    for every LMI route (dense or chordal). An infeasible status is a refusal only with the
+    Farkas certificate ``certificate()`` returns (:class:`InfeasibleDesignError`; ``pattern``
+    and ``z_label`` say where it holds); any other failure is a
+    :class:`NumericalDesignError`, for the next route of the chain."""
+    import cvxpy as cp
+
+    name, opts = _SDP_SOLVERS[solver]
+    try:
+        with warnings.catch_warnings():
+            # 'optimal_inaccurate' is reported in info; the numpy certificate decides.
+            warnings.simplefilter('ignore', UserWarning)
+            prob.solve(solver=getattr(cp, name), **opts)
+    except cp.error.SolverError as exc:
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
+    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+        ev = certificate()
+        if ev['certified']:
+            raise InfeasibleDesignError(
+                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
+                f'satisfies it for these weights and gains; Farkas certificate{pattern}: '
+                f"trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution, "
+                f"<Z, W> = {ev['Z_dot_W']:.3g}, min eig {z_label} = {ev['Z_min_eig']:.2g}, "
+                f"min eig G_i = {ev['G_min_eig']:.2g}", ev)
+        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
+                                   f'infeasibility is not certified ({ev["reason"]})')
+    if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
+        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
                objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
                normalize: bool = False) -> TerminalDesign:
@@ -254,27 +286,8 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
     else:
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
-    name, opts = _SDP_SOLVERS[solver]
-    try:
-        with warnings.catch_warnings():
-            # 'optimal_inaccurate' is reported in info; the numpy certificate decides.
-            warnings.simplefilter('ignore', UserWarning)
-            prob.solve(solver=getattr(cp, name), **opts)
-    except cp.error.SolverError as exc:
-        raise NumericalDesignError(f'LMI (requirement1), {route}: solver failed: {exc}') from exc
-    if prob.status in ('infeasible', 'infeasible_inaccurate'):
-        evidence = certify_infeasible(problem, reform, K, margin=margin)
-        if evidence['certified']:
-            raise InfeasibleDesignError(
-                f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
-                'satisfies it for these weights and gains; Farkas certificate: '
-                f"trace(Pbar) >= {evidence['trace_lower_bound']:.3g} for any solution, "
-                f"<Z, W> = {evidence['Z_dot_W']:.3g}, min eig Z = {evidence['Z_min_eig']:.2g}, "
-                f"min eig G_i = {evidence['G_min_eig']:.2g}", evidence)
-        raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
-                                   f'infeasibility is not certified ({evidence["reason"]})')
-    if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
-        raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
+    solve_lmi(prob, Pvars, solver, route,
+              lambda: certify_infeasible(problem, reform, K, margin=margin))
     P = tuple(_frozen(unit * 0.5 * (p.value + p.value.T)) for p in Pvars)
     try:
         return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
