@@ -51,10 +51,12 @@ from dnc_mpc_ros.bag_metadata import (
 )
 from dnc_mpc_ros.bag_scan import McapScan, McapScanError, is_locked, iter_messages, scan_mcap
 
+from .errors import RecordingError
+
 STORAGE_SUFFIXES = {'mcap': '.mcap', 'sqlite3': '.db3'}
 
 
-class BagRepairError(ValueError):
+class BagRepairError(RecordingError):
     """The directory is not a bag, or nothing in it can be repaired; one line naming the path."""
 
 

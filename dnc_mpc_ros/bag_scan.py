@@ -33,6 +33,8 @@ from mcap.records import Channel, Header, Metadata, Schema
 
 from dnc_mpc_ros.bag_mcap import MAGIC, PROFILE, ROSBAG2_METADATA, SERIALIZED_METADATA
 
+from .errors import RecordingError
+
 _RECORD_HEAD = struct.Struct('<BQ')
 _MESSAGE_FIELDS = struct.Struct('<HIQQ')        # channel id, sequence, log time, publish time
 _CHUNK_FIELDS = struct.Struct('<QQQI')          # start, end, uncompressed size, crc
@@ -43,7 +45,7 @@ _SUMMARY_OPS = {Opcode.FOOTER, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opco
 _PRIVATE_OPS = 0x80   # opcodes from here on are private records, which readers skip
 
 
-class McapScanError(ValueError):
+class McapScanError(RecordingError):
     """Not an MCAP file that can be repaired (no magic, no complete ros2 Header); the message
     names the file."""
 

@@ -74,8 +74,7 @@ def bench_design(design, states: list[np.ndarray], variants=VARIANTS) -> dict:
     variant). The variants solve each state in turn (interleaved), so that they share the
     machine's noise (in an order rotated from state to state); the largest deviation between
     their solutions is reported too."""
-    from .core.solvers import (UNCONSTRAINED, CentralizedQP, CooperativeNode, LocalQP,
-                               SolverSettings)
+    from .core.solvers import UNCONSTRAINED, CentralizedQP, CooperativeNode, LocalQP, SolverSettings
 
     M = design.M
     solvers = {}
@@ -210,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.skip_vehicle:
         from vehicle_sim.plant import benchmark_step
 
-        from .vehicle.vehicle_cli import build
+        from .vehicle_cli import build
         ctrl, plant, scenario, _ = build('cornering')
         est = ctrl.make_estimator('value_optimal')
         scale = np.array([1.0, np.radians(2), np.radians(5), 3.0, 3.0, 3.0, 3.0])

@@ -25,7 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
              'a long lock-step run with periodic disturbances: lost messages per topic, RSS '
              'growth per process, wall time per sample'),
     'bench': ('dnc_mpc_ros.bench', 'solve-time benchmarks, side by side in one run'),
-    'vehicle': ('dnc_mpc_ros.vehicle.vehicle_cli',
+    'vehicle': ('dnc_mpc_ros.vehicle_cli',
                 'the vehicle closed loop in one process, without ROS (strategies x '
                 'attributions)'),
     'bag': ('dnc_mpc_ros.bag_cli',

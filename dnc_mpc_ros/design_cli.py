@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .vehicle.controller import VehicleController, load_controller_config
-    from .vehicle.vehicle_cli import vehicle_linear_model
+    from .vehicle_cli import vehicle_linear_model
 
     t0 = time.monotonic()
     _, _, lm = vehicle_linear_model(args.sample_time)

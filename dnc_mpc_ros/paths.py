@@ -22,8 +22,7 @@ def config_dir() -> Path:
     if here.is_dir():
         return here
     try:
-        from ament_index_python.packages import (PackageNotFoundError,
-                                                 get_package_share_directory)
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         try:
             share = Path(get_package_share_directory(PACKAGE_NAME)) / 'config'
             if share.is_dir():

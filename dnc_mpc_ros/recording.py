@@ -77,7 +77,7 @@ def _offered_qos(latched: bool) -> Qos:
     """The QoS profile stored in the bag metadata (``ros2 bag play`` republishes with it).
 
     Latched topics are reliable transient-local depth 1 (``LATCHED_QOS``); the rest reliable
-    volatile depth 10 (``SAMPLE_QOS``), see ``dnc_mpc_ros/nodes/messages.py``.
+    volatile depth 10 (``SAMPLE_QOS``), see ``dnc_mpc_ros/ros_common/messages.py``.
     """
     return Qos(
         history=QosHistory.KEEP_LAST,

@@ -48,7 +48,7 @@ def _role(name: str, n: int, rounds: int) -> None:
     from trajectory_msgs.msg import JointTrajectory
 
     from .interface import STATE_TOPICS, TOPIC_CLOCK, plan_topic, torque_cmd_topic
-    from .nodes.messages import (
+    from .ros_common.messages import (
         SAMPLE_QOS,
         CommandMessage,
         PlanMessage,

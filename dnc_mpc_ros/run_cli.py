@@ -118,7 +118,7 @@ def _run(args: argparse.Namespace) -> int:
     # Design once here: the nodes find the verified design in the cache instead of each
     # solving the same SDP (they re-certify it on load).
     if not args.cold:
-        from .vehicle.vehicle_cli import build
+        from .vehicle_cli import build
         print('designing the distributed controller once (stored for the nodes) ...',
               flush=True)
         build(args.scenario, sample_time=args.sample_time)

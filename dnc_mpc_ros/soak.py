@@ -35,7 +35,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .run_cli import BadInput   # a bad argument: one line on stderr, exit code 2
+from .run_cli import BadInput  # a bad argument: one line on stderr, exit code 2
 
 MODES = ('dnc', 'dnc_iter', 'coop', 'centralized')
 ITERATIVE_MODES = ('dnc_iter', 'coop')
@@ -150,7 +150,7 @@ def _design():
     """Design the controller once (stored for the nodes, as ``dnc-mpc run`` does); the
     linear model and the controller configuration."""
     from .vehicle.controller import VehicleController, load_controller_config
-    from .vehicle.vehicle_cli import vehicle_linear_model
+    from .vehicle_cli import vehicle_linear_model
 
     print('designing the distributed controller once (stored for the nodes) ...', flush=True)
     _, _, lm = vehicle_linear_model(SAMPLE_TIME)

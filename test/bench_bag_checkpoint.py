@@ -35,7 +35,7 @@ def sample_messages() -> tuple[list[tuple[str, str, bytes]], list[tuple[str, str
     from sensor_msgs.msg import JointState
 
     from dnc_mpc_ros import interface as ifc
-    from dnc_mpc_ros.nodes.messages import array_to_msg, plan_msg
+    from dnc_mpc_ros.ros_common.messages import array_to_msg, plan_msg
 
     types = dict(ifc.TOPIC_TYPES)
 

@@ -249,7 +249,7 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
-    from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+    from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
 
     ts_ns = 10_000_000
     bag_dir = tmp_path / 'bag'

@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.bag_recorder import TOPIC_TYPES, BagRecorderNode
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, plan_msg
+from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, plan_msg
 from dnc_mpc_ros.recording import read_bag, summarize_bag
 from ros_helpers import NodeProcess, RosHarness, wait_for_subscribers
 
@@ -263,7 +263,7 @@ def test_recorder_process_rejects_bad_parameter_without_traceback(tmp_path: Path
 _HUNG_NODE = '''
 import time
 from rclpy.node import Node
-from dnc_mpc_ros.nodes.ros_main import spin_node
+from dnc_mpc_ros.ros_common.ros_main import spin_node
 
 class Hung(Node):
     def __init__(self):

@@ -80,7 +80,7 @@ def test_installed_executable_starts_and_stops_on_sigint(install_tree, tmp_path,
     reader.start()
     try:
         # comes up (its first log line: signals before it may land inside Python's imports,
-        # see nodes/ros_main.py) and keeps running (it waits for its peers)
+        # see ros_common/ros_main.py) and keeps running (it waits for its peers)
         deadline = time.monotonic() + 60.0
         while not any('[INFO]' in line for line in lines) and time.monotonic() < deadline:
             assert proc.poll() is None, ''.join(lines)

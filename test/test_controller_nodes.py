@@ -36,7 +36,7 @@ from dnc_mpc_ros.nodes.controller_core import (
     SampleGate,
     WheelControllerCore,
 )
-from dnc_mpc_ros.nodes.messages import (
+from dnc_mpc_ros.ros_common.messages import (
     LATCHED_QOS,
     SAMPLE_QOS,
     StateMessages,
@@ -46,7 +46,7 @@ from dnc_mpc_ros.nodes.messages import (
     plan_of,
     time_msg,
 )
-from dnc_mpc_ros.nodes.diagnostics import ERROR, WARN
+from dnc_mpc_ros.ros_common.diagnostics import ERROR, WARN
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle.closed_loop import linear_model_from_vehicle
 from dnc_mpc_ros.vehicle.controller import VehicleController, load_controller_config
@@ -360,7 +360,7 @@ def test_gate_rejects_implausible_inputs_naming_the_field(ctrl, topic, value, wh
 
 
 def test_parsers_reject_malformed_messages_naming_the_field():
-    from dnc_mpc_ros.nodes.messages import InputRejected, velocity_of, wheel_states_of
+    from dnc_mpc_ros.ros_common.messages import InputRejected, velocity_of, wheel_states_of
     m = StateMessages()
     m.fill(TS_NS, math.nan, 0.0, 0.0, WS[0], WS[1])
     with pytest.raises(InputRejected, match='vehicle/velocity: twist.linear.x is not finite'):
@@ -381,7 +381,7 @@ def test_plan_messages_round_trip_and_buffer():
     stamp, r, torques = plan_of(msg, 'front_right', 8)
     assert (stamp, r) == (12_300_000_000, 2) and torques.tolist() == list(range(8))
     assert msg.points[3].time_from_start.nanosec == 300_000_000
-    from dnc_mpc_ros.nodes.messages import InputRejected
+    from dnc_mpc_ros.ros_common.messages import InputRejected
     with pytest.raises(InputRejected, match="joint_names must be \\['front_left'\\]"):
         plan_of(msg, 'front_left', 8)
     with pytest.raises(InputRejected, match='needs 9 points'):
@@ -856,7 +856,7 @@ def test_raw_plan_reader_agrees_with_rclpy(seed):
     from rclpy.serialization import deserialize_message, serialize_message
     from trajectory_msgs.msg import JointTrajectoryPoint
 
-    from dnc_mpc_ros.nodes.cdr import read_plan
+    from dnc_mpc_ros.ros_common.cdr import read_plan
     rng = np.random.default_rng(seed)
     msg = JointTrajectory(joint_names=['x' * int(rng.integers(1, 9))
                                        for _ in range(int(rng.integers(0, 3)))])
@@ -882,7 +882,7 @@ def test_raw_plan_reader_agrees_with_rclpy(seed):
 def test_raw_plan_reader_rejects_malformed_bytes():
     from rclpy.serialization import serialize_message
 
-    from dnc_mpc_ros.nodes.messages import InputRejected, plan_of_raw
+    from dnc_mpc_ros.ros_common.messages import InputRejected, plan_of_raw
     raw = serialize_message(plan_msg('front_left', TS_NS, 1, np.arange(8.0), TS_NS))
     assert plan_of_raw(raw, 'front_left', 8)[:2] == (TS_NS, 1)
     for bad in (raw[:3], raw[:40], raw[:200], raw[:300], b'\x07\x07' + raw[2:]):

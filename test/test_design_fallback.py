@@ -13,7 +13,7 @@ from scipy.linalg import block_diag
 from dnc_mpc_ros.core.chordal import chordal_cliques, lmi_pattern
 from dnc_mpc_ros.core.design import DnCDesign
 from dnc_mpc_ros.core.design_cache import build_cached, cache_path
-from dnc_mpc_ros.core.errors import DesignError
+from dnc_mpc_ros.errors import DesignError
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, NumericalDesignError,
                                        _subsystem_Pbar_maps, certify, closed_loops,

@@ -14,7 +14,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from dnc_mpc_ros.core.errors import ModelError
+from dnc_mpc_ros.errors import ConfigError
 from dnc_mpc_ros.core.qp_backends import BACKENDS, make_backend
 from dnc_mpc_ros.core.solvers import (FEASIBILITY_TOL, UNCONSTRAINED, CentralizedQP,
                                       CooperativeNode, DnCMPC, LocalQP, SolverSettings,
@@ -142,7 +142,7 @@ def _local_data(qp: LocalQP, x0, coupling=None):
 def _vehicle_states(count):
     """Vehicle states as ``dnc-mpc bench`` draws them, at 3 times its spread (constraints
     bind in about a fifth of the local QPs)."""
-    from dnc_mpc_ros.vehicle.vehicle_cli import build
+    from dnc_mpc_ros.vehicle_cli import build
 
     ctrl = build('cornering')[0]
     est = ctrl.make_estimator('value_optimal')
@@ -260,7 +260,7 @@ def test_controller_config_carries_the_backend_to_the_nodes():
         SolverSettings().qp_backend
     cfg = load_controller_config(qp_backend='osqp')
     assert cfg.solver_settings == SolverSettings(qp_backend='osqp')
-    with pytest.raises(ModelError, match='qp_backend'):
+    with pytest.raises(ConfigError, match='qp_backend'):
         load_controller_config(qp_backend='bogus')
 
 
@@ -268,7 +268,7 @@ def test_vehicle_closed_loops_equal_with_either_backend():
     from dnc_mpc_ros.nodes.controller_core import (CentralizedControllerCore,
                                                    WheelControllerCore)
     from dnc_mpc_ros.vehicle.closed_loop import run_closed_loop
-    from dnc_mpc_ros.vehicle.vehicle_cli import build
+    from dnc_mpc_ros.vehicle_cli import build
 
     costs = {}
     for b in BACKENDS:

@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from dnc_mpc_ros.interface import WHEELS
-from dnc_mpc_ros.nodes.messages import array_to_msg
+from dnc_mpc_ros.ros_common.messages import array_to_msg
 from dnc_mpc_ros.recording import BagWriter, message_class, read_bag, summarize_bag
 
 TOPICS = {

@@ -11,7 +11,7 @@ import pytest
 from dnc_mpc_ros.recording import read_bag, summarize_bag
 from dnc_mpc_ros.system_run import RunSpec, run_one
 from dnc_mpc_ros.vehicle.closed_loop import run_closed_loop
-from dnc_mpc_ros.vehicle.vehicle_cli import build
+from dnc_mpc_ros.vehicle_cli import build
 
 
 @pytest.fixture(scope='module')

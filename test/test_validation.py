@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.core.errors import ModelError
+from dnc_mpc_ros.errors import ModelError
 from dnc_mpc_ros.core.invariant import (Polytope, check_ball_invariance,
                                         check_polytope_invariance, maximal_invariant_set)
 from dnc_mpc_ros.core.model import DistributedProblem

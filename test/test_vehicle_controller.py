@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dnc_mpc_ros.core.errors import ModelError
+from dnc_mpc_ros.errors import ConfigError
 from dnc_mpc_ros.vehicle.closed_loop import run_closed_loop
 from dnc_mpc_ros.vehicle.controller import (LinearModelData, load_controller_config)
-from dnc_mpc_ros.vehicle.vehicle_cli import build
+from dnc_mpc_ros.vehicle_cli import build
 
 
 @pytest.fixture(scope='module')
@@ -102,11 +102,11 @@ def test_kalman_attribution_runs_and_tracks(setup):
 
 
 def test_bad_configuration_and_model_are_named():
-    with pytest.raises(ModelError, match='attribution'):
+    with pytest.raises(ConfigError, match='attribution'):
         load_controller_config(attribution='psychic')
-    with pytest.raises(ModelError, match='output_weights'):
+    with pytest.raises(ConfigError, match='output_weights'):
         load_controller_config(output_weights=[1.0, 2.0])
-    with pytest.raises(ModelError, match='horizon'):
+    with pytest.raises(ConfigError, match='horizon'):
         load_controller_config(horizon=0)
     bad = LinearModelData(A_d=np.eye(6), B_d=np.zeros((7, 4)), x_ss=np.zeros(7),
                           u_ss=np.zeros(4), Ts=0.1)

@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.nodes.messages import (
+from dnc_mpc_ros.ros_common.messages import (
     LATCHED_QOS,
     SAMPLE_QOS,
     command_msg,

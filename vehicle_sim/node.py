@@ -56,7 +56,7 @@ from collections.abc import Sequence
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped, WrenchStamped
 from lifecycle_msgs.srv import GetState
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -67,7 +67,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.delivery import published_values
-from dnc_mpc_ros.nodes.diagnostics import (
+from dnc_mpc_ros.ros_common.diagnostics import (
     ERROR,
     OK,
     WARN,
@@ -75,7 +75,7 @@ from dnc_mpc_ros.nodes.diagnostics import (
     TimingStats,
     status_msg,
 )
-from dnc_mpc_ros.nodes.messages import (
+from dnc_mpc_ros.ros_common.messages import (
     CLOCK_SUB_QOS,
     LATCHED_QOS,
     PUBLISH_QOS,
@@ -84,9 +84,16 @@ from dnc_mpc_ros.nodes.messages import (
     array_to_msg,
     command_of,
 )
-from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import EXIT_OK, run_node
-from dnc_mpc_ros.nodes.sources import SourceGuard
+from dnc_mpc_ros.ros_common.params import (
+    BOOL,
+    DOUBLE,
+    INTEGER,
+    STRING,
+    STRING_ARRAY,
+    descriptor,
+)
+from dnc_mpc_ros.ros_common.ros_main import EXIT_OK, run_node
+from dnc_mpc_ros.ros_common.sources import SourceGuard
 
 from .parameters import load_vehicle_parameters
 from .plant import STIFF_METHODS, PlantError
@@ -129,71 +136,65 @@ FINAL_ACK_TIMEOUT_S = 1.0
 WARN_THROTTLE_S = 2.0
 
 
-_S = ParameterType.PARAMETER_STRING
-_D = ParameterType.PARAMETER_DOUBLE
-_B = ParameterType.PARAMETER_BOOL
-_SA = ParameterType.PARAMETER_STRING_ARRAY
-_I = ParameterType.PARAMETER_INTEGER
-
 #: name -> (default, descriptor); the defaults are also in config/vehicle_sim.yaml
 PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'scenario': ('cornering', descriptor(
-        'scenario name (config/scenarios/<name>.yaml) or path to a scenario file', _S)),
+        'scenario name (config/scenarios/<name>.yaml) or path to a scenario file', STRING)),
     'vehicle_config': ('', descriptor(
-        "vehicle parameter file; '' = config/vehicle.yaml", _S)),
+        "vehicle parameter file; '' = config/vehicle.yaml", STRING)),
     'mode': ('lockstep', descriptor(
-        'lockstep: wait for all four commands each sample; realtime: wall timer at 1/Ts', _S)),
-    'sample_time': (0.1, descriptor('sample time Ts, s', _D, low=1e-4, high=10.0)),
+        'lockstep: wait for all four commands each sample; realtime: wall timer at 1/Ts', STRING)),
+    'sample_time': (0.1, descriptor('sample time Ts, s', DOUBLE, low=1e-4, high=10.0)),
     'command_timeout': (1.0, descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
-        _D, low=1e-3, high=3600.0)),
+        DOUBLE, low=1e-3, high=3600.0)),
     'torque_limit': (400.0, descriptor(
-        'commands are clamped to +-torque_limit, N m', _D, low=1.0, high=1e5)),
+        'commands are clamped to +-torque_limit, N m', DOUBLE, low=1.0, high=1e5)),
     'integrator': ('cvodes', descriptor(
-        f"stiff plant integrator: {' or '.join(STIFF_METHODS)}", _S)),
+        f"stiff plant integrator: {' or '.join(STIFF_METHODS)}", STRING)),
     'abstol': (DEFAULT_ABSTOL, descriptor(
-        'integrator absolute tolerance (units of x)', _D, low=1e-16, high=1e-2)),
+        'integrator absolute tolerance (units of x)', DOUBLE, low=1e-16, high=1e-2)),
     'reltol': (DEFAULT_RELTOL, descriptor(
-        'integrator relative tolerance', _D, low=1e-16, high=1e-2)),
+        'integrator relative tolerance', DOUBLE, low=1e-16, high=1e-2)),
     'controllers': ([ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
         'node names that must be active (lifecycle) and subscribed before sample 0, and the '
         'only legitimate command publishers: wheel_controller_<w> for wheel w, any other name '
-        '(centralized_controller) for every wheel', _SA)),
+        '(centralized_controller) for every wheel', STRING_ARRAY)),
     'command_sources': ('', descriptor(
         'comma-separated: the node allowed to command each wheel, in the order '
         + ', '.join(ifc.WHEELS) + " (for renamed controller nodes); '' = from controllers",
-        _S)),
+        STRING)),
     'wait_for_controllers': (True, descriptor(
         'hold sample 0 until every node of controllers is active; false: start after '
         'start_delay (open loop until commands come: for tests that play the controllers)',
-        _B)),
+        BOOL)),
     'wait_for_subscribers': ('', descriptor(
         'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
-        'per-sample topic before sample 0', _S)),
+        'per-sample topic before sample 0', STRING)),
     'clock_qos': ('reliable', descriptor(
         "QoS of /clock: 'reliable' (default: a lock-step recorder gets every tick, its stamps, "
         "its progress and the delivery check rely on it) or 'clock' (ROS's clock QoS: best "
-        'effort, depth 1; then run bag_recorder with clock_best_effort:=true)', _S)),
+        'effort, depth 1; then run bag_recorder with clock_best_effort:=true)', STRING)),
     'paced_by': ('', descriptor(
         "lock-step: a recorder node (e.g. bag_recorder) the simulator never runs more than "
-        "max_recorder_lag samples ahead of (its recording/progress); '' = not paced", _S)),
+        "max_recorder_lag samples ahead of (its recording/progress); '' = not paced", STRING)),
     'max_recorder_lag': (20, descriptor(
         'lock-step with paced_by: samples the recorder may lag behind before the simulator '
-        'waits for it', _I)),
+        'waits for it', INTEGER)),
     'recorder_timeout': (10.0, descriptor(
         'lock-step with paced_by: longest wait for a lagging recorder (then the run goes on '
-        'unpaced until it catches up, warned and counted), s', _D, low=0.01, high=3600.0)),
+        'unpaced until it catches up, warned and counted), s', DOUBLE, low=0.01, high=3600.0)),
     'start_timeout': (60.0, descriptor(
         'longest wait for the controllers and subscribers; then exit with code 4, naming '
-        'what is missing, s', _D, low=0.0, high=3600.0)),
+        'what is missing, s', DOUBLE, low=0.0, high=3600.0)),
     'start_delay': (0.0, descriptor(
-        'wall time between everything ready and sample 0, s', _D, low=0.0, high=3600.0)),
+        'wall time between everything ready and sample 0, s', DOUBLE, low=0.0, high=3600.0)),
     'tolerate_timeouts': (False, descriptor(
-        'end with exit code 0 even when commands timed out or were late (else code 5)', _B)),
-    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', _D,
+        'end with exit code 0 even when commands timed out or were late (else code 5)', BOOL)),
+    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', DOUBLE,
                                             low=0.01, high=60.0)),
     'exit_on_done': (True, descriptor(
-        'shut down when the scenario is over (else keep spinning, publishing nothing)', _B)),
+        'shut down when the scenario is over (else keep spinning, publishing nothing)', BOOL)),
 }
 
 
@@ -266,7 +267,7 @@ class VehicleSimNode(Node):
                 WrenchStamped, ifc.torque_cmd_topic(wheel),
                 lambda msg, wheel=wheel: self._on_command(wheel, msg), SAMPLE_QOS)
             for wheel in ifc.WHEELS}
-        # one legitimate writer per command topic (see dnc_mpc_ros/nodes/sources.py)
+        # one legitimate writer per command topic (see dnc_mpc_ros/ros_common/sources.py)
         self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
         sources = [n.strip() for n in str(p['command_sources']).split(',')] \
             if str(p['command_sources']).strip() else []

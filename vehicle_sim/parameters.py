@@ -17,11 +17,13 @@ from typing import Any
 
 import yaml
 
+from dnc_mpc_ros.errors import ConfigError
+
 #: name of the default configuration file in ``config/``
 VEHICLE_CONFIG_NAME = 'vehicle.yaml'
 
 
-class VehicleConfigError(ValueError):
+class VehicleConfigError(ConfigError):
     """A vehicle configuration is missing a field or holds an inadmissible value."""
 
 

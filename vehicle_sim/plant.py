@@ -15,6 +15,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from dnc_mpc_ros.errors import SimulationError
+
 from .model import N_INPUTS, N_PARAMETERS, N_STATES, TwoTrackModel
 
 #: integrator methods that suit the stiff wheel dynamics
@@ -23,7 +25,7 @@ STIFF_METHODS = ('cvodes', 'idas')
 MAX_NUM_STEPS = 100_000
 
 
-class PlantError(RuntimeError):
+class PlantError(SimulationError):
     """The plant was given a non-finite or malformed input, or the integrator failed."""
 
 

@@ -47,6 +47,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike
 
+from dnc_mpc_ros.errors import ConfigError
 from dnc_mpc_ros.interface import STATE_NAMES
 
 #: short aliases for the wheel-speed states
@@ -64,7 +65,7 @@ _TOP_LEVEL_KEYS = frozenset({'name', 'description', 'duration', 'initial_offset'
 TIME_EPS = 1e-9
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file is malformed; the message names the file and the field."""
 
 

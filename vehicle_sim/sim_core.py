@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dnc_mpc_ros.errors import SimulationError
 from dnc_mpc_ros.interface import WHEELS
 
 from .linearize import LinearModel, linearize
@@ -44,7 +45,7 @@ DEFAULT_ABSTOL = 1e-10
 DEFAULT_RELTOL = 1e-8
 
 
-class SimulatorError(RuntimeError):
+class SimulatorError(SimulationError):
     """The simulator was used out of order (a command for a future sample, advance after done)."""
 
 

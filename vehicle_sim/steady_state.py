@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from dnc_mpc_ros.errors import SimulationError
+
 from .model import N_INPUTS, N_STATES, TwoTrackModel
 
 #: the paper's cornering point (Section 6.2)
@@ -38,7 +40,7 @@ _IPOPT_TOL = 1e-10
 _MIN_WHEEL_SPEED_FRACTION = 0.2
 
 
-class SteadyStateError(RuntimeError):
+class SteadyStateError(SimulationError):
     """No acceptable steady state: the solver failed, or a torque lies outside the limit."""
 
 

@@ -20,11 +20,19 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import block_diag
 
-from .errors import DesignError, ModelError
+from ..errors import DesignError, ModelError
 from .model import DistributedProblem, _frozen
-from .terminal import (_SDP_SOLVERS, NumericalDesignError, TerminalDesign, _finish,
-                       _subsystem_Pbar_maps, closed_loops, lyapunov_weight, solve_lmi,
-                       solve_phat)
+from .terminal import (
+    _SDP_SOLVERS,
+    NumericalDesignError,
+    TerminalDesign,
+    _finish,
+    _subsystem_Pbar_maps,
+    closed_loops,
+    lyapunov_weight,
+    solve_lmi,
+    solve_phat,
+)
 from .transform import Reformulation
 
 

@@ -10,9 +10,14 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import DesignError, ModelError
-from .invariant import (InvarianceReport, Polytope, check_ball_invariance,
-                        check_polytope_invariance, maximal_invariant_set)
+from ..errors import DesignError, ModelError
+from .invariant import (
+    InvarianceReport,
+    Polytope,
+    check_ball_invariance,
+    check_polytope_invariance,
+    maximal_invariant_set,
+)
 from .model import DistributedProblem, check_index
 from .prediction import Prediction, stacked_weight
 from .terminal import TerminalDesign, design_terminal

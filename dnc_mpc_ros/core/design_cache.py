@@ -23,8 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
+from ..errors import DesignError
 from .design import DnCDesign
-from .errors import DesignError
 from .invariant import Polytope
 from .model import DistributedProblem, _frozen
 from .terminal import design_from_P, design_terminal

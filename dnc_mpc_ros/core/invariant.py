@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from .errors import DesignError, ModelError
+from ..errors import DesignError, ModelError
 from .model import _as_matrix, _as_vector, _frozen, check_vector
 
 #: An inequality ``a'x <= h`` counts as redundant when its LP maximum over the others is at

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import block_diag
 
-from .errors import ModelError
+from ..errors import ModelError
 from .model import _as_matrix, _frozen, check_vector
 
 

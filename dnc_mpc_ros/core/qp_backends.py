@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import SolverError
+from ..errors import SolverError
 
 #: Status of an optimal solve, the same string for every backend.
 SOLVED = 'solved'

@@ -28,8 +28,8 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import ModelError, SolverError
 from .design import DnCDesign
-from .errors import ModelError, SolverError
 from .model import check_index, check_vector
 from .qp_backends import BACKENDS, SOLVED, make_backend
 

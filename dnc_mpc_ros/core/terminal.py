@@ -10,7 +10,7 @@
   and Corollary 1's diagonal dominance, an LP (scipy ``linprog``).
 
 Every design carries a :class:`Certificate` computed independently in numpy; a design whose
-certificate fails is refused with :class:`~dnc_mpc_ros.core.errors.DesignError`.
+certificate fails is refused with :class:`~dnc_mpc_ros.errors.DesignError`.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import scipy.sparse as sp
 from scipy.linalg import block_diag, solve_discrete_are, solve_discrete_lyapunov
 from scipy.optimize import linprog
 
-from .errors import DesignError, ModelError
+from ..errors import DesignError, ModelError
 from .model import DistributedProblem, _frozen, check_symmetric_psd
 from .transform import Reformulation
 

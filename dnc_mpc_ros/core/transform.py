@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import block_diag
 
-from .errors import ModelError
+from ..errors import ModelError
 from .model import DistributedProblem, _frozen, check_index, check_vector
 
 

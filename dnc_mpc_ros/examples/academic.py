@@ -15,10 +15,9 @@ import yaml
 
 from ..core.costs import cost_breakdown, relative_loss
 from ..core.design import DnCDesign
-from ..core.errors import ModelError
 from ..core.model import DistributedProblem
-from ..core.solvers import (CentralizedMPC, CooperativeMPC, DnCMPC, SolverSettings,
-                            StepResult)
+from ..core.solvers import CentralizedMPC, CooperativeMPC, DnCMPC, SolverSettings, StepResult
+from ..errors import ConfigError
 from ..paths import config_file
 
 
@@ -52,7 +51,7 @@ def load_academic(path: str | Path | None = None) -> AcademicExample:
     for key in ('A', 'B', 'Q1_blocks', 'Q_scale', 'R', 'rho', 'u_lower', 'u_upper', 'horizon',
                 'Q_L', 'R_L'):
         if key not in cfg:
-            raise ModelError(key, f'missing from {path}')
+            raise ConfigError(key, f'missing from {path}')
     M = len(cfg['A'])
     I2, E2 = np.eye(2), np.ones((2, 2))
     ident = np.asarray(cfg['Q1_blocks']['identity'], dtype=float)

@@ -67,7 +67,7 @@ class FakeSim:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        from dnc_mpc_ros.nodes.messages import LATCHED_QOS, SAMPLE_QOS
+        from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, SAMPLE_QOS
         self.ctx = ctx
         self.lm = linear_model()
         n = self.node = ctx.ros.node(name)
@@ -92,12 +92,12 @@ class FakeSim:
         self._model_kw: dict = {}
 
     def _on_cmd(self, wheel: str, msg) -> None:
-        from dnc_mpc_ros.nodes.messages import command_of
+        from dnc_mpc_ros.ros_common.messages import command_of
         self.cmds[wheel].append(command_of(msg))
 
     # ---------------------------------------------------------------- the model
     def model_msgs(self, A=None, B=None, x_ss=None, u_ss=None, Ts=None) -> dict:
-        from dnc_mpc_ros.nodes.messages import array_to_msg
+        from dnc_mpc_ros.ros_common.messages import array_to_msg
         lm = self.lm
         return {ifc.TOPIC_LM_A: array_to_msg(lm.A_d if A is None else A, ('state', 'state')),
                 ifc.TOPIC_LM_B: array_to_msg(lm.B_d if B is None else B, ('state', 'input')),
@@ -131,7 +131,7 @@ class FakeSim:
         return np.array([float(v) for v in self.lm.x_ss + DEVIATIONS[k % len(DEVIATIONS)]])
 
     def messages(self, k: int, x=None, effort=None):
-        from dnc_mpc_ros.nodes.messages import StateMessages
+        from dnc_mpc_ros.ros_common.messages import StateMessages
         x = self.x(k) if x is None else x
         m = StateMessages()
         m.fill(stamp(k), x[0], x[1], x[2], x[3:], self.effort if effort is None else effort)
@@ -144,7 +144,7 @@ class FakeSim:
         the messages (topic -> message) first."""
         from rosgraph_msgs.msg import Clock
 
-        from dnc_mpc_ros.nodes.messages import time_msg
+        from dnc_mpc_ros.ros_common.messages import time_msg
         msgs = self.messages(k, x, effort)
         if stamp_ns is not None:
             for m in msgs.values():
@@ -209,7 +209,7 @@ class FakeWheels:
         from lifecycle_msgs.srv import GetState
         from sensor_msgs.msg import JointState
 
-        from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+        from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
         self.ctx = ctx
         self.lm = linear_model()
         self.u_ss = {w: float(u) for w, u in zip(ifc.WHEELS, self.lm.u_ss)}
@@ -237,7 +237,7 @@ class FakeWheels:
         return response
 
     def _on_states(self, wheel: str, msg) -> None:
-        from dnc_mpc_ros.nodes.messages import command_msg, stamp_to_ns
+        from dnc_mpc_ros.ros_common.messages import command_msg, stamp_to_ns
         s = stamp_to_ns(msg.header.stamp)
         if wheel == next(iter(self.nodes)):
             self.seen.append((s, list(msg.effort)))
@@ -260,7 +260,7 @@ class FakePeers:
     def __init__(self, ctx: CaseContext, wheel: str = 'front_left', N: int = 8) -> None:
         from trajectory_msgs.msg import JointTrajectory
 
-        from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+        from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
         self.ctx = ctx
         self.wheel, self.N = wheel, N
         self.lm = linear_model()
@@ -276,12 +276,12 @@ class FakePeers:
                                   SAMPLE_QOS)
 
     def good_plan(self, peer: str, stamp_ns: int, r: int):
-        from dnc_mpc_ros.nodes.messages import plan_msg
+        from dnc_mpc_ros.ros_common.messages import plan_msg
         u = float(self.lm.u_ss[ifc.WHEELS.index(peer)])
         return plan_msg(peer, stamp_ns, r, np.full(self.N, u), TS_NS)
 
     def _on_plan(self, msg) -> None:
-        from dnc_mpc_ros.nodes.messages import stamp_to_ns
+        from dnc_mpc_ros.ros_common.messages import stamp_to_ns
         s = stamp_to_ns(msg.header.stamp)
         r = int(msg.header.frame_id.split(':')[-1])
         self.received.append((s, r))

@@ -36,10 +36,10 @@ from dnc_mpc_ros import interface as ifc
 from .actors import FakePeers, FakeSim, FakeWheels, matched, stamp, subscribed
 from .harness import (
     CENTRALIZED_MODULE,
+    PROBE_NODE,
     RECORDER_MODULE,
     SIM_MODULE,
     TORQUE_LIMIT,
-    PROBE_NODE,
     TS_NS,
     WHEEL_MODULE,
     Case,
@@ -52,8 +52,8 @@ from .harness import (
     no_traceback,
     read_back,
     report_status,
-    torques_ok,
     ros_args,
+    torques_ok,
     write_scenario,
 )
 
@@ -257,7 +257,7 @@ MALFORMED_JOINT_STATES = [
 
 
 def _linked_msgs_stamp(msgs: dict, ns: int) -> None:
-    from dnc_mpc_ros.nodes.messages import time_msg
+    from dnc_mpc_ros.ros_common.messages import time_msg
     for m in msgs.values():
         m.header.stamp = time_msg(ns)
 
@@ -319,7 +319,7 @@ def _flood_body(ctx: CaseContext, ev: Evidence) -> None:
         sim.step(k, [W])
     msgs = sim.messages(3)
     v = msgs[ifc.TOPIC_VELOCITY]
-    from dnc_mpc_ros.nodes.messages import time_msg
+    from dnc_mpc_ros.ros_common.messages import time_msg
     n_flood = 0
     for i in range(1, 1501):            # distinct stamps inside the future horizon
         v.header.stamp = time_msg(stamp(2) + i * 1000)
@@ -347,7 +347,7 @@ def _bad_model_msgs(sim: FakeSim) -> list[tuple[str, dict, str]]:
     """(label, messages, kind): 'full' = a whole model, one member implausible (refused at
     configure, the node then needs all five again); 'rest' = the good others with a
     malformed one; 'alone' = only the malformed one."""
-    from dnc_mpc_ros.nodes.messages import array_to_msg
+    from dnc_mpc_ros.ros_common.messages import array_to_msg
     lm = sim.lm
     layout = array_to_msg(lm.A_d, ('state', 'state'))
     layout.data = list(layout.data)[:48]                          # 7 x 7 declared, 48 given
@@ -486,7 +486,7 @@ def _plans_body(bad_plans):
 def _plan(peers, peer, s, r, *, joint=None, n=None, frame=None, efforts=None, per=1):
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from dnc_mpc_ros.nodes.messages import time_msg
+    from dnc_mpc_ros.ros_common.messages import time_msg
     u = float(peers.lm.u_ss[ifc.WHEELS.index(peer)])
     n = peers.N if n is None else n
     msg = JointTrajectory()
@@ -707,7 +707,7 @@ def _rogue_commands_body(flood: bool):
     def body(ctx: CaseContext, ev: Evidence) -> None:
         from geometry_msgs.msg import WrenchStamped
 
-        from dnc_mpc_ros.nodes.messages import SAMPLE_QOS, command_msg
+        from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS, command_msg
         rig = _sim_rig(ctx, duration=4.0, realtime=True)
         u0 = rig.wheels.u_ss[W]
         rig.wheels.policy = lambda w, k, s: [(s, _legit(u0, k) if w == W
@@ -760,7 +760,7 @@ def _rogue_commands_body(flood: bool):
 def _rogue_states_body(ctx: CaseContext, ev: Evidence) -> None:
     from geometry_msgs.msg import TwistStamped
 
-    from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+    from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
     rig = _controller_rig(ctx)
     sim = rig.sim
     for k in range(3):
@@ -801,7 +801,7 @@ def _rogue_states_body(ctx: CaseContext, ev: Evidence) -> None:
 def _rogue_model_body(ctx: CaseContext, ev: Evidence) -> None:
     from std_msgs.msg import Float64MultiArray
 
-    from dnc_mpc_ros.nodes.messages import LATCHED_QOS
+    from dnc_mpc_ros.ros_common.messages import LATCHED_QOS
     rig = _controller_rig(ctx, model=False)
     sim = rig.sim
     lm = sim.lm
@@ -843,7 +843,7 @@ def _rogue_model_body(ctx: CaseContext, ev: Evidence) -> None:
 def _rogue_plans_body(ctx: CaseContext, ev: Evidence) -> None:
     from trajectory_msgs.msg import JointTrajectory
 
-    from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+    from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
     rig = _controller_rig(ctx, mode='dnc_iter', params={'iterations': 2, 'peer_timeout': 0.5},
                           peers=True)
     peers = rig.peers

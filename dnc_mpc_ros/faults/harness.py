@@ -512,7 +512,7 @@ class Probe:
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
 
-        from dnc_mpc_ros.nodes.messages import SAMPLE_QOS
+        from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
         self.ctx = ctx
         self.node = ctx.ros.node(name)
         self.statuses: list[Status] = []
@@ -547,12 +547,12 @@ class Probe:
                                         {kv.key: kv.value for kv in s.values}))
 
     def _on_ws(self, msg) -> None:
-        from dnc_mpc_ros.nodes.messages import stamp_to_ns
+        from dnc_mpc_ros.ros_common.messages import stamp_to_ns
         self.states.append((stamp_to_ns(msg.header.stamp), list(msg.velocity),
                             list(msg.effort)))
 
     def _on_cmd(self, wheel: str, msg) -> None:
-        from dnc_mpc_ros.nodes.messages import command_of
+        from dnc_mpc_ros.ros_common.messages import command_of
         self.commands[wheel].append(command_of(msg))
 
     # ---------------------------------------------------------------- queries
@@ -638,7 +638,7 @@ _MODEL_CACHE: dict = {}
 def linear_model():
     """The vehicle's linear model as vehicle_sim publishes it (computed once per process)."""
     if 'lm' not in _MODEL_CACHE:
-        from dnc_mpc_ros.vehicle.vehicle_cli import vehicle_linear_model
+        from dnc_mpc_ros.vehicle_cli import vehicle_linear_model
         _MODEL_CACHE['lm'] = vehicle_linear_model(0.1)[2]
     return _MODEL_CACHE['lm']
 
@@ -682,7 +682,7 @@ def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
     from rosbags.rosbag2 import Reader
 
     from dnc_mpc_ros.recording import message_class, summarize_bag
-    from dnc_mpc_ros.nodes.messages import stamp_to_ns
+    from dnc_mpc_ros.ros_common.messages import stamp_to_ns
     try:
         summary = summarize_bag(bag)
     except Exception as exc:  # noqa: BLE001 - any failure to open is the finding

@@ -30,23 +30,25 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterType
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.delivery import DeliveryLedger
-from dnc_mpc_ros.nodes.messages import LATCHED_QOS
-from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import run_node
 from dnc_mpc_ros.recording import BagWriter, message_class
+from dnc_mpc_ros.ros_common.messages import LATCHED_QOS
+from dnc_mpc_ros.ros_common.params import (
+    descriptor,
+)
+from dnc_mpc_ros.ros_common.ros_main import run_node
 
 NODE_NAME = 'bag_recorder'
 #: readiness: poll period, how long the matching must hold, and the longest wait, s

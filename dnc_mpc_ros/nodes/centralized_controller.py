@@ -14,10 +14,10 @@ from __future__ import annotations
 from geometry_msgs.msg import WrenchStamped
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.nodes.controller_base import ControllerNodeBase
 from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
-from dnc_mpc_ros.nodes.messages import PUBLISH_QOS, CommandMessage
-from dnc_mpc_ros.nodes.ros_main import run_node
-from dnc_mpc_ros.nodes.wheel_controller import ControllerNodeBase
+from dnc_mpc_ros.ros_common.messages import PUBLISH_QOS, CommandMessage
+from dnc_mpc_ros.ros_common.ros_main import run_node
 from dnc_mpc_ros.vehicle.controller import VehicleController
 
 NODE_NAME = ifc.CENTRALIZED_NODE

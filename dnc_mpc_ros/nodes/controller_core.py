@@ -41,8 +41,8 @@ from ..interface import (
     WHEELS,
     check_wheel,
 )
+from ..ros_common.messages import InputRejected
 from ..vehicle.controller import ControllerConfig, SplitAttribution, VehicleController
-from .messages import InputRejected
 
 #: The input topics of a sample, in the order the simulator publishes them.
 INPUT_TOPICS: tuple[str, ...] = STATE_TOPICS

@@ -38,625 +38,46 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.delivery import published_values
+from dnc_mpc_ros.nodes.controller_base import (
+    NODE_PREFIX,
+    WARN_THROTTLE_S,
+    ControllerNodeBase,
+)
 from dnc_mpc_ros.nodes.controller_core import (
     ITERATIVE_MODES,
     MODES,
     CommandResult,
     InputRejected,
     PlanBuffer,
-    Plausibility,
     Sample,
-    SampleGate,
     WheelControllerCore,
 )
-from dnc_mpc_ros.nodes.diagnostics import (
-    ERROR,
+from dnc_mpc_ros.ros_common.diagnostics import (
     OK,
     WARN,
-    DiagnosticsThrottle,
-    TimingStats,
-    status_msg,
 )
-from dnc_mpc_ros.nodes.messages import (
-    CLOCK_SUB_QOS,
-    LATCHED_QOS,
+from dnc_mpc_ros.ros_common.messages import (
     PUBLISH_QOS,
     SAMPLE_QOS,
-    SENSOR_QOS,
-    STATE_PARSERS,
-    STATE_TYPES,
     CommandMessage,
     PlanMessage,
-    msg_to_array,
     plan_of_raw,
-    stamp_to_ns,
 )
-from dnc_mpc_ros.nodes.params import descriptor
-from dnc_mpc_ros.nodes.ros_main import run_node
-from dnc_mpc_ros.nodes.sources import SourceGuard, qualified
-from dnc_mpc_ros.vehicle.controller import ControllerConfig, LinearModelData, VehicleController
-
-NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
-TIMINGS = ('lockstep', 'realtime')
-#: Shapes of the latched linear-model topics (7 states, 4 inputs, Ts as a 1-vector).
-LINEAR_MODEL_SHAPES: dict[str, tuple[int, ...]] = {
-    ifc.TOPIC_LM_A: (7, 7), ifc.TOPIC_LM_B: (7, 4), ifc.TOPIC_LM_X_SS: (7,),
-    ifc.TOPIC_LM_U_SS: (4,), ifc.TOPIC_LM_TS: (1,)}
-WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lines
-WARN_THROTTLE_S = 2.0        # wall s between repeated warnings of one kind
-EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
-PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
-_D, _S, _B, _I = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING,
-                  ParameterType.PARAMETER_BOOL, ParameterType.PARAMETER_INTEGER)
-_SA = ParameterType.PARAMETER_STRING_ARRAY
-
-
-def _steady_clock() -> Clock:
-    """Wall time for timeouts: in lock-step the sim clock stands still while we wait."""
-    return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-#: The timing parameters every controller node has: name -> (default, descriptor).
-TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
-    'timing': ('lockstep', descriptor(
-        "'lockstep' (the simulator waits for the commands) or 'realtime' (a command must be "
-        'out by deadline_fraction * Ts after its sample arrived)', _S)),
-    'deadline_fraction': (0.5, descriptor(
-        'realtime: fraction of Ts after the arrival of a sample at which the best plan so far '
-        'is applied', _D, low=0.05, high=1.0)),
-    'linear_model_timeout': (60.0, descriptor(
-        'wall s to wait for the latched linear model before giving up (exit code 3)', _D,
-        low=0.1, high=3600.0)),
-    'activate_timeout': (5.0, descriptor(
-        'autostart: longest wall wait after configure for every topic of the node (and, '
-        'iterating, every peer) to match before activating anyway, with a warning, s', _D,
-        low=0.0, high=3600.0)),
-    'plant_timeout': (2.0, descriptor(
-        'wall s without a state message, once running, after which the plant counts as lost',
-        _D, low=0.05, high=3600.0)),
-    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', _D,
-                                           low=0.01, high=60.0)),
-    'autostart': (True, descriptor(
-        'configure and activate by itself once the linear model is in (else wait for a '
-        'lifecycle manager)', _B)),
-    'state_reliability': ('reliable', descriptor(
-        "QoS of the state subscriptions: 'reliable' (lock-step: every sample arrives, the run "
-        "is deterministic) or 'best_effort' (sensor-data QoS: also matches a best-effort "
-        'publisher such as a state estimator; a lost message costs its sample)', _S)),
-    'plant_node': (ifc.SIMULATOR_NODE, descriptor(
-        'the only node whose state and linear-model messages are accepted (a message on a '
-        'topic that another node also publishes on is refused)', _S)),
-}
-
-
-class ControllerNodeBase(LifecycleNode):
-    """What the wheel and centralized nodes share: parameters, the latched linear model and
-    the lifecycle, the stamp-paired state inputs, plant-loss detection and the diagnostics.
-
-    Args:
-        node_name: the ROS node name.
-        controller: an already designed controller (tests). It is used once the linear model
-            arrives if that model equals ``controller.lm``; otherwise the node designs (or
-            loads the stored design) itself. The attribution is always this node's
-            ``attribution`` parameter: it does not change the design.
-        **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
-    """
-
-    diag_name: str = 'controller'
-    #: the device the diagnostics status describes (the ROS convention: a hardware id)
-    hardware_id: str = 'controller'
-
-    def __init__(self, node_name: str, controller: VehicleController | None = None,
-                 **kwargs) -> None:
-        super().__init__(node_name, **kwargs)
-        try:
-            self._declare_config_parameters()
-            p = {name: self.declare_parameter(name, default, desc).value
-                 for name, (default, desc) in TIMING_PARAMETERS.items()}
-            if p['timing'] not in TIMINGS:
-                raise ValueError(f"parameter 'timing' must be one of {', '.join(TIMINGS)}; "
-                                 f"got {p['timing']!r}")
-            if p['state_reliability'] not in ('reliable', 'best_effort'):
-                raise ValueError("parameter 'state_reliability' must be reliable or "
-                                 f"best_effort; got {p['state_reliability']!r}")
-            self.config = self.controller_config()  # refuse bad parameters now
-        except BaseException:
-            self.destroy_node()   # a refused node must not linger in the graph
-            raise
-        self.timing = p['timing']
-        self.deadline_fraction = float(p['deadline_fraction'])
-        self.linear_model_timeout = float(p['linear_model_timeout'])
-        self.plant_timeout = float(p['plant_timeout'])
-        self.activate_timeout = float(p['activate_timeout'])
-        self.autostart = bool(p['autostart'])
-        self.plant_node = str(p['plant_node'])
-        self.state_qos = SAMPLE_QOS if p['state_reliability'] == 'reliable' else SENSOR_QOS
-        # one legitimate writer per input topic (see dnc_mpc_ros/nodes/sources.py)
-        self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
-        self.ctrl: VehicleController | None = None
-        self.exit_code = 0
-        self.commanding = False          # lifecycle state 'active'
-        self.gate: SampleGate | None = None
-        self.solve_stats = TimingStats()
-        self.latency_stats = TimingStats()   # sample arrival -> command out, s
-        self.commands_sent = 0
-        self.published: dict[str, int] = {}   # topic -> messages published (diagnostics too)
-        self.internal_errors = 0         # unexpected exceptions in a per-sample callback
-        self.rejected_models = 0
-        self.model_mismatch: set[str] = set()   # linear-model topics that differ from the design
-        self._lm_unverified: dict[str, Float64MultiArray] = {}   # refused: publisher unnamed
-        self.last_result: CommandResult | None = None
-        self.plant_lost = False
-        self.plant_losses = 0
-        self._last_state_at: float | None = None
-        self._given_controller = controller
-        self._lm: dict[str, np.ndarray] = {}
-        self._problem = ''               # the current fault, for diagnostics
-        self._diag_throttle = DiagnosticsThrottle(float(p['diagnostics_period']))
-        self._pub_diag = self.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS,
-                                               PUBLISH_QOS)
-        self._lm_subs = {topic: self.create_subscription(
-            Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
-            LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES}
-        for sub in self._lm_subs.values():
-            self.guard.watch(sub, [self.plant_node])
-        # The simulation clock (the reference of the gate's "from the future" check): the
-        # node's own ROS clock when it follows /clock (use_sim_time:=true, as the runner and
-        # the launch file set it), else a /clock subscription of its own; one either way.
-        self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        self._clock_sub = None if self._sim_time else self.create_subscription(
-            ClockMsg, ifc.TOPIC_CLOCK, lambda msg: self._observe_clock(stamp_to_ns(msg.clock)),
-            CLOCK_SUB_QOS)
-        self._t_start = time.monotonic()
-        self._last_wait_log = -WAIT_LOG_PERIOD_S
-        self._wall = _steady_clock()
-        self._wait_timer = self.create_timer(0.5, self._check_linear_model, clock=self._wall)
-        self._diag_timer = self.create_timer(self._diag_throttle.period_s, self._diagnostics_tick,
-                                             clock=self._wall)
-        self._plant_timer = self.create_timer(PLANT_CHECK_S, self._check_plant, clock=self._wall)
-        self._log_waiting()
-
-    # ------------------------------------------------------------------ parameters
-    def _declare_config_parameters(self) -> None:
-        for name, f in ControllerConfig.__dataclass_fields__.items():
-            default = list(f.default) if isinstance(f.default, tuple) else f.default
-            self.declare_parameter(name, default, descriptor(
-                f'config/controller.yaml: {name} (read at configure)', _ptype(default)))
-
-    def controller_config(self) -> ControllerConfig:
-        """The ControllerConfig from this node's parameters (``--params-file`` works)."""
-        params = {name: self.get_parameter(name).value
-                  for name in ControllerConfig.__dataclass_fields__}
-        return ControllerConfig.from_mapping(params, label=f'{self.get_name()} parameters')
-
-    # ------------------------------------------------------------------ linear model
-    @property
-    def ready(self) -> bool:
-        """Configured and active: the node commands."""
-        return self.commanding
-
-    def _log_waiting(self) -> None:
-        missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
-        self.get_logger().info(
-            f'waiting for vehicle/linear_model/* from vehicle_sim (missing: '
-            f'{", ".join(t.rsplit("/", 1)[-1] for t in missing)})')
-        self._last_wait_log = time.monotonic()
-
-    def _check_linear_model(self) -> None:
-        if self.ctrl is not None:
-            self._wait_timer.cancel()
-            return
-        for topic, msg in list(self._lm_unverified.items()):
-            if self.guard.settled() and topic not in self.guard.foreign:
-                del self._lm_unverified[topic]
-                self._on_linear_model(topic, msg, checked=True)
-        now = time.monotonic()
-        if now - self._t_start > self.linear_model_timeout:
-            missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
-            self._fail(f'no usable linear model after {self.linear_model_timeout:g} s: missing '
-                       f'{", ".join(missing)}; is vehicle_sim running (same ROS_DOMAIN_ID)?')
-        elif now - self._last_wait_log >= WAIT_LOG_PERIOD_S:
-            self._log_waiting()
-
-    def _on_linear_model(self, topic: str, msg: Float64MultiArray,
-                         checked: bool = False) -> None:
-        if not checked and not self.guard.allows(self._lm_subs[topic]):
-            self._lm.pop(topic, None)
-            if topic in self.guard.foreign:
-                # a forged model and the real one cannot be told apart: wait until the
-                # foreign publisher is gone (the simulator republishes until it starts)
-                self._lm_unverified.pop(topic, None)
-            else:
-                # its publisher is not named in the graph yet (a node that restarted while
-                # the run goes on gets the latched model once, before its graph knows
-                # vehicle_sim): kept, and taken once the graph names the publisher
-                self._lm_unverified[topic] = msg
-            return
-        if self.exit_code:
-            return  # failed for good
-        if self.ctrl is not None:
-            self._compare_model(topic, msg)   # configured once; a republished model is checked
-            return
-        try:
-            self._lm[topic] = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
-        except ValueError as exc:
-            self.rejected_models += 1
-            self.get_logger().error(f'rejected linear model: {exc}')
-            return
-        if len(self._lm) == len(LINEAR_MODEL_SHAPES) and self.autostart:
-            self.trigger_configure()
-            if self.ctrl is not None:   # activate once connected (see _try_activate)
-                self._configured_at = time.monotonic()
-                self._activate_timer = self.create_timer(0.02, self._try_activate,
-                                                         clock=self._wall)
-
-    def _compare_model(self, topic: str, msg: Float64MultiArray) -> None:
-        """A model published after configure must be the one designed on: a restarted
-        simulator with another model is reported (ERROR), never silently ignored."""
-        try:
-            value = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
-        except ValueError:
-            value = None
-        lm = self.ctrl.lm
-        current = {ifc.TOPIC_LM_A: lm.A_d, ifc.TOPIC_LM_B: lm.B_d, ifc.TOPIC_LM_X_SS: lm.x_ss,
-                   ifc.TOPIC_LM_U_SS: lm.u_ss, ifc.TOPIC_LM_TS: np.array([lm.Ts])}[topic]
-        same = value is not None and np.array_equal(value, current)
-        if same and topic in self.model_mismatch:
-            self.model_mismatch.discard(topic)
-            self.get_logger().info(f'{topic}: the published model is the designed one again')
-            self.publish_diagnostics(force=True)
-        elif not same and topic not in self.model_mismatch:
-            self.model_mismatch.add(topic)
-            self.get_logger().error(f'{topic}: the simulator now publishes another linear model '
-                                    'than the one this node was designed on; it keeps the old '
-                                    'design: restart the node to use the new model')
-            self.publish_diagnostics(force=True)
-
-    def connected(self) -> bool:
-        """Every per-sample publisher of this node has matched every subscription the graph
-        lists for its topic, and every per-sample subscription every publisher, which the
-        graph knows by node name: a sample or a command sent now reaches everyone that asked
-        for it (the recorder included), and the legitimate inputs are not refused."""
-        for pub in self._sample_publishers():
-            if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(
-                    pub.topic_name)):
-                return False
-        for sub in self._sample_subscriptions():
-            if sub.get_publisher_count() < len(self.get_publishers_info_by_topic(
-                    sub.topic_name)):
-                return False
-        # every input's publisher known by name, and (iterating) every peer's plan publisher
-        # matched: sample 0's round-0 plans must not be lost or refused
-        return self.peers_connected() and self.guard.settled()
-
-    def peers_connected(self) -> bool:
-        """The peers' topics this node needs have a matched publisher (subclasses)."""
-        return True
-
-    def _try_activate(self) -> None:
-        waited = time.monotonic() - self._configured_at
-        if not self.connected() and waited < self.activate_timeout:
-            return
-        self._activate_timer.cancel()
-        if waited >= self.activate_timeout:
-            self.get_logger().warning(f'activating although not every topic (or peer) '
-                                      f'matched within {self.activate_timeout:g} s')
-        self.trigger_activate()
-
-    def _sample_publishers(self) -> list:
-        return []
-
-    def _sample_subscriptions(self) -> list:
-        return list(self._input_subs)
-
-    def linear_model(self) -> LinearModelData:
-        return LinearModelData(A_d=self._lm[ifc.TOPIC_LM_A], B_d=self._lm[ifc.TOPIC_LM_B],
-                               x_ss=self._lm[ifc.TOPIC_LM_X_SS], u_ss=self._lm[ifc.TOPIC_LM_U_SS],
-                               Ts=float(self._lm[ifc.TOPIC_LM_TS][0]))
-
-    # ------------------------------------------------------------------ lifecycle
-    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Check the model, load (or make) the design, build the core and the topics."""
-        if len(self._lm) < len(LINEAR_MODEL_SHAPES):
-            self.get_logger().error('configure: the linear model is not complete yet')
-            return TransitionCallbackReturn.FAILURE
-        lm = self.linear_model()
-        try:
-            lm.check_plausible(self.config)
-        except ValueError as exc:
-            self.rejected_models += 1
-            self._lm.clear()   # wait for a plausible one
-            self.get_logger().error(f'rejected linear model: {exc}')
-            return TransitionCallbackReturn.FAILURE
-        t0 = time.monotonic()
-        try:
-            given = self._given_controller
-            if given is not None and _same_model(given.lm, lm):
-                ctrl = given
-            else:
-                if given is not None:
-                    self.get_logger().warning('the linear model on the topics differs from the '
-                                              'given controller: designing anew')
-                self.get_logger().info('linear model received; loading the stored design '
-                                       '(or designing it, about 15 s, once per model)')
-                ctrl = VehicleController(lm, self.config)
-            self.Ts_ns = round(lm.Ts * 1e9)
-            self.gate = SampleGate(sample_time_ns=self.Ts_ns,
-                                   plausibility=Plausibility(self.config))
-            self._start(ctrl)
-        except Exception as exc:  # noqa: BLE001 - a bad model or design must not crash spin
-            self._fail(f'cannot build the controller from vehicle/linear_model/*: {exc}')
-            return TransitionCallbackReturn.FAILURE
-        self.ctrl = ctrl
-        self._wait_timer.cancel()
-        self.get_logger().info(f'configured in {time.monotonic() - t0:.1f} s '
-                               f'(design: {ctrl.design.terminal.method})')
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.commanding = True
-        self._active_since = time.monotonic()
-        self.get_logger().info(f'active: {self.describe()}')
-        self.publish_diagnostics(force=True)
-        return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.commanding = False
-        self.stop_sample()
-        self.get_logger().info('inactive: not commanding')
-        return super().on_deactivate(state)
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Refused: the design, the core and the topics are made once per process; to use
-        another linear model or configuration, restart the node."""
-        self.get_logger().error('cleanup is not supported: restart the node to configure it '
-                                'anew')
-        return TransitionCallbackReturn.FAILURE
-
-    def stop_sample(self) -> None:
-        """Drop a sample in work without answering it (deactivation; subclasses)."""
-
-    def _fail(self, why: str) -> None:
-        """A fatal start-up error: log it, publish it, and end this node's process (shuts its
-        context down; ``main`` then exits with :data:`EXIT_NO_MODEL`)."""
-        self.get_logger().error(why)
-        self.exit_code = EXIT_NO_MODEL
-        self._wait_timer.cancel()
-        self._problem = why
-        self.publish_diagnostics(force=True, level=ERROR)
-        # not now: inside a lifecycle transition rclpy still publishes the transition event
-        # on this context; shut it down from the executor once the callback has returned
-        self._shutdown_timer = self.create_timer(0.001, self._shutdown_now, clock=self._wall)
-
-    def _shutdown_now(self) -> None:
-        self._shutdown_timer.cancel()
-        self.context.try_shutdown()
-
-    # ------------------------------------------------------------------ subclass hooks
-    def _start(self, ctrl: VehicleController) -> None:
-        """Build the core and the per-sample topics (raise to refuse the controller)."""
-        raise NotImplementedError
-
-    def describe(self) -> str:
-        return self.get_name()
-
-    def on_sample(self, sample: Sample, arrived: float) -> None:
-        """A complete set came out of the gate (``arrived``: monotonic s of its last
-        message)."""
-        raise NotImplementedError
-
-    def status_values(self) -> dict:
-        """The node-specific values of the diagnostics status."""
-        return {}
-
-    # ------------------------------------------------------------------ inputs
-    def _subscribe_inputs(self) -> None:
-        self._input_subs = [self.create_subscription(
-            STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos)
-            for t in ifc.STATE_TOPICS]
-        self._input_sub_of = dict(zip(ifc.STATE_TOPICS, self._input_subs))
-        for sub in self._input_subs:
-            self.guard.watch(sub, [self.plant_node])
-
-    def _on_foreign(self) -> None:
-        """An input topic got or lost a foreign publisher: say so at once."""
-        self.publish_diagnostics(force=True)
-
-    def _observe_clock(self, ns: int) -> None:
-        if self.gate is None:
-            return
-        went_back, samples = self.gate.observe_clock(ns)
-        if went_back:
-            self.get_logger().warning('simulation time went backwards: a new run; forgetting '
-                                      'the plans of the previous one')
-            self.new_run()
-            for sample in samples:       # the new run's first sets, come before its /clock
-                self.guarded(self.on_sample, sample, time.monotonic())
-
-    def new_run(self) -> None:
-        """The simulator restarted: forget per-run state (subclasses add theirs)."""
-
-    def _on_state(self, topic: str, msg) -> None:
-        if not self.guard.allows(self._input_sub_of[topic]):
-            return   # refused (counted): the sample goes unanswered, the plant holds
-        now = time.monotonic()
-        self._last_state_at = now
-        if self.plant_lost:
-            self.plant_lost = False
-            self._problem = ''
-            self.get_logger().info('plant is back: state messages arrive again')
-            self.publish_diagnostics(force=True)
-        if not self.commanding:
-            return
-        try:
-            stamp, value = STATE_PARSERS[topic](msg)
-            reason = None
-        except InputRejected as exc:
-            stamp, value, reason = stamp_to_ns(msg.header.stamp), None, str(exc)
-        if self._sim_time:
-            self._observe_clock(self.get_clock().now().nanoseconds)
-        gate = self.gate
-        ignored, rejected = gate.ignored, gate.rejected_inputs
-        sample = gate.offer(topic, stamp, value, reason)
-        if gate.rejected_inputs > rejected:
-            self.get_logger().warning(f'rejected input: {gate.last_reject}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-        elif gate.ignored > ignored:
-            self.get_logger().warning(f'ignored: {gate.last_ignored}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-        if sample is not None:
-            self.guarded(self.on_sample, sample, now)
-
-    def guarded(self, fn, *args) -> None:
-        """Run a per-sample callback; an unexpected exception (a bug, a solver raising)
-        must not kill the node: it is logged and counted, and the sample in work is answered
-        with a safe command (:meth:`answer_safely`)."""
-        try:
-            fn(*args)
-        except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
-            self.internal_errors += 1
-            self.get_logger().error(f'{type(exc).__name__} in {fn.__name__}: {exc}; answering '
-                                    'with a safe command', throttle_duration_sec=WARN_THROTTLE_S)
-            self.answer_safely(f'{type(exc).__name__}: {exc}')
-
-    def answer_safely(self, why: str) -> None:
-        """Answer the sample in work (if any) with a safe command (subclasses)."""
-
-    def _check_plant(self) -> None:
-        if (not self.commanding or self.plant_lost or self._last_state_at is None
-                or time.monotonic() - self._last_state_at <= self.plant_timeout):
-            return
-        self.plant_lost = True
-        self.plant_losses += 1
-        self._problem = f'plant lost: no state message for {self.plant_timeout:g} s'
-        self.get_logger().error(f'{self._problem}; is vehicle_sim running? Waiting for it')
-        self.publish_diagnostics(force=True)
-
-    def _record(self, result: CommandResult, arrived: float) -> None:
-        self.last_result = result
-        self.commands_sent += 1
-        self.latency_stats.add(time.monotonic() - arrived)
-        if not result.held:
-            self.solve_stats.add(result.solve_time)
-        if result.held:
-            self._problem = result.status
-        elif not self.plant_lost:
-            self._problem = ''
-        if self._diag_throttle.due(self.level(), time.monotonic()):
-            self.publish_diagnostics()
-
-    # ------------------------------------------------------------------ diagnostics
-    def level(self) -> bytes:
-        if self.exit_code or self.plant_lost or self.guard.foreign or self.model_mismatch:
-            return ERROR
-        if not self.commanding:
-            return WARN
-        r = self.last_result
-        return WARN if (r is not None and (r.held or r.fallback or r.degraded)) else OK
-
-    def _diagnostics_tick(self) -> None:
-        self.guard.refresh()   # a foreign publisher that replaced one, the count unchanged
-        self.publish_diagnostics()
-
-    def publish_diagnostics(self, force: bool = False, level: bytes | None = None) -> None:
-        """The status of this device (rate-limited unless ``force``)."""
-        level = self.level() if level is None else level
-        now = time.monotonic()
-        if not force and not self._diag_throttle.due(level, now):
-            return
-        self._diag_throttle.sent(level, now)
-        self._count(self._pub_diag.topic_name)
-        r = self.last_result
-        foreign = self.guard.foreign
-        if foreign:
-            message = 'foreign publisher on ' + '; '.join(
-                f'{t} ({", ".join(n)})' for t, n in sorted(foreign.items()))
-        elif self.model_mismatch:
-            message = ('the published linear model differs from the designed one: restart the '
-                       'node to use it')
-        elif self._problem:
-            message = self._problem
-        elif not self.commanding:
-            message = 'waiting for the linear model' if self.ctrl is None else 'inactive'
-        else:
-            message = r.status if r is not None else 'active, no sample yet'
-        values = {'state': 'active' if self.commanding else
-                  ('inactive' if self.ctrl is not None else 'unconfigured'),
-                  'timing': self.timing, 'commands_sent': self.commands_sent,
-                  'plant_lost': self.plant_lost, 'plant_losses': self.plant_losses,
-                  'rejected_models': self.rejected_models,
-                  'model_mismatch': ','.join(sorted(self.model_mismatch)) or 'none',
-                  'internal_errors': self.internal_errors, **self.guard.status_values(),
-                  **published_values(self.published)}
-        if self.gate is not None:
-            values.update(self.gate.counters())
-        if self.ctrl is not None:
-            Ts = self.Ts_ns * 1e-9
-            period = self.deadline_fraction * Ts if self.timing == 'realtime' else Ts
-            values.update(self.solve_stats.summary_ms('solve_time'))
-            values.update(self.latency_stats.summary_ms('latency'))
-            values.update(self.latency_stats.margin_ms(period))
-            values.update(self.status_values())
-        if r is not None:
-            values['last_sample_stamp'] = r.stamp_ns * 1e-9
-        self._pub_diag.publish(status_msg(self.diag_name, self.hardware_id, level, message,
-                                          values, r.stamp_ns if r is not None else None))
-
-    def destroy_node(self) -> None:
-        """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode (Jazzy)
-        does not destroy the latter, which holds the node handle, so the node would stay in
-        the ROS graph (and its endpoints on the wire) until the process ends."""
-        super().destroy_node()
-        machine = getattr(self, '_state_machine', None)
-        if machine is not None:
-            machine.destroy_when_not_in_use()
-
-    def _count(self, topic: str, n: int = 1) -> None:
-        """``n`` messages published on ``topic`` (reported in the status: a recorder checks
-        that it holds them all)."""
-        self.published[topic] = self.published.get(topic, 0) + n
-
-    def on_process_exit(self) -> None:
-        """Last status before the process ends (spin_node's hook), while the context lives."""
-        if not self.context.ok():
-            return   # a fatal start-up error shut it down; _fail published the status
-        self.publish_diagnostics(force=True)
-        self._pub_diag.wait_for_all_acked(Duration(nanoseconds=500_000_000))
-
-
-def _ptype(default) -> int:
-    if isinstance(default, bool):
-        return _B
-    if isinstance(default, int):
-        return _I
-    if isinstance(default, float):
-        return _D
-    if isinstance(default, str):
-        return _S
-    if isinstance(default, tuple | list):
-        if all(isinstance(v, str) for v in default):
-            return ParameterType.PARAMETER_STRING_ARRAY
-        return ParameterType.PARAMETER_DOUBLE_ARRAY
-    return ParameterType.PARAMETER_NOT_SET
-
-
-def _same_model(a: LinearModelData, b: LinearModelData) -> bool:
-    return (np.array_equal(a.A_d, b.A_d) and np.array_equal(a.B_d, b.B_d)
-            and np.array_equal(a.x_ss, b.x_ss) and np.array_equal(a.u_ss, b.u_ss)
-            and float(a.Ts) == float(b.Ts))
+from dnc_mpc_ros.ros_common.params import (
+    DOUBLE,
+    INTEGER,
+    STRING,
+    STRING_ARRAY,
+    descriptor,
+)
+from dnc_mpc_ros.ros_common.ros_main import run_node
+from dnc_mpc_ros.ros_common.sources import qualified
+from dnc_mpc_ros.vehicle.controller import VehicleController
 
 
 def _probe_wheel(context) -> str | None:
@@ -702,35 +123,35 @@ class WheelControllerNode(ControllerNodeBase):
         super()._declare_config_parameters()
         self.wheel = ifc.check_wheel(self.declare_parameter(
             'wheel', self._wheel_hint or '', descriptor('the wheel: ' + ', '.join(ifc.WHEELS),
-                                                        _S)).value)
+                                                        STRING)).value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
         self.hardware_id = f'{self.wheel}_wheel_motor'
         self.mode = self.declare_parameter('mode', 'dnc', descriptor(
             "'dnc' (no iterations), 'dnc_iter' (iterations from the D&C plan) or 'coop' "
-            '(iterations from the shifted plan)', _S)).value
+            '(iterations from the shifted plan)', STRING)).value
         if self.mode not in MODES:
             raise ValueError(f"parameter 'mode' must be one of {', '.join(MODES)}; "
                              f'got {self.mode!r}')
         self.iterations = int(self.declare_parameter('iterations', 5, descriptor(
-            'cooperative iterations per sample (dnc_iter, coop)', _I)).value)
+            'cooperative iterations per sample (dnc_iter, coop)', INTEGER)).value)
         if self.iterations < 0 or (self.mode in ITERATIVE_MODES and self.iterations < 1):
             raise ValueError(f"parameter 'iterations' must be >= 1 for mode {self.mode}; "
                              f'got {self.iterations}')
         self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5, descriptor(
             'lockstep: wall s to wait for the peers plans of a round before degrading the '
-            'sample to the D&C plan', _D, low=1e-3, high=3600.0)).value)
+            'sample to the D&C plan', DOUBLE, low=1e-3, high=3600.0)).value)
         peers = list(self.declare_parameter(
             'peer_nodes', [ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
                 'the node names of the four wheel controllers, in the order '
                 f'{", ".join(ifc.WHEELS)} (set them when the nodes are renamed, -r __node:=...):'
-                " a peer's plan is accepted only from its node", _SA)).value)
+                " a peer's plan is accepted only from its node", STRING_ARRAY)).value)
         if len(peers) != len(ifc.WHEELS) or not all(isinstance(n, str) and n for n in peers):
             raise ValueError(f"parameter 'peer_nodes' must name {len(ifc.WHEELS)} nodes, one "
                              f'per wheel ({", ".join(ifc.WHEELS)}); got {peers!r}')
         self.peer_nodes = dict(zip(ifc.WHEELS, peers))
         self.peer_lost_timeout = float(self.declare_parameter('peer_lost_timeout', 2.0,
             descriptor('wall s after which a peer counts as lost: gone from the ROS graph, or '
-                       '(dnc_iter, coop) no plan from it while samples come', _D, low=0.05,
+                       '(dnc_iter, coop) no plan from it while samples come', DOUBLE, low=0.05,
                        high=3600.0)).value)
 
     @property

@@ -33,9 +33,9 @@ from scipy.linalg import solve_discrete_are
 
 from ..core.design import DnCDesign
 from ..core.design_cache import build_cached, cache_path
-from ..core.errors import ModelError
 from ..core.qp_backends import BACKENDS
 from ..core.solvers import SolverSettings
+from ..errors import ConfigError, ModelError
 from ..paths import config_file
 from .structure import REALIZATION_TOL, VehicleStructure, output_matrix
 
@@ -93,7 +93,7 @@ class ControllerConfig:
 
     def validate(self, label: str = 'controller') -> None:
         def bad(field: str, why: str):
-            raise ModelError(f'{label}: {field}', why)
+            raise ConfigError(f'{label}: {field}', why)
         if not isinstance(self.horizon, int) or self.horizon < 1:
             bad('horizon', f'must be a positive integer, got {self.horizon!r}')
         if not (np.isfinite(self.torque_limit) and self.torque_limit > 0):

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import struct
 
+from ..errors import MessageError
+
 _LE = {0x0001: '<', 0x0000: '>'}      # CDR_LE / CDR_BE representation identifiers
 
 
-class CdrError(ValueError):
+class CdrError(MessageError):
     """Bytes that are not a well-formed message of the expected type."""
 
 

@@ -40,7 +40,7 @@ def vehicle_linear_model(sample_time: float = 0.1):
     from vehicle_sim.parameters import load_vehicle_parameters
     from vehicle_sim.steady_state import solve_steady_state
 
-    from .closed_loop import linear_model_from_vehicle
+    from .vehicle.closed_loop import linear_model_from_vehicle
 
     params = load_vehicle_parameters()
     model = TwoTrackModel(params)
@@ -55,7 +55,7 @@ def build(scenario_name: str, config_path: str | None = None, sample_time: float
     from vehicle_sim.plant import Plant
     from vehicle_sim.scenario import load_scenario
 
-    from .controller import VehicleController, load_controller_config
+    from .vehicle.controller import VehicleController, load_controller_config
 
     params, model, lm = vehicle_linear_model(sample_time)
     plant = Plant(model, lm.Ts)
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from .closed_loop import run_closed_loop
+    from .vehicle.closed_loop import run_closed_loop
 
     print('designing the distributed controller (minimal realizations, LMI, terminal sets)...',
           flush=True)

@@ -19,7 +19,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.nodes.cdr import CdrError, read_plan
+from dnc_mpc_ros.ros_common.cdr import CdrError, read_plan
+
+from ..errors import MessageError
 
 NS_PER_S = 1_000_000_000
 
@@ -51,7 +53,7 @@ CLOCK_SUB_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                            durability=DurabilityPolicy.VOLATILE)
 
 
-class InputRejected(ValueError):
+class InputRejected(MessageError):
     """A message that cannot be used; the text names the topic and the field."""
 
 
@@ -223,7 +225,7 @@ def plan_of(msg: JointTrajectory, wheel: str, N: int,
 def plan_of_raw(raw: bytes, wheel: str, N: int,
                 topic: str = 'plan') -> tuple[int, int, np.ndarray]:
     """:func:`plan_of` from the serialized bytes (a ``raw=True`` subscription), read by
-    :mod:`~dnc_mpc_ros.nodes.cdr` without building the message object."""
+    :mod:`~dnc_mpc_ros.ros_common.cdr` without building the message object."""
     try:
         sec, nanosec, frame, names, efforts, lengths = read_plan(raw)
     except (CdrError, UnicodeDecodeError) as exc:

@@ -1,0 +1,8 @@
+"""Shared ROS 2 helpers of the controller nodes and the plant simulator.
+
+What both sides of a run need and neither owns: the node ``main()`` (:mod:`.ros_main`), the
+message conversions and QoS profiles of the interface (:mod:`.messages`, :mod:`.cdr`), the
+diagnostics payloads (:mod:`.diagnostics`), parameter descriptors (:mod:`.params`) and the
+single-writer check of a topic (:mod:`.sources`). It depends only on the interface contract
+and rclpy, never on the controller nodes or the plant.
+"""
