@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .modes import Mode, StrategySpec
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--samples', type=int, default=300, help='states per measurement')
@@ -96,7 +98,7 @@ def bench_design(design, states: list[np.ndarray], variants=VARIANTS) -> dict:
         psols = [probe[j].solve(parts[j]) for j in range(M)]
         kind_l = ['free' if s.status == UNCONSTRAINED else 'active' for s in psols]
         U = [s.U for s in psols]
-        kind_i = 'free' if probe_i.iterate(parts, U)[1] == UNCONSTRAINED else 'active'
+        kind_i = 'free' if probe_i.iterate(parts, U).status == UNCONSTRAINED else 'active'
         kind_c = 'free' if probe_c.solve(parts).status == UNCONSTRAINED else 'active'
         ref = None
         for lab in labels[k % len(labels):] + labels[:k % len(labels)]:
@@ -140,11 +142,11 @@ def bench_ros(repeats: int = 2, iterations: int = 5, samples: int = 600) -> dict
     with tempfile.TemporaryDirectory(prefix='dnc_bench_ros_') as tmp:
         for rep in range(repeats):
             rows['floor'].append(floor(samples, 0))
-            for mode, it in (('dnc', 0), ('dnc_iter', iterations)):
+            for mode, it in (StrategySpec(Mode.DNC), StrategySpec(Mode.DNC_ITER, iterations)):
                 res = run_one(RunSpec(name=f'{mode}{it}_{rep}', mode=mode, iterations=it,
                                       scenario='cornering_long', out_dir=Path(tmp)))
                 sim = res['diagnostics']['vehicle_sim']
-                rows['dnc' if mode == 'dnc' else f'dnc_iter{iterations}'].append(
+                rows[mode.label(it)].append(
                     {'median_ms': float(sim['sample_period_median_ms']),
                      'p99_ms': float(sim['sample_period_p99_ms'])})
             rows[f'floor_p{iterations}'].append(floor(samples, iterations))

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .modes import Mode
+
 #: line styles per strategy, in order: distinct dashes and widths so that strategies that
 #: overlap (they often do within a line width) stay visible; the reference (centralized) is
 #: drawn first, thick and light, under the others
@@ -19,7 +21,7 @@ STYLES = [dict(color='0.55', lw=3.2, ls='-'), dict(color='tab:blue', lw=1.4, ls=
 
 def _ordered(results: Sequence[dict]) -> list[dict]:
     """Centralized first (drawn underneath), then the run order."""
-    return sorted(results, key=lambda r: r.get('mode') != 'centralized')
+    return sorted(results, key=lambda r: r.get('mode') != Mode.CENTRALIZED)
 
 
 def _shade_disturbances(ax, disturbances: Sequence[tuple[float, float, str]]) -> None:
@@ -46,9 +48,13 @@ def scenario_disturbances(scenario) -> list[tuple[float, float, str]]:
 
 def plot_closed_loop(results: Sequence[dict], path: Path,
                      disturbances: Sequence[tuple[float, float, str]] = (),
-                     torque_limit: float = 400.0, title: str = '') -> Path:
+                     torque_limit: float | None = None, title: str = '') -> Path:
     """States (velocity, sideslip, yaw rate) and the four wheel torques against time, with the
-    steady-state references, the torque limits and the disturbances; one line per strategy."""
+    steady-state references, the torque limits (default: the motors') and the disturbances;
+    one line per strategy."""
+    if torque_limit is None:
+        from .settings import shipped_torque_limit
+        torque_limit = shipped_torque_limit()
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

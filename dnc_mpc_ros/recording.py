@@ -522,6 +522,7 @@ class BagMessage(NamedTuple):
     msgtype: str
     stamp_ns: int
     msg: Any  # the rclpy message instance
+    size: int = 0  # bytes of the serialized (CDR) payload
 
 
 def read_bag(path: str | Path) -> list[BagMessage]:
@@ -541,7 +542,7 @@ def read_bag(path: str | Path) -> list[BagMessage]:
             except Exception as exc:
                 raise ValueError(f'{path}: topic {conn.topic!r} at {stamp_ns} ns: cannot '
                                  f'deserialize {conn.msgtype}: {exc}') from exc
-            out.append(BagMessage(conn.topic, conn.msgtype, stamp_ns, msg))
+            out.append(BagMessage(conn.topic, conn.msgtype, stamp_ns, msg, len(raw)))
     return out
 
 

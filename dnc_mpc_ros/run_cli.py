@@ -9,10 +9,12 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from .modes import Mode, StrategySpec
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--mode', default=None,
-                        choices=['centralized', 'dnc', 'dnc_iter', 'coop'],
+                        choices=[m.value for m in Mode],
                         help='run one configuration only (default: all five strategies)')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations for dnc_iter / coop with --mode')
@@ -24,9 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--cold', action='store_true',
                         help='do not design before starting the nodes: the first controller '
                              'designs (or loads the stored design), the others wait for it')
-    parser.add_argument('--sample-time', type=float, default=0.1,
+    parser.add_argument('--sample-time', type=float, default=None,
                         help='Ts of the simulator (and so of the linear model the controllers '
-                             'design for), s (default 0.1)')
+                             'design for), s (default: sample_time of config/vehicle_sim.yaml, '
+                             '0.1)')
+    parser.add_argument('--config', default=None,
+                        help='controller params file: the design, the nodes and the score '
+                             'all use it (default: config/controller.yaml)')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--netns', action='store_true',
@@ -95,15 +101,19 @@ def _run(args: argparse.Namespace) -> int:
     from .system_run import DEFAULT_STRATEGIES, RunSpec, run_one
 
     if args.mode:
-        iterative = args.mode in ('dnc_iter', 'coop')
+        iterative = Mode(args.mode).iterative
         if iterative and args.iterations < 1:
             raise BadInput(f'--iterations must be >= 1 for --mode {args.mode}, got '
                            f'{args.iterations}')
-        it = args.iterations if iterative else 0
-        name = args.mode if it == 0 else f'{args.mode}{it}'
-        plan = {name: (args.mode, it)}
+        spec = StrategySpec.of(args.mode, args.iterations)
+        plan = {spec.label: spec}
     else:
         plan = dict(DEFAULT_STRATEGIES)
+    if args.sample_time is None:
+        from .settings import shipped_sample_time
+        args.sample_time = shipped_sample_time()
+    if args.config is not None and not Path(args.config).is_file():
+        raise BadInput(f'--config: no such file: {args.config}')
     if not args.sample_time > 0:
         raise BadInput(f'--sample-time must be > 0 s, got {args.sample_time}')
     _check_scenario(args.scenario)
@@ -121,7 +131,7 @@ def _run(args: argparse.Namespace) -> int:
         from .vehicle_cli import build
         print('designing the distributed controller once (stored for the nodes) ...',
               flush=True)
-        build(args.scenario, sample_time=args.sample_time)
+        build(args.scenario, args.config, sample_time=args.sample_time)
     results = []
     with tqdm(total=len(plan), desc='closed-loop runs', disable=args.no_progress,
               file=sys.stderr) as bar:
@@ -131,6 +141,7 @@ def _run(args: argparse.Namespace) -> int:
                            realtime=args.realtime, out_dir=out, hog=args.hog,
                            netns=args.netns,
                            sample_time=args.sample_time,
+                           controller_config=None if args.config is None else Path(args.config),
                            tolerate_timeouts=args.realtime)
             try:
                 results.append(run_one(spec, timeout=args.timeout))
@@ -156,7 +167,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _print_table(results: list[dict]) -> None:
-    ref = next((r.get('closed_loop_cost') for r in results if r['mode'] == 'centralized'), None)
+    ref = next((r.get('closed_loop_cost') for r in results if r['mode'] == Mode.CENTRALIZED), None)
     print('\nsettling: initial transient into a 2 % band of the steady state, before the first '
           'disturbance ("-": not settled by then)')
     print(f'{"strategy":<12} {"cost":>9} {"vs cent.":>9} {"settle V":>9} {"beta":>6} '

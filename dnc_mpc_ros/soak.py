@@ -35,14 +35,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from .modes import NODE_MODES, Mode
+from .settings import shipped_sample_time
 from .run_cli import BadInput  # a bad argument: one line on stderr, exit code 2
 
-MODES = ('dnc', 'dnc_iter', 'coop', 'centralized')
-ITERATIVE_MODES = ('dnc_iter', 'coop')
+MODES = (*NODE_MODES, Mode.CENTRALIZED)   # the --mode choices, in this order
 MIN_SAMPLES = 10
 #: the scenario a soak repeats
 BASE_SCENARIO = 'cornering'
-SAMPLE_TIME = 0.1            # s, the simulator's default Ts (RunSpec.sample_time)
+SAMPLE_TIME = shipped_sample_time()   # s, the simulator's default Ts (vehicle_sim.yaml)
 NS_PER_S = 1_000_000_000
 #: fraction of the run treated as warm-up before the RSS growth is measured
 WARMUP_FRACTION = 0.1
@@ -89,7 +90,7 @@ def _check_args(args: argparse.Namespace) -> int:
         raise BadInput(f'--samples must be >= {MIN_SAMPLES}, got {args.samples}')
     if args.timeout is not None and not args.timeout > 0:
         raise BadInput(f'--timeout must be > 0 s, got {args.timeout}')
-    if args.mode in ITERATIVE_MODES:
+    if Mode(args.mode).iterative:
         if args.iterations < 1:
             raise BadInput(f'--iterations must be >= 1 for --mode {args.mode}, got '
                            f'{args.iterations}')
@@ -238,7 +239,7 @@ def expected_topics(mode: str, iterations: int, n_samples: int,
     commanded = Expectation(frozenset(stamps[:-1]), frozenset(stamps[-1:]))
     out = {_qualified(t): every for t in (TOPIC_CLOCK, *STATE_TOPICS)}
     out.update({_qualified(torque_cmd_topic(w)): commanded for w in WHEELS})
-    if mode in ITERATIVE_MODES:
+    if Mode(mode).iterative:
         rounds = range(iterations)
         plans = Expectation(frozenset((s, r) for s in stamps[:-1] for r in rounds),
                             frozenset((stamps[-1], r) for r in rounds))

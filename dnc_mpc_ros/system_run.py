@@ -8,31 +8,29 @@ closed and read back, and the metrics are computed from it.
 """
 from __future__ import annotations
 
-import os
-import random
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .discovery import local_ros_env
 from .interface import CENTRALIZED_NODE, WHEELS, wheel_node_name
+from .modes import DEFAULT_STRATEGIES as DEFAULT_STRATEGY_SPECS
+from .modes import Mode
+from .settings import shipped_sample_time
 
 #: name -> (mode, iterations)
-DEFAULT_STRATEGIES: dict[str, tuple[str, int]] = {
-    'centralized': ('centralized', 0), 'dnc': ('dnc', 0), 'dnc_iter1': ('dnc_iter', 1),
-    'dnc_iter5': ('dnc_iter', 5), 'coop5': ('coop', 5)}
+DEFAULT_STRATEGIES: dict[str, tuple[Mode, int]] = {s.label: s for s in DEFAULT_STRATEGY_SPECS}
 
 
 def ros_env() -> dict[str, str]:
     """The environment for child processes: loopback-only discovery, one domain id."""
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
+    env = local_ros_env()
     env.setdefault('PYTHONUNBUFFERED', '1')
     env.setdefault('OPENBLAS_NUM_THREADS', '1')   # see dnc_mpc_ros/__init__.py
     return env
@@ -41,19 +39,35 @@ def ros_env() -> dict[str, str]:
 @dataclass
 class RunSpec:
     name: str
-    mode: str
+    mode: Mode
     iterations: int
     scenario: str = 'cornering'
     realtime: bool = False
     out_dir: Path = Path('runs')
     tolerate_timeouts: bool = False
     hog: bool = False             # a busy-loop process beside the run (a CPU hog)
-    sample_time: float = 0.1      # Ts of the simulator, s
+    sample_time: float = field(default_factory=shipped_sample_time)   # Ts, s
     netns: bool = False           # each node in its own network namespace (netns.NetnsLab)
+    #: the controllers' params file: the nodes run it, and the run is scored with it (None:
+    #: the shipped config/controller.yaml); the design cache is filled from the same file
+    controller_config: Path | None = None
+    #: the simulator's params file (None: the shipped config/vehicle_sim.yaml)
+    sim_config: Path | None = None
+
+    @property
+    def controller_params(self) -> Path:
+        from .paths import config_file
+        return Path(self.controller_config or config_file('controller.yaml')).resolve()
+
+    @property
+    def sim_params(self) -> Path:
+        from .paths import config_file
+        return Path(self.sim_config or config_file('vehicle_sim.yaml')).resolve()
 
 
-def _ros_args(params: dict) -> list[str]:
-    args = ['--ros-args']
+def _ros_args(params: dict, params_file: Path | None = None) -> list[str]:
+    """``--ros-args [--params-file F] -p k:=v ...`` (the ``-p`` values win over the file)."""
+    args = ['--ros-args'] + (['--params-file', str(params_file)] if params_file else [])
     for k, v in params.items():
         if isinstance(v, bool):
             v = 'true' if v else 'false'
@@ -69,19 +83,20 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
                              *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
-    if spec.mode == 'centralized':
+    if spec.mode == Mode.CENTRALIZED:
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
                                           *_ros_args({'timing': timing,
-                                                      'use_sim_time': True})]
+                                                      'use_sim_time': True},
+                                                     spec.controller_params)]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
-        params = {'mode': spec.mode, 'timing': timing, 'use_sim_time': True}
-        if spec.mode in ('dnc_iter', 'coop'):
+        params = {'mode': str(spec.mode), 'timing': timing, 'use_sim_time': True}
+        if Mode(spec.mode).iterative:
             params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:
             cmds[f'wheel_{w}'] = [py, '-m', 'dnc_mpc_ros.nodes.wheel_controller',
-                                  *_ros_args({'wheel': w, **params})]
+                                  *_ros_args({'wheel': w, **params}, spec.controller_params)]
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
                            *_ros_args({'scenario': spec.scenario, 'mode': timing,
                                        'sample_time': float(spec.sample_time),
@@ -90,7 +105,8 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                                        # and the simulator never runs far ahead of it
                                        'wait_for_subscribers': 'bag_recorder',
                                        'paced_by': 'bag_recorder',
-                                       'tolerate_timeouts': spec.tolerate_timeouts})]
+                                       'tolerate_timeouts': spec.tolerate_timeouts},
+                                      spec.sim_params)]
     return cmds
 
 
@@ -176,7 +192,8 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
     gaps = delivery_gaps(bag_dir)
     if gaps:
         raise RuntimeError(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
-    metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario))
+    metrics = bag_metrics(bag_dir, settle_window=first_disturbance(spec.scenario),
+                          controller_config=spec.controller_params)
     expected = expected_samples(spec)
     if metrics['samples'] < expected:
         # what no publisher's own count can show: a recorder that was frozen until the
@@ -232,77 +249,109 @@ def _stop_all(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> None:
                 p.wait()
 
 
-def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None = None) -> dict:
-    """Closed-loop metrics from a recorded bag (everything from the bag alone).
+@dataclass
+class RunRecording:
+    """What a run's bag holds that its metrics need (namespace stripped from the topics).
+
+    Attributes:
+        V, beta, yaw_rate: per sample, the state topics' values (m/s, rad, rad/s).
+        t: per sample, the stamp of ``vehicle/wheel_states``, s.
+        torques, wheel_speeds: per sample, ``vehicle/wheel_states`` effort (N m) and
+            velocity (rad/s) of the four wheels.
+        x_ss, u_ss, Ts: the latched linear model's operating point and sample time (None if
+            not recorded).
+        last_status: the last ``/diagnostics`` status of each device (name -> key -> value;
+            ``'message'`` is the status message): it holds the run's totals.
+        plan_messages, plan_bytes: messages and CDR bytes on the ``wheel/*/plan`` topics (the
+            inter-node traffic of iterative modes).
+    """
+
+    V: list[float] = field(default_factory=list)
+    beta: list[float] = field(default_factory=list)
+    yaw_rate: list[float] = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    torques: list[list[float]] = field(default_factory=list)
+    wheel_speeds: list[list[float]] = field(default_factory=list)
+    x_ss: np.ndarray | None = None
+    u_ss: np.ndarray | None = None
+    Ts: float | None = None
+    last_status: dict[str, dict[str, str]] = field(default_factory=dict)
+    plan_messages: int = 0
+    plan_bytes: int = 0
+
+
+def read_run(bag_dir: Path) -> RunRecording:
+    """The run's recording (:func:`~dnc_mpc_ros.recording.read_bag`, the package's one bag
+    reader), by the interface's topic names; a run under a namespace (``-r __ns:=/car1``)
+    records ``/car1/vehicle/...``, which is stripped."""
+    from . import interface as ifc
+    from .recording import read_bag
+
+    messages = read_bag(bag_dir)
+    suffix = '/' + ifc.TOPIC_VELOCITY
+    prefix = next((m.topic[:-len(ifc.TOPIC_VELOCITY)] for m in messages
+                   if m.topic.endswith(suffix)), '/')
+    plans = {ifc.plan_topic(w) for w in WHEELS}
+    rec = RunRecording()
+    for m in messages:
+        topic = m.topic
+        if topic not in (ifc.TOPIC_CLOCK, ifc.TOPIC_DIAGNOSTICS) and topic.startswith(prefix):
+            topic = topic[len(prefix):]
+        msg = m.msg
+        if topic in plans:
+            rec.plan_messages += 1
+            rec.plan_bytes += m.size
+        elif topic == ifc.TOPIC_VELOCITY:
+            rec.V.append(msg.twist.linear.x)
+        elif topic == ifc.TOPIC_SIDESLIP:
+            rec.beta.append(msg.vector.z)
+        elif topic == ifc.TOPIC_YAW_RATE:
+            rec.yaw_rate.append(msg.twist.angular.z)
+        elif topic == ifc.TOPIC_WHEEL_STATES:
+            rec.torques.append(list(msg.effort))
+            rec.wheel_speeds.append(list(msg.velocity))
+            rec.t.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+        elif topic == ifc.TOPIC_LM_X_SS:
+            rec.x_ss = np.asarray(msg.data)
+        elif topic == ifc.TOPIC_LM_U_SS:
+            rec.u_ss = np.asarray(msg.data)
+        elif topic == ifc.TOPIC_LM_TS:
+            rec.Ts = float(msg.data[0])
+        elif topic == ifc.TOPIC_DIAGNOSTICS:
+            for st in msg.status:   # the last status of each device holds the run's totals
+                rec.last_status[st.name] = {'message': st.message,
+                                            **{kv.key: kv.value for kv in st.values}}
+    return rec
+
+
+def run_metrics(rec: RunRecording, cfg, band: float = 0.02,
+                settle_window: float | None = None, source: str = 'the run') -> dict:
+    """Closed-loop metrics of a recorded run (a pure function of ``rec`` and the controller
+    configuration ``cfg`` whose stage cost scores it).
 
     Settling times are those of the initial transient: within ``settle_window`` s (the time
-    of the scenario's first disturbance; default: the whole run).
+    of the scenario's first disturbance; default: the whole run). ``source`` names the run
+    in errors.
     """
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
+    from .vehicle.controller import stage_cost
 
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    # the value each state topic carries (interface: which field of which stamped type)
-    field_of = {'vehicle/velocity': lambda m: m.twist.linear.x,
-                'vehicle/sideslip': lambda m: m.vector.z,
-                'vehicle/yaw_rate': lambda m: m.twist.angular.z}
-    series: dict[str, list] = {t: [] for t in field_of}
-    effort, speeds, stamps, x_ss, u_ss = [], [], [], None, None
-    Ts = None
-    last_status: dict[str, dict[str, str]] = {}
-    msgs_between_nodes, bytes_between_nodes = 0, 0
-    with Reader(bag_dir) as reader:
-        # a run under a namespace (-r __ns:=/car1) records /car1/vehicle/...: strip it
-        prefix = next((c.topic[:-len('vehicle/velocity')] for c in reader.connections
-                       if c.topic.endswith('/vehicle/velocity')), '/')
-        for conn, _t, raw in reader.messages():
-            topic = conn.topic
-            if topic not in ('/clock', '/diagnostics') and topic.startswith(prefix):
-                topic = topic[len(prefix):]
-            if topic.startswith('wheel/') and (topic.endswith('/plan')
-                                               or topic.endswith('/torque_cmd')):
-                if topic.endswith('/plan'):
-                    msgs_between_nodes += 1
-                    bytes_between_nodes += len(raw)
-                continue
-            if topic in series:
-                series[topic].append(field_of[topic](ts.deserialize_cdr(raw, conn.msgtype)))
-            elif topic == 'vehicle/wheel_states':
-                m = ts.deserialize_cdr(raw, conn.msgtype)
-                effort.append(list(m.effort))
-                speeds.append(list(m.velocity))
-                stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
-            elif topic == 'vehicle/linear_model/x_ss':
-                x_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
-            elif topic == 'vehicle/linear_model/u_ss':
-                u_ss = np.asarray(ts.deserialize_cdr(raw, conn.msgtype).data)
-            elif topic == 'vehicle/linear_model/sample_time':
-                Ts = float(ts.deserialize_cdr(raw, conn.msgtype).data[0])
-            elif topic == '/diagnostics':
-                m = ts.deserialize_cdr(raw, conn.msgtype)
-                for st in m.status:   # the last status of each device holds the run's totals
-                    last_status[st.name] = {'message': st.message,
-                                            **{kv.key: kv.value for kv in st.values}}
-    n = min(len(v) for v in series.values())
+    n = min(len(rec.V), len(rec.beta), len(rec.yaw_rate))
     if n == 0:
-        raise RuntimeError(f'{bag_dir}: no vehicle samples recorded')
-    V = np.asarray(series['vehicle/velocity'][:n])
-    beta = np.asarray(series['vehicle/sideslip'][:n])
-    r = np.asarray(series['vehicle/yaw_rate'][:n])
-    out = {'samples': n, 't': stamps[:n], 'V': V.tolist(), 'beta': beta.tolist(),
-           'yaw_rate': r.tolist(), 'torques': effort[:n]}
+        raise RuntimeError(f'{source}: no vehicle samples recorded')
+    V, beta, r = (np.asarray(v[:n]) for v in (rec.V, rec.beta, rec.yaw_rate))
+    x_ss, u_ss, Ts = rec.x_ss, rec.u_ss, rec.Ts
+    out = {'samples': n, 't': rec.t[:n], 'V': V.tolist(), 'beta': beta.tolist(),
+           'yaw_rate': r.tolist(), 'torques': rec.torques[:n]}
     if Ts is None:
-        raise RuntimeError(f'{bag_dir}: no vehicle/linear_model/sample_time recorded')
+        raise RuntimeError(f'{source}: no vehicle/linear_model/sample_time recorded')
     if x_ss is not None:
         for key, sig, ref in (('V', V, x_ss[0]), ('beta', beta, x_ss[1]),
                               ('yaw_rate', r, x_ss[2])):
             k_end = n if settle_window is None else min(n, int(round(settle_window / Ts)))
             out[f'settling_{key}_s'] = settling_time(sig[:k_end], ref, band, Ts)
-    tq = np.asarray(effort[:n]) if effort else np.zeros((0, 4))
-    if x_ss is not None and u_ss is not None and len(speeds) >= n:
-        from .vehicle.controller import load_controller_config, stage_cost
-        cfg = load_controller_config()
-        X = np.column_stack([V, beta, r, np.asarray(speeds[:n])])
+    tq = np.asarray(rec.torques[:n]) if rec.torques else np.zeros((0, 4))
+    if x_ss is not None and u_ss is not None and len(rec.wheel_speeds) >= n:
+        X = np.column_stack([V, beta, r, np.asarray(rec.wheel_speeds[:n])])
         # effort of sample k+1 is the torque applied over sample k: stages k = 0 .. n-2 (the
         # last state has no recorded input), as the in-process loop sums them
         out['closed_loop_cost'] = float(sum(stage_cost(cfg, X[k] - x_ss, tq[k + 1] - u_ss)
@@ -312,12 +361,23 @@ def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None =
         out['x_ss'], out['u_ss'] = x_ss.tolist(), u_ss.tolist()   # the references, for plots
     out['solve_time_ms'] = {
         name: {'median': float(st['solve_time_median_ms']), 'p99': float(st['solve_time_p99_ms'])}
-        for name, st in last_status.items() if 'solve_time_median_ms' in st
+        for name, st in rec.last_status.items() if 'solve_time_median_ms' in st
         and st['solve_time_median_ms'] != 'nan'}
-    out['diagnostics'] = last_status
-    out['inter_node_msgs_per_sample'] = msgs_between_nodes / n
-    out['inter_node_bytes_per_sample'] = bytes_between_nodes / n
+    out['diagnostics'] = rec.last_status
+    out['inter_node_msgs_per_sample'] = rec.plan_messages / n
+    out['inter_node_bytes_per_sample'] = rec.plan_bytes / n
     return out
+
+
+def bag_metrics(bag_dir: Path, band: float = 0.02, settle_window: float | None = None,
+                controller_config: Path | None = None) -> dict:
+    """Closed-loop metrics from a recorded bag: :func:`run_metrics` of :func:`read_run`,
+    scored with the controller params file ``controller_config`` (default: the shipped
+    ``config/controller.yaml``)."""
+    from .vehicle.controller import load_controller_config
+
+    return run_metrics(read_run(bag_dir), load_controller_config(controller_config), band,
+                       settle_window, source=str(bag_dir))
 
 
 def settling_time(sig: np.ndarray, ref: float, band: float, Ts: float) -> float | None:

@@ -11,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
+from .modes import DEFAULT_STRATEGIES, Mode, StrategySpec
+
 #: (mode, iterations) of the default comparison
-STRATEGIES = (('centralized', 0), ('dnc', 0), ('dnc_iter', 1), ('dnc_iter', 5), ('coop', 5))
+STRATEGIES = DEFAULT_STRATEGIES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,8 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--attribution', nargs='+', default=None,
                         choices=['value_optimal', 'equal', 'kalman'],
                         help='attributions to compare (default: all three)')
-    parser.add_argument('--mode', default=None, choices=['centralized', 'dnc', 'dnc_iter',
-                                                         'coop'],
+    parser.add_argument('--mode', default=None, choices=[m.value for m in Mode],
                         help='run one strategy only')
     parser.add_argument('--iterations', type=int, default=5,
                         help='iterations of dnc_iter / coop with --mode')
@@ -32,9 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
-def vehicle_linear_model(sample_time: float = 0.1):
+def vehicle_linear_model(sample_time: float | None = None):
     """``(params, model, lm)``: the vehicle's parameters, its two-track model and the ZOH
-    linearization at the cornering steady state, as the simulator publishes it."""
+    linearization at the cornering steady state, as the simulator publishes it (Ts =
+    ``sample_time``, default the simulator's, ``config/vehicle_sim.yaml``)."""
     from vehicle_sim.linearize import linearize
     from vehicle_sim.model import TwoTrackModel
     from vehicle_sim.parameters import load_vehicle_parameters
@@ -42,13 +44,16 @@ def vehicle_linear_model(sample_time: float = 0.1):
 
     from .vehicle.closed_loop import linear_model_from_vehicle
 
+    from .settings import shipped_sample_time
+
     params = load_vehicle_parameters()
     model = TwoTrackModel(params)
-    lm = linear_model_from_vehicle(linearize(model, solve_steady_state(model), sample_time))
+    Ts = shipped_sample_time() if sample_time is None else sample_time
+    lm = linear_model_from_vehicle(linearize(model, solve_steady_state(model), Ts))
     return params, model, lm
 
 
-def build(scenario_name: str, config_path: str | None = None, sample_time: float = 0.1,
+def build(scenario_name: str, config_path: str | None = None, sample_time: float | None = None,
           **overrides):
     """Model, steady state, linear model (ZOH at ``sample_time`` s), plant, scenario and
     controller (once). ``overrides``: ControllerConfig fields replacing the file's."""
@@ -78,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {} if args.qp_backend is None else {'qp_backend': args.qp_backend}
     ctrl, plant, scenario, p_of_t = build(args.scenario, args.config, **overrides)
     atts = args.attribution or ['value_optimal', 'equal', 'kalman']
-    strategies = [(args.mode, args.iterations if args.mode in ('dnc_iter', 'coop') else 0)] \
-        if args.mode else list(STRATEGIES)
+    strategies = [StrategySpec.of(args.mode, args.iterations)] if args.mode else list(STRATEGIES)
     runs = []
     with tqdm(total=len(atts) * len(strategies), disable=args.no_progress,
               file=sys.stderr) as bar:
@@ -91,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
           'sum_k sum_i rho_i (y_i\'Qy_i y_i + R_i du_i^2) on the nonlinear plant')
     print(f'{"attribution":<14} {"strategy":<12} {"cost":>9} {"vs cent.":>9} {"fallbacks":>9} '
           f'{"node ms (median)":>16} {"values decrease":>15}')
-    ref = {r.attribution: r.cost for r in runs if r.mode == 'centralized'}
+    ref = {r.attribution: r.cost for r in runs if r.mode == Mode.CENTRALIZED}
     for r in runs:
         lv = np.asarray(r.local_values)
         dec = float(np.mean(np.diff(lv) <= 1e-9 * max(1.0, lv[0]))) if lv.size > 1 else 1.0

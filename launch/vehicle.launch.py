@@ -22,9 +22,11 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node, PushRosNamespace
 
+from dnc_mpc_ros.interface import WHEELS
+from dnc_mpc_ros.modes import NODE_MODES, Mode
+
 PACKAGE = 'dnc_mpc_ros'
-WHEELS = ('front_left', 'front_right', 'rear_left', 'rear_right')
-MODES = ('dnc', 'dnc_iter', 'coop', 'centralized')
+MODES = (*NODE_MODES, Mode.CENTRALIZED)   # the mode:= choices, in this order
 
 
 def _true(value: str) -> bool:

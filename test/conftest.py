@@ -4,11 +4,10 @@ DDS traffic stays on loopback and every test session gets its own random ROS dom
 exported so that child processes started by tests inherit it.
 """
 import os
-import random
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-if not os.environ.get('ROS_DOMAIN_ID'):
-    os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 101))
+from dnc_mpc_ros.discovery import local_ros_env
+
+os.environ.update(local_ros_env())   # loopback discovery; the caller's domain id or a random one
 os.environ.setdefault('MPLBACKEND', 'Agg')
 # rclpy wheels skip field type checks by default: Float64(data=1) would serialize garbage.
 os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')

@@ -2,6 +2,7 @@
 import json
 
 from dnc_mpc_ros.cli import main
+from dnc_mpc_ros.examples.academic import iterations_label
 
 
 def test_academic_cli_writes_json_and_pngs(tmp_path, capsys):
@@ -23,8 +24,8 @@ def test_academic_cli_writes_json_and_pngs(tmp_path, capsys):
     assert 0 < res['fig1']['max_gc_loss'] < 0.02
     # (ii) the paper's pattern: 1 iteration worse than none; more iterations improve
     rows = {r['method']: r for r in res['table2']['rows']}
-    assert rows['1 iters']['gc'] > rows['no iters']['gc']
-    gcs = [rows[f'{p} iters']['gc'] for p in (1, 2, 3, 4, 5)]
+    assert rows['1 iter']['gc'] > rows['no iters']['gc']
+    gcs = [rows[iterations_label(p)]['gc'] for p in (1, 2, 3, 4, 5)]
     assert all(a > b for a, b in zip(gcs, gcs[1:]))
     assert rows['5 iters']['gc_loss'] < rows['no iters']['gc_loss']
     assert rows['no iters']['cc'] > rows['centralized']['cc']

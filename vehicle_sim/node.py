@@ -67,6 +67,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.delivery import published_values
+from dnc_mpc_ros.settings import shipped_sample_time, shipped_torque_limit
 from dnc_mpc_ros.ros_common.diagnostics import (
     ERROR,
     OK,
@@ -144,11 +145,12 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         "vehicle parameter file; '' = config/vehicle.yaml", STRING)),
     'mode': ('lockstep', descriptor(
         'lockstep: wait for all four commands each sample; realtime: wall timer at 1/Ts', STRING)),
-    'sample_time': (0.1, descriptor('sample time Ts, s', DOUBLE, low=1e-4, high=10.0)),
+    'sample_time': (shipped_sample_time(), descriptor('sample time Ts, s', DOUBLE, low=1e-4,
+                                                      high=10.0)),
     'command_timeout': (1.0, descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
         DOUBLE, low=1e-3, high=3600.0)),
-    'torque_limit': (400.0, descriptor(
+    'torque_limit': (shipped_torque_limit(), descriptor(
         'commands are clamped to +-torque_limit, N m', DOUBLE, low=1.0, high=1e5)),
     'integrator': ('cvodes', descriptor(
         f"stiff plant integrator: {' or '.join(STIFF_METHODS)}", STRING)),

@@ -26,6 +26,7 @@ import numpy as np
 
 from dnc_mpc_ros.errors import SimulationError
 from dnc_mpc_ros.interface import WHEELS
+from dnc_mpc_ros.settings import shipped_sample_time
 
 from .linearize import LinearModel, linearize
 from .model import TwoTrackModel
@@ -125,9 +126,13 @@ class SimulatorCore:
     last_events: StepEvents           # of the last advance()
 
     def __init__(self, params: VehicleParameters | None = None,
-                 scenario: Scenario | str | Path = 'cornering', Ts: float = 0.1,
-                 torque_limit: float = 400.0, method: str = 'cvodes',
+                 scenario: Scenario | str | Path = 'cornering', Ts: float | None = None,
+                 torque_limit: float | None = None, method: str = 'cvodes',
                  abstol: float = DEFAULT_ABSTOL, reltol: float = DEFAULT_RELTOL) -> None:
+        if Ts is None:
+            Ts = shipped_sample_time()
+        if torque_limit is None:
+            torque_limit = (params or load_vehicle_parameters()).torque_limit
         if not (math.isfinite(Ts) and Ts > 0.0):
             raise ValueError(f'sample time Ts must be positive and finite, got {Ts!r}')
         if not (math.isfinite(torque_limit) and torque_limit > 0.0):

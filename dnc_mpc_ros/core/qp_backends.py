@@ -19,6 +19,8 @@ as solved: the caller takes its fallback path and the status says why.
 """
 from __future__ import annotations
 
+from enum import IntEnum
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -26,12 +28,29 @@ from ..errors import SolverError
 
 #: Status of an optimal solve, the same string for every backend.
 SOLVED = 'solved'
-#: OSQP statuses accepted only if the answer is feasible within ``FEASIBILITY_TOL``.
-INACCURATE_STATUSES = ('solved inaccurate',)
-#: DAQP's exit flags (``include/constants.h`` of DAQP); anything but 1 is a failure here.
-DAQP_EXITFLAGS = {1: 'solved', 2: 'soft optimal', -1: 'primal infeasible', -2: 'cycling',
-                  -3: 'unbounded', -4: 'iteration limit', -5: 'nonconvex',
-                  -6: 'overdetermined initial active set'}
+
+
+class DaqpExit(IntEnum):
+    """DAQP's exit flags (``include/constants.h`` of DAQP; its Python module has no enum).
+    Anything but ``SOLVED`` is a failure here."""
+
+    SOLVED = 1
+    SOFT_OPTIMAL = 2
+    PRIMAL_INFEASIBLE = -1
+    CYCLING = -2
+    UNBOUNDED = -3
+    ITERATION_LIMIT = -4
+    NONCONVEX = -5
+    OVERDETERMINED_INITIAL_ACTIVE_SET = -6
+
+    @property
+    def text(self) -> str:
+        """The status as this package reports it: ``'solved'``, ``'primal infeasible'``..."""
+        return self.name.lower().replace('_', ' ')
+
+
+#: DAQP's exit flags by value, as reported (``'solved'``, ``'iteration limit'``, ...).
+DAQP_EXITFLAGS = {int(e): e.text for e in DaqpExit}
 #: DAQP's infinity (bounds beyond it are treated as absent).
 DAQP_INF = 1e30
 BACKENDS = ('daqp', 'osqp')
@@ -46,6 +65,9 @@ class OSQPBackend:
                  settings, residual_tol: float):
         import osqp
 
+        self._status = osqp.SolverStatus
+        self._SOLVED = osqp.SolverStatus.OSQP_SOLVED
+        self._INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         n = P.shape[0]
         self.nb = n
         Ht = sp.csc_matrix(Ht)
@@ -64,11 +86,13 @@ class OSQPBackend:
         self._u[self.nb:] = ht
         self._solver.update(q=q, u=self._u)
         res = self._solver.solve(raise_error=False)
-        status, x = str(res.info.status), res.x
+        code = self._status(res.info.status_val)
+        x = res.x
         finite = x is not None and bool(np.all(np.isfinite(x)))
-        ok = finite and (status == SOLVED or (status in INACCURATE_STATUSES
-                                              and residual(x) <= self.residual_tol))
-        return (x if ok else None), status, int(res.info.iter)
+        # an inaccurate answer counts only if it is feasible within the tolerance
+        ok = finite and (code is self._SOLVED or (code is self._INACCURATE
+                                                  and residual(x) <= self.residual_tol))
+        return (x if ok else None), str(res.info.status), int(res.info.iter)
 
 
 class DAQPBackend:
@@ -103,9 +127,10 @@ class DAQPBackend:
         if flag < 0:
             return None, f'daqp update failed (exit flag {flag})', 0
         x, _, flag, info = self._model.solve()
-        ok = flag == 1 and bool(np.all(np.isfinite(x)))
+        solved = flag == DaqpExit.SOLVED
+        ok = solved and bool(np.all(np.isfinite(x)))
         status = DAQP_EXITFLAGS.get(flag, f'daqp exit flag {flag}')
-        if flag == 1 and not ok:
+        if solved and not ok:
             status = 'daqp: non-finite solution'
         return (np.array(x) if ok else None), status, int(info['iterations'])
 

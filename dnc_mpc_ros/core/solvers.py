@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import NamedTuple, Protocol, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 
 from ..errors import ModelError, SolverError
+from ..modes import Mode
 from .design import DnCDesign
 from .model import check_index, check_vector
 from .qp_backends import BACKENDS, SOLVED, make_backend
@@ -402,6 +403,41 @@ class CentralizedQP:
 
 
 # ====================================================================== strategies
+class NodePlan(NamedTuple):
+    """One node's plan for a sample, from its own state share (eq. `local`), with the
+    fallback when the solve failed."""
+
+    U: np.ndarray          #: ``(N, m_j)`` planned inputs (deviation coordinates)
+    status: str            #: the backend's status, or ``'fallback: ... (<why>)'``
+    fallback: bool         #: whether ``U`` is a fallback plan (the solve failed)
+    solve_time: float      #: wall time of the solve, s
+
+
+class IterateStep(NamedTuple):
+    """One cooperative iteration of one node."""
+
+    U: np.ndarray          #: the node's new iterate ``w_j U_j* + (1 - w_j) U_j``
+    status: str            #: the solve's status (the current iterate kept if it failed)
+    solve_time: float      #: wall time of the solve, s
+
+
+class InitialPlan(NamedTuple):
+    """The plans the cooperative iterations of a sample start from."""
+
+    U: list[np.ndarray]            #: per node, the initial plan
+    node_times: list[list[float]]  #: per node, the solve times spent on it (empty if shifted)
+    fallback: list[bool]           #: per node, whether its initial plan is a fallback
+    how: str                       #: ``'shifted'`` (previous plans) or ``'dnc'`` (D&C plans)
+
+
+class Iterations(NamedTuple):
+    """``p`` cooperative iterations of all nodes."""
+
+    U: list[np.ndarray]            #: per node, the last iterate
+    node_times: list[list[float]]  #: per node, the solve time of every round
+    status: list[str]              #: per node, the status of its last round
+
+
 @dataclass
 class StepResult:
     """One sample of a strategy.
@@ -470,7 +506,7 @@ class DnCMPC:
     object the ROS wheel nodes run, so both give the same numbers.
     """
 
-    name = 'dnc'
+    name = Mode.DNC.label()
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None):
         self.design = design
@@ -483,30 +519,38 @@ class DnCMPC:
         for n in self.nodes:
             n.reset()
 
-    def solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
-        """Node ``j``'s plan from ``xbar_j`` alone: ``(U_j, status, fallback, time)``."""
+    def warm_start(self, xbar0: np.ndarray, U: Sequence[np.ndarray]) -> None:
+        """Take ``U`` (plans at the plant-wide ``xbar0``) as the previous sample's plans (the
+        fallback of a failed solve is their shift)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        for n, u in zip(self.nodes, _check_plans(self.design, U, 'U')):
+            n.commit(parts[n.j], u)
+
+    def solve_node(self, j: int, xbar_j0: np.ndarray) -> NodePlan:
+        """Node ``j``'s plan from ``xbar_j`` alone."""
         j = check_index(j, 'j', self.design.M)
         return self._solve_node(j, check_vector(xbar_j0, 'xbar_j0',
                                                 self.design.predictions[j].n))
 
-    def _solve_node(self, j: int, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
-        U, status, fb, t = self.nodes[j]._dnc_plan(xbar_j0)
-        self.nodes[j].commit(xbar_j0, U)
-        return U, status, fb, t
+    def _solve_node(self, j: int, xbar_j0: np.ndarray) -> NodePlan:
+        plan = self.nodes[j]._dnc_plan(xbar_j0)
+        self.nodes[j].commit(xbar_j0, plan.U)
+        return plan
 
     def step(self, xbar0: np.ndarray) -> StepResult:
         """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
         finite vector of size ``nhat``)."""
         parts = self.design.reform.split(xbar0, 'xbar0')
         outs = [self._solve_node(j, parts[j]) for j in range(self.design.M)]
-        return StepResult(U=[o[0] for o in outs], status=[o[1] for o in outs],
-                          fallback=[o[2] for o in outs], node_times=[[o[3]] for o in outs])
+        return StepResult(U=[o.U for o in outs], status=[o.status for o in outs],
+                          fallback=[o.fallback for o in outs],
+                          node_times=[[o.solve_time] for o in outs])
 
 
 class CentralizedMPC:
     """``(centralized)``, one solver for all inputs."""
 
-    name = 'centralized'
+    name = Mode.CENTRALIZED.label()
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
                  modified: bool = False):
@@ -518,6 +562,13 @@ class CentralizedMPC:
 
     def reset(self) -> None:
         self.memory.reset()
+
+    def warm_start(self, xbar0: np.ndarray, U: Sequence[np.ndarray]) -> None:
+        """Take ``U`` (plans at the plant-wide ``xbar0``) as the previous sample's plans (the
+        fallback of a failed solve is their shift)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        for j, u in enumerate(_check_plans(self.design, U, 'U')):
+            self.memory.remember(j, parts[j], u)
 
     def coast(self) -> list[np.ndarray] | None:
         """A sample without a usable measurement: every node's shifted previous plan (see
@@ -570,16 +621,16 @@ class CooperativeNode:
     def reset(self) -> None:
         self.memory.reset()
 
-    def dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
-        """``(local)`` from ``xbar_j`` alone, with the fallback: ``(U_j, status, fb, time)``."""
+    def dnc_plan(self, xbar_j0: np.ndarray) -> NodePlan:
+        """``(local)`` from ``xbar_j`` alone, with the fallback."""
         return self._dnc_plan(check_vector(xbar_j0, 'xbar_j0', self.qp.n))
 
-    def _dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
+    def _dnc_plan(self, xbar_j0: np.ndarray) -> NodePlan:
         sol = self.qp._solve(xbar_j0, None, time.perf_counter())
         if sol.ok:
-            return sol.U, sol.status, False, sol.solve_time
+            return NodePlan(sol.U, sol.status, False, sol.solve_time)
         U, why = self.memory.fallback(self.qp, xbar_j0)
-        return U, f'{why} ({sol.status})', True, sol.solve_time
+        return NodePlan(U, f'{why} ({sol.status})', True, sol.solve_time)
 
     def has_previous_plan(self) -> bool:
         return self.memory.U[self.j] is not None
@@ -599,8 +650,8 @@ class CooperativeNode:
         return self.qp.coupling_state_term(parts)
 
     def iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray],
-                state_term: np.ndarray | None = None) -> tuple[np.ndarray, str, float]:
-        """One iteration from the current plans ``U`` (all nodes): ``(U_j new, status, time)``.
+                state_term: np.ndarray | None = None) -> IterateStep:
+        """One iteration from the current plans ``U`` (all nodes).
 
         A failed solve keeps the current iterate (feasible), and says so. ``state_term``:
         :meth:`state_term` of this sample (computed here when not given).
@@ -612,13 +663,14 @@ class CooperativeNode:
         return self._iterate(parts, U, state_term)
 
     def _iterate(self, parts: Sequence[np.ndarray], U: Sequence[np.ndarray],
-                 state_term: np.ndarray | None) -> tuple[np.ndarray, str, float]:
+                 state_term: np.ndarray | None) -> IterateStep:
         """:meth:`iterate` on arguments already checked."""
         c = self.qp.coupling_vector(parts, U, state_term=state_term)
         sol = self.qp._solve(parts[self.j], c, time.perf_counter())
         cand = sol.U if sol.ok else np.asarray(U[self.j])
         status = sol.status if sol.ok else f'kept previous iterate ({sol.status})'
-        return self.w * cand + (1.0 - self.w) * np.asarray(U[self.j]), status, sol.solve_time
+        return IterateStep(self.w * cand + (1.0 - self.w) * np.asarray(U[self.j]), status,
+                           sol.solve_time)
 
     def commit(self, xbar_j0: np.ndarray, U_j: np.ndarray) -> None:
         """Remember the applied plan for the next sample's warm start and fallback."""
@@ -659,7 +711,7 @@ class CooperativeMPC:
                 or abs(w.sum() - 1.0) > 1e-12:
             raise ModelError('weights', f'must be {M} positive numbers summing to 1, got {w}')
         self.design, self.p, self.init, self.w = design, int(iterations), init, w
-        self.name = f"{'coop' if init == 'shifted' else 'dnc_iter'}{self.p}"
+        self.name = (Mode.COOP if init == 'shifted' else Mode.DNC_ITER).label(self.p)
         self.nodes = [CooperativeNode(design, j, w[j], settings) for j in range(M)]
         self.qps = [n.qp for n in self.nodes]
 
@@ -672,26 +724,25 @@ class CooperativeMPC:
         for n in self.nodes:
             n.reset()
 
-    def initial_plan(self, parts: Sequence[np.ndarray]
-                     ) -> tuple[list[np.ndarray], list[list[float]], list[bool], str]:
+    def initial_plan(self, parts: Sequence[np.ndarray]) -> InitialPlan:
         M = self.design.M
         if self.init == 'shifted' and all(n.has_previous_plan() for n in self.nodes):
-            return [n.shifted_plan() for n in self.nodes], [[] for _ in range(M)], \
-                [False] * M, 'shifted'
+            return InitialPlan([n.shifted_plan() for n in self.nodes], [[] for _ in range(M)],
+                               [False] * M, 'shifted')
         outs = [n._dnc_plan(p) for n, p in zip(self.nodes, _check_parts(
             self.design, parts, 'parts'))]
-        return [o[0] for o in outs], [[o[3]] for o in outs], [o[2] for o in outs], 'dnc'
+        return InitialPlan([o.U for o in outs], [[o.solve_time] for o in outs],
+                           [o.fallback for o in outs], 'dnc')
 
-    def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int
-                ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
-        """``p`` Jacobi iterations from ``U0``: ``(U, per-node times, statuses)``."""
+    def iterate(self, xbar0: np.ndarray, U0: Sequence[np.ndarray], p: int) -> Iterations:
+        """``p`` Jacobi iterations from ``U0``."""
         parts = self.design.reform.split(xbar0, 'xbar0')
         if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 0:
             raise ModelError('p', f'must be an integer >= 0, got {p!r}')
         return self._iterate(parts, _check_plans(self.design, U0, 'U0'), p)
 
     def _iterate(self, parts: list[np.ndarray], U0: Sequence[np.ndarray], p: int
-                 ) -> tuple[list[np.ndarray], list[list[float]], list[str]]:
+                 ) -> Iterations:
         """:meth:`iterate` on arguments already checked (once per sample, not per round)."""
         U = [np.array(u, dtype=float) for u in U0]
         M = self.design.M
@@ -700,23 +751,31 @@ class CooperativeMPC:
         terms = [n.state_term(parts) for n in self.nodes] if p else []
         for _ in range(p):
             outs = [n._iterate(parts, U, terms[n.j]) for n in self.nodes]
-            U = [o[0] for o in outs]
+            U = [o.U for o in outs]
             for j, o in enumerate(outs):
-                status[j] = o[1]
-                times[j].append(o[2])
-        return U, times, status
+                status[j] = o.status
+                times[j].append(o.solve_time)
+        return Iterations(U, times, status)
 
     def step(self, xbar0: np.ndarray) -> StepResult:
         """One sample from the plant-wide ``xbar0`` (ModelError naming ``xbar0`` unless a
         finite vector of size ``nhat``)."""
         parts = self.design.reform.split(xbar0, 'xbar0')
-        U0, t_init, fb, how = self.initial_plan(parts)
-        U, times, status = self._iterate(parts, U0, self.p)
+        init = self.initial_plan(parts)
+        U, times, status = self._iterate(parts, init.U, self.p)
         for n in self.nodes:
             n.commit(parts[n.j], U[n.j])
-        return StepResult(U=U, status=status, fallback=fb,
-                          node_times=[t_init[j] + times[j] for j in range(self.design.M)],
-                          iterations=self.p, info={'init': how})
+        return StepResult(U=U, status=status, fallback=init.fallback,
+                          node_times=[init.node_times[j] + times[j]
+                                      for j in range(self.design.M)],
+                          iterations=self.p, info={'init': init.how})
+
+    def warm_start(self, xbar0: np.ndarray, U: Sequence[np.ndarray]) -> None:
+        """Take ``U`` (plans computed at the plant-wide ``xbar0``) as the previous sample's
+        plans: the next step starts from their shift (``init='shifted'``)."""
+        parts = self.design.reform.split(xbar0, 'xbar0')
+        for n, u in zip(self.nodes, _check_plans(self.design, U, 'U')):
+            n.commit(parts[n.j], u)
 
 
 class _JointMemory:
@@ -729,15 +788,33 @@ class _JointMemory:
         self.nodes[j].commit(xbar_j0, U)
 
 
-def make_strategy(design: DnCDesign, mode: str, iterations: int = 5,
-                  settings: SolverSettings | None = None):
-    """``mode``: ``'centralized'``, ``'dnc'``, ``'dnc_iter'`` or ``'coop'``."""
-    if mode == 'centralized':
+class Strategy(Protocol):
+    """What the in-process loops (the academic example, the vehicle closed loop, the bench)
+    use of a strategy: :class:`CentralizedMPC`, :class:`DnCMPC` and :class:`CooperativeMPC`."""
+
+    name: str
+    design: DnCDesign
+
+    def step(self, xbar0: np.ndarray) -> StepResult:
+        """One sample from the plant-wide ``xbar0``; remembers the plans it returns."""
+
+    def reset(self) -> None:
+        """Forget every previous plan (a new run)."""
+
+    def warm_start(self, xbar0: np.ndarray, U: Sequence[np.ndarray]) -> None:
+        """Take ``U``, computed at ``xbar0``, as the previous sample's plans."""
+
+
+def make_strategy(design: DnCDesign, mode: Mode | str, iterations: int = 5,
+                  settings: SolverSettings | None = None) -> Strategy:
+    """The in-process strategy of ``mode`` (a :class:`~dnc_mpc_ros.modes.Mode` or its name)."""
+    try:
+        mode = Mode(mode)
+    except ValueError:
+        raise ModelError('mode', f"must be one of {', '.join(Mode)}; got {mode!r}") from None
+    if mode is Mode.CENTRALIZED:
         return CentralizedMPC(design, settings)
-    if mode == 'dnc':
+    if mode is Mode.DNC:
         return DnCMPC(design, settings)
-    if mode == 'dnc_iter':
-        return CooperativeMPC(design, iterations, init='dnc', settings=settings)
-    if mode == 'coop':
-        return CooperativeMPC(design, iterations, init='shifted', settings=settings)
-    raise ModelError('mode', f'must be one of centralized, dnc, dnc_iter, coop; got {mode!r}')
+    init = 'dnc' if mode is Mode.DNC_ITER else 'shifted'
+    return CooperativeMPC(design, iterations, init=init, settings=settings)

@@ -43,6 +43,11 @@ class AcademicExample:
                                objective=self.objective)
 
 
+def iterations_label(p: int) -> str:
+    """The paper's row names of Tables 2 and 3: ``no iters``, ``1 iter``, ``5 iters``."""
+    return 'no iters' if p == 0 else f'{p} iter' if p == 1 else f'{p} iters'
+
+
 def load_academic(path: str | Path | None = None) -> AcademicExample:
     """Read ``config/academic.yaml`` (or ``path``) into an :class:`AcademicExample`."""
     path = Path(path) if path is not None else config_file('academic.yaml')
@@ -128,13 +133,12 @@ def table2(ex: AcademicExample, design: DnCDesign, settings: SolverSettings | No
     rows.append(('centralized', ref))
     for p in sorted(ex.experiments.get('table2_iterations', [1, 2, 3, 4, 5]), reverse=True):
         coop = CooperativeMPC(design, p, init='shifted', settings=settings)
-        for j in range(design.M):
-            coop.memory.remember(j, design.reform.split(xbar_prev)[j], last.U[j])
-        rows.append((f'{p} iters', cost_breakdown(design, xbar, coop.step(xbar).U)))
+        coop.warm_start(xbar_prev, last.U)
+        rows.append((iterations_label(p), cost_breakdown(design, xbar, coop.step(xbar).U)))
         if progress:
             progress(1)
     sd = DnCMPC(design, settings).step(xbar)
-    rows.append(('no iters', cost_breakdown(design, xbar, sd.U)))
+    rows.append((iterations_label(0), cost_breakdown(design, xbar, sd.U)))
     return {'rows': [{'method': name, 'gc': b.gc, 'gc_loss': relative_loss(b.gc, ref.gc),
                       'cc': b.cc, 'cc_loss': relative_loss(b.cc, ref.cc)} for name, b in rows]}
 
@@ -188,10 +192,11 @@ def closed_loops(ex: AcademicExample, design: DnCDesign, samples: int,
     """
     strategies = {
         'centralized': CentralizedMPC(design, settings),
-        'no iters': DnCMPC(design, settings),
-        '1 iter': CooperativeMPC(design, 1, init='shifted', settings=settings),
-        '5 iters': CooperativeMPC(design, 5, init='shifted', settings=settings),
-        'dnc + 5 iters': CooperativeMPC(design, 5, init='dnc', settings=settings),
+        iterations_label(0): DnCMPC(design, settings),
+        iterations_label(1): CooperativeMPC(design, 1, init='shifted', settings=settings),
+        iterations_label(5): CooperativeMPC(design, 5, init='shifted', settings=settings),
+        f'dnc + {iterations_label(5)}': CooperativeMPC(design, 5, init='dnc',
+                                                       settings=settings),
     }
     x0 = ex.initial_state('initial_state_2')
     off_x23 = 2 * 3 + 2 * 2  # x_2 starts at 6; x_23 is its third block (2 states)
@@ -201,8 +206,7 @@ def closed_loops(ex: AcademicExample, design: DnCDesign, samples: int,
     s0 = first.step(xbar0)
     for name, strat in strategies.items():
         if isinstance(strat, CooperativeMPC):
-            for j in range(design.M):
-                strat.memory.remember(j, design.reform.split(xbar0)[j], s0.U[j])
+            strat.warm_start(xbar0, s0.U)
         xbar = _advance(design, xbar0, s0)
         traj = [design.reform.to_x(xbar0)[off_x23:off_x23 + 2].tolist()]
         times, cost, fallbacks = [], 0.0, 0

@@ -11,7 +11,7 @@ from pathlib import Path
 PAPER_TABLE2 = {
     'centralized': (5102.9, 0.0, 178.3, 0.0), '5 iters': (5115.1, 0.24, 216.5, 21.46),
     '4 iters': (5121.8, 0.37, 221.1, 24.01), '3 iters': (5138.3, 0.69, 228.3, 28.04),
-    '2 iters': (5201.8, 1.94, 243.5, 36.56), '1 iters': (5591.2, 9.57, 289.2, 62.20),
+    '2 iters': (5201.8, 1.94, 243.5, 36.56), '1 iter': (5591.2, 9.57, 289.2, 62.20),
     'no iters': (5167.1, 1.26, 303.8, 70.38)}
 PAPER_TABLE3 = {'centralized': (0.0237, 0.0085), '5 iters': (0.0373, 0.0257),
                 '1 iter': (0.0069, 0.0055), 'no iters': (0.0237, 0.0094)}
@@ -93,10 +93,11 @@ def _print_report(fig1: dict, tab2: dict, rnd: dict, loops: dict) -> None:
     print(f'{"method":<12} {"GC":>10} {"GC loss":>9} {"CC":>9} {"CC loss":>9} | '
           f'{"GC":>8} {"GC loss":>8} {"CC":>7} {"CC loss":>8}')
     for r in tab2['rows']:
-        p = PAPER_TABLE2.get(r['method'], (float('nan'),) * 4)
+        p = PAPER_TABLE2.get(r['method'])   # None: a row the paper does not have
+        paper = (f'{p[0]:>8.1f} {p[1]:>7.2f}% {p[2]:>7.1f} {p[3]:>7.2f}%' if p else
+                 f'{"-":>8} {"-":>8} {"-":>7} {"-":>8}')
         print(f'{r["method"]:<12} {r["gc"]:>10.2f} {100 * r["gc_loss"]:>8.3f}% '
-              f'{r["cc"]:>9.2f} {100 * r["cc_loss"]:>8.2f}% | {p[0]:>8.1f} {p[1]:>7.2f}% '
-              f'{p[2]:>7.1f} {p[3]:>7.2f}%')
+              f'{r["cc"]:>9.2f} {100 * r["cc_loss"]:>8.2f}% | {paper}')
     print(f'\n(iii) {rnd["feasible"]}/{rnd["count"]} random states in [-{rnd["range"]:g}, '
           f'{rnd["range"]:g}] (seed {rnd["seed"]}, {rnd["infeasible"]} infeasible): GC loss '
           f'mean {100 * rnd["mean_gc_loss"]:.3f} %, worst {100 * rnd["worst_gc_loss"]:.3f} % '
@@ -107,10 +108,10 @@ def _print_report(fig1: dict, tab2: dict, rnd: dict, loops: dict) -> None:
     print(f'{"strategy":<14} {"cost":>10} {"worst ms":>9} {"mean ms":>8} {"median ms":>9} | '
           f'{"paper worst":>11} {"mean":>7}')
     for name, r in loops.items():
-        p = PAPER_TABLE3.get(name, (float('nan'), float('nan')))
+        p = PAPER_TABLE3.get(name)   # the paper reports no D&C-initialized iterations
+        paper = f'{1e3 * p[0]:>9.1f}ms {1e3 * p[1]:>5.1f}ms' if p else f'{"-":>11} {"-":>7}'
         print(f'{name:<14} {r["closed_loop_cost"]:>10.2f} {1e3 * r["time_worst_s"]:>9.3f} '
-              f'{1e3 * r["time_mean_s"]:>8.3f} {1e3 * r["time_median_s"]:>9.3f} | '
-              f'{1e3 * p[0]:>9.1f}ms {1e3 * p[1]:>5.1f}ms')
+              f'{1e3 * r["time_mean_s"]:>8.3f} {1e3 * r["time_median_s"]:>9.3f} | {paper}')
 
 
 def _plot_fig1(fig1: dict, path: Path) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dnc_mpc_ros import interface as ifc
 
-from .harness import TS_NS, CaseContext, linear_model
+from .harness import TORQUE_LIMIT, TS_NS, CaseContext, linear_model
 
 #: A small deterministic deviation from the steady state per sample (V m/s, beta rad, yaw
 #: rate rad/s, wheel speeds rad/s), cycled.
@@ -175,7 +175,7 @@ class FakeSim:
         out = {w: [v for s, v in self.cmds[w] if s == stamp(k)][-1] for w in wheels}
         for w, v in out.items():
             if math.isfinite(v):
-                self.effort[ifc.WHEELS.index(w)] = min(max(v, -400.0), 400.0)
+                self.effort[ifc.WHEELS.index(w)] = min(max(v, -TORQUE_LIMIT), TORQUE_LIMIT)
         return out
 
     def all_commands(self, wheels=ifc.WHEELS) -> list[float]:

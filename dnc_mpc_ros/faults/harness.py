@@ -27,11 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.settings import shipped_sample_time, shipped_torque_limit
 
-#: The motor limit every applied torque must respect, N m (config/controller.yaml,
-#: vehicle_sim's torque_limit).
-TORQUE_LIMIT = 400.0
-TS_NS = 100_000_000
+#: The motor limit every applied torque must respect, N m (config/vehicle.yaml), and the
+#: sample time of the cases, ns (config/vehicle_sim.yaml).
+TORQUE_LIMIT = shipped_torque_limit()
+TS_NS = round(shipped_sample_time() * 1_000_000_000)
 #: Domain ids of the cases when neither ``--domains`` nor DNC_MPC_FAULT_DOMAINS says.
 DEFAULT_DOMAINS = '150-199'
 #: Longest wait for one process after SIGINT before SIGKILL, s.
@@ -639,7 +640,7 @@ def linear_model():
     """The vehicle's linear model as vehicle_sim publishes it (computed once per process)."""
     if 'lm' not in _MODEL_CACHE:
         from dnc_mpc_ros.vehicle_cli import vehicle_linear_model
-        _MODEL_CACHE['lm'] = vehicle_linear_model(0.1)[2]
+        _MODEL_CACHE['lm'] = vehicle_linear_model()[2]
     return _MODEL_CACHE['lm']
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 from geometry_msgs.msg import WrenchStamped
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.modes import Mode
 from dnc_mpc_ros.nodes.controller_base import ControllerNodeBase
 from dnc_mpc_ros.nodes.controller_core import CentralizedControllerCore, Sample
 from dnc_mpc_ros.ros_common.messages import PUBLISH_QOS, CommandMessage
@@ -75,7 +76,7 @@ class CentralizedControllerNode(ControllerNodeBase):
         self._record(result, arrived)
 
     def status_values(self) -> dict:
-        values = {'mode': 'centralized', 'iterations': 0, 'fallbacks': self.core.fallbacks,
+        values = {'mode': Mode.CENTRALIZED.value, 'iterations': 0, 'fallbacks': self.core.fallbacks,
                   'held_samples': self.core.held_samples}
         r = self.last_result
         if r is not None:

@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..core.solvers import CentralizedMPC, CooperativeNode
+from ..core.solvers import CentralizedMPC, CooperativeNode, NodePlan
 from ..interface import (
     STATE_TOPICS,
     TOPIC_SIDESLIP,
@@ -41,21 +41,20 @@ from ..interface import (
     WHEELS,
     check_wheel,
 )
+from ..modes import NODE_MODES, Mode
 from ..ros_common.messages import InputRejected
 from ..vehicle.controller import ControllerConfig, SplitAttribution, VehicleController
 
 #: The input topics of a sample, in the order the simulator publishes them.
 INPUT_TOPICS: tuple[str, ...] = STATE_TOPICS
-MODES: tuple[str, ...] = ('dnc', 'dnc_iter', 'coop')
-ITERATIVE_MODES: tuple[str, ...] = ('dnc_iter', 'coop')
 #: a state set this many sample times ahead of the simulation clock is "from the future"
 FUTURE_SAMPLES = 3
 #: pending (incomplete) stamps kept at most; older ones are dropped and counted
 MAX_PENDING = 8
 
 __all__ = ['InputRejected', 'SampleGate', 'Sample', 'Plausibility', 'PlanBuffer',
-           'WheelControllerCore', 'CentralizedControllerCore', 'CommandResult', 'MODES',
-           'ITERATIVE_MODES', 'INPUT_TOPICS']
+           'WheelControllerCore', 'CentralizedControllerCore', 'CommandResult',
+           'INPUT_TOPICS']
 
 
 # ====================================================================== inputs
@@ -388,7 +387,7 @@ class _Active:
     times: list = field(default_factory=list)
     degraded: bool = False
     cut: bool = False                   # stopped before its last round (deadline)
-    dnc: tuple | None = None            # (U, status, fell_back) of (local), once computed
+    dnc: NodePlan | None = None         # the (local) plan of this sample, once computed
 
 
 class WheelControllerCore:
@@ -409,17 +408,16 @@ class WheelControllerCore:
         attribution: estimator kind (default ``ctrl.config.attribution``).
     """
 
-    def __init__(self, ctrl: VehicleController, wheel: str, mode: str = 'dnc',
+    def __init__(self, ctrl: VehicleController, wheel: str, mode: Mode | str = Mode.DNC,
                  iterations: int = 5, attribution: str | None = None):
         check_wheel(wheel)
-        if mode not in MODES:
-            raise ValueError(f"parameter 'mode' must be one of {', '.join(MODES)}; got {mode!r}")
+        mode = Mode.parse(mode, "parameter 'mode'", NODE_MODES)
         if int(iterations) < 0:
             raise ValueError(f"parameter 'iterations' must be >= 0; got {iterations}")
         self.ctrl, self.wheel, self.mode = ctrl, wheel, mode
         self.j = WHEELS.index(wheel)
         self.M = ctrl.design.M
-        self.iterations = int(iterations) if mode in ITERATIVE_MODES else 0
+        self.iterations = mode.iterations_of(iterations)
         self.node = CooperativeNode(ctrl.design, self.j, 1.0 / self.M,
                                     settings=ctrl.config.solver_settings)
         self.estimator = ctrl.make_estimator(attribution)
@@ -466,7 +464,7 @@ class WheelControllerCore:
         if not sample.ok:
             raise ValueError(f'begin_sample: rejected sample ({"; ".join(sample.rejected)})')
         dx, du = deviations(self.ctrl, sample)
-        if self.mode == 'dnc' and isinstance(self.estimator, SplitAttribution):
+        if self.mode is Mode.DNC and isinstance(self.estimator, SplitAttribution):
             # (local) needs only xbar_j: apply this node's row block of the split
             parts = [None] * self.M
             parts[self.j] = self.estimator.node(self.j, dx)
@@ -474,22 +472,21 @@ class WheelControllerCore:
             parts = self.estimator.update(dx, du)
         # the coupling terms are fixed within the sample: once, not once per round
         a = _Active(sample=sample, parts=parts, U=None, status='', init='',
-                    state_term=self.node.state_term(parts) if self.mode != 'dnc' else None)
+                    state_term=self.node.state_term(parts) if self.mode is not Mode.DNC else None)
         self._active = a
-        if self.mode == 'coop' and self.node.has_previous_plan():
+        if self.mode is Mode.COOP and self.node.has_previous_plan():
             a.U, a.status, a.init = self.node.shifted_plan(), 'shifted plan', 'shifted'
         else:
             a.U = self._dnc_plan()
-            a.status, a.init = a.dnc[1], 'dnc'
+            a.status, a.init = a.dnc.status, 'dnc'
         return a.U
 
     def _dnc_plan(self) -> np.ndarray:
         a = self._active
         if a.dnc is None:
-            U, status, fb, t = self.node.dnc_plan(a.parts[self.j])
-            a.dnc = (U, status, fb)
-            a.times.append(t)
-        return a.dnc[0]
+            a.dnc = self.node.dnc_plan(a.parts[self.j])
+            a.times.append(a.dnc.solve_time)
+        return a.dnc.U
 
     def round(self, U_all: Sequence[np.ndarray | None]) -> np.ndarray:
         """One cooperative iteration with the peers' current plans (``U_all[j]`` is ignored:
@@ -498,11 +495,11 @@ class WheelControllerCore:
         if a is None or self.rounds_left <= 0:
             raise RuntimeError('round: no iteration pending')
         U = [np.asarray(a.U if l == self.j else U_all[l], dtype=float) for l in range(self.M)]
-        new, status, t = self.node.iterate(a.parts, U, a.state_term)
-        a.U, a.status = new, status
-        a.times.append(t)
+        step = self.node.iterate(a.parts, U, a.state_term)
+        a.U, a.status = step.U, step.status
+        a.times.append(step.solve_time)
         a.rounds += 1
-        return new
+        return step.U
 
     def degrade(self, why: str = 'peer missing') -> np.ndarray:
         """Use this sample's no-iteration D&C plan (the paper: switching keeps stability)."""
@@ -511,7 +508,7 @@ class WheelControllerCore:
             raise RuntimeError('degrade: no active sample')
         if not a.degraded:
             a.U = self._dnc_plan()
-            a.status = f'degraded to D&C ({why}): {a.dnc[1]}'
+            a.status = f'degraded to D&C ({why}): {a.dnc.status}'
             a.degraded = True
         return a.U
 
@@ -537,7 +534,7 @@ class WheelControllerCore:
         sample = a.sample
         U = np.asarray(a.U, dtype=float)
         solve_time = float(sum(a.times))
-        fallback = bool(a.dnc is not None and a.dnc[2] and (a.init == 'dnc' or a.degraded))
+        fallback = bool(a.dnc is not None and a.dnc.fallback and (a.init == 'dnc' or a.degraded))
         if not np.all(np.isfinite(U)):
             res = self._held(sample, f'non-finite plan ({a.status})')
             res.solve_time = solve_time

@@ -43,14 +43,13 @@ from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.modes import NODE_MODES, Mode
 from dnc_mpc_ros.nodes.controller_base import (
     NODE_PREFIX,
     WARN_THROTTLE_S,
     ControllerNodeBase,
 )
 from dnc_mpc_ros.nodes.controller_core import (
-    ITERATIVE_MODES,
-    MODES,
     CommandResult,
     InputRejected,
     PlanBuffer,
@@ -126,15 +125,12 @@ class WheelControllerNode(ControllerNodeBase):
                                                         STRING)).value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
         self.hardware_id = f'{self.wheel}_wheel_motor'
-        self.mode = self.declare_parameter('mode', 'dnc', descriptor(
+        self.mode = Mode.parse(self.declare_parameter('mode', Mode.DNC.value, descriptor(
             "'dnc' (no iterations), 'dnc_iter' (iterations from the D&C plan) or 'coop' "
-            '(iterations from the shifted plan)', STRING)).value
-        if self.mode not in MODES:
-            raise ValueError(f"parameter 'mode' must be one of {', '.join(MODES)}; "
-                             f'got {self.mode!r}')
+            '(iterations from the shifted plan)', STRING)).value, "parameter 'mode'", NODE_MODES)
         self.iterations = int(self.declare_parameter('iterations', 5, descriptor(
             'cooperative iterations per sample (dnc_iter, coop)', INTEGER)).value)
-        if self.iterations < 0 or (self.mode in ITERATIVE_MODES and self.iterations < 1):
+        if self.iterations < 0 or (self.mode.iterative and self.iterations < 1):
             raise ValueError(f"parameter 'iterations' must be >= 1 for mode {self.mode}; "
                              f'got {self.iterations}')
         self.peer_timeout = float(self.declare_parameter('peer_timeout', 0.5, descriptor(
@@ -156,7 +152,7 @@ class WheelControllerNode(ControllerNodeBase):
 
     @property
     def iterative(self) -> bool:
-        return self.mode in ITERATIVE_MODES
+        return self.mode.iterative
 
     def describe(self) -> str:
         it = f', {self.iterations} iterations' if self.iterative else ''

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.solvers import make_strategy
+from ..modes import Mode
 from .controller import LinearModelData, VehicleController
 
 
@@ -34,7 +35,7 @@ class ClosedLoopRecord:
 
     @property
     def label(self) -> str:
-        return self.mode if self.mode in ('centralized', 'dnc') else f'{self.mode}{self.iterations}'
+        return Mode(self.mode).label(self.iterations)
 
     def to_dict(self) -> dict:
         return {'mode': self.mode, 'iterations': self.iterations,
@@ -61,8 +62,9 @@ def run_closed_loop(ctrl: VehicleController, plant, scenario, p_of_t, mode: str,
     strat = make_strategy(ctrl.design, mode, iterations, settings=ctrl.config.solver_settings)
     lm = ctrl.lm
     limit = ctrl.config.torque_limit
-    rec = ClosedLoopRecord(mode=mode, iterations=iterations if mode in ('dnc_iter', 'coop')
-                           else 0, attribution=attribution)
+    mode = Mode.parse(mode)
+    rec = ClosedLoopRecord(mode=mode, iterations=mode.iterations_of(iterations),
+                           attribution=attribution)
     x = np.asarray(scenario.initial_state(lm.x_ss), float)
     n_samples = int(round(scenario.duration / lm.Ts))
     du_applied = None

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-import yaml
 from scipy.linalg import solve_discrete_are
 
 from ..core.design import DnCDesign
@@ -37,6 +36,7 @@ from ..core.qp_backends import BACKENDS
 from ..core.solvers import SolverSettings
 from ..errors import ConfigError, ModelError
 from ..paths import config_file
+from ..settings import ros_parameters
 from .structure import REALIZATION_TOL, VehicleStructure, output_matrix
 
 ATTRIBUTIONS = ('value_optimal', 'equal', 'kalman')
@@ -130,12 +130,7 @@ class ControllerConfig:
 def load_controller_config(path: str | Path | None = None, **overrides) -> ControllerConfig:
     """Read a ROS 2 params file (``/**: ros__parameters: ...``) into a ControllerConfig."""
     path = Path(path) if path is not None else config_file('controller.yaml')
-    with open(path, encoding='utf-8') as fh:
-        data = yaml.safe_load(fh) or {}
-    params: dict = {}
-    for section in data.values():
-        if isinstance(section, dict) and 'ros__parameters' in section:
-            params.update(section['ros__parameters'])
+    params = ros_parameters(path)
     params.update(overrides)
     return ControllerConfig.from_mapping(params, label=path.name)
 
