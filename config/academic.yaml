@@ -26,10 +26,10 @@ R: [1.0, 1.0, 0.5]
 rho: [1.0, 0.5, 1.0]
 u_lower: [-4.0, -4.0, -4.0]
 u_upper: [4.0, 4.0, 4.0]
-# Terminal LQR weights of each virtual subsystem (identity)
+# Terminal LQR weights of each virtual subsystem, for the gains of eq. (19) `identity`
 Q_L: [10.0, 5.0, 0.2]
 R_L: [0.1, 0.1, 0.01]
-# Terminal weight design for (requirement1): lmi (SDP) or dd (Corollary 1 LP)
+# Terminal weight design for eq. (24) `requirement1`: lmi (SDP) or dd (Corollary 1 LP)
 terminal_design:
   method: lmi
   objective: closest

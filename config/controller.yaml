@@ -14,7 +14,7 @@
     output_weights: [1.0, 1000.0, 100.0, 0.01]
     input_weight: 1.0e-4             # R_i, per (N m)^2
     rho: [1.0, 1.0, 1.0, 1.0]        # relative weights of the local costs
-    terminal_lqr_q: 1.0              # Q_Lj = q I on each virtual subsystem (identity)
+    terminal_lqr_q: 1.0              # Q_Lj = q I on each virtual subsystem, eq. (19) `identity`
     terminal_lqr_r: 1.0e-2           # R_Lj, per (N m)^2 (1e-4 gave terminal sets too small
                                      # for the cornering scenario: infeasible first samples)
     terminal_design: 'lmi'           # 'lmi' (SDP, closest to Phat) or 'dd' (Corollary 1)

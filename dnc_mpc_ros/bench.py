@@ -1,7 +1,7 @@
 """``dnc-mpc bench``: solve-time benchmarks, measured side by side in one run.
 
 Speed is measured here, never asserted in unit tests. For each design (the academic example
-and the vehicle) it times, over the same set of states: one node's ``(local)`` solve, the
+and the vehicle) it times, over the same set of states: one node's eq. (25) ``local`` solve, the
 centralized solve, and one cooperative iteration of one node, for every QP backend side by
 side (:data:`VARIANTS`); and the plant's one-sample integration. States are drawn so that
 both regimes appear: "active" samples where a constraint binds (the QP solver runs) and

@@ -4,7 +4,7 @@ The plant is :func:`~dnc_mpc_ros.examples.generated.neighbour_plant` (each input
 own and its neighbours' subsystems, ``nhat = 3M - 2``). For each ``M`` a fresh process (so
 its peak memory is its own) times the design (:meth:`DnCDesign.build`: gains, the terminal
 LMI by the route the fallback chain picks, the terminal polytopes), the independent numpy
-certificate, every node's ``(local)`` solve and the centralized solve over the same states.
+certificate, every node's eq. (25) ``local`` solve and the centralized solve over the same states.
 """
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ def scaling_row(M: int, samples: int = 100, seed: int = 0, state_scale: float = 
     """One row: ``{M, nhat, route, design_s, certify_s, local_median_us,
     centralized_median_us, ...}`` (medians over ``samples`` states, every node).
     ``design_s = lmi_s + sets_s``: the gains and the terminal LMI, then the terminal polytopes
-    with their LP checks; ``certify_s``: the numpy certificate of ``(requirement1)`` alone."""
+    with their LP checks; ``certify_s``: the numpy certificate of eq. (24) ``requirement1``
+    alone."""
     from .core.design import DnCDesign
     from .core.solvers import UNCONSTRAINED, CentralizedQP, LocalQP
     from .core.terminal import certify, design_terminal

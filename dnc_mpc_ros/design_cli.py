@@ -1,6 +1,6 @@
 """``dnc-mpc design``: compute the vehicle controller's design once and store it.
 
-The design (terminal gains ``K_j``, weights ``P_i`` of ``(requirement1)`` and the terminal
+The design (terminal gains ``K_j``, weights ``P_i`` of eq. (24) ``requirement1`` and the terminal
 polytopes) depends only on the linear model the simulator publishes and on
 ``config/controller.yaml``. Computed here (or by the first controller node that finds none),
 it is stored in the design store (``$DNC_MPC_CACHE_DIR``, else ``~/.cache/dnc_mpc_ros``);

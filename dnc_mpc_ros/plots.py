@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 #: line styles per strategy, in order: distinct dashes and widths so that strategies that
-#: overlap (they often do within a line width) stay visible; the reference (centralized) is
+#: overlap (they often do within a line width) stay visible; the reference, centralized, is
 #: drawn first, thick and light, under the others
 STYLES = [dict(color='0.55', lw=3.2, ls='-'), dict(color='tab:blue', lw=1.4, ls='--'),
           dict(color='tab:orange', lw=1.4, ls='-.'), dict(color='tab:green', lw=1.6, ls=':'),

@@ -49,7 +49,8 @@ def test_permutation_is_orthogonal_and_matches_texpress():
     n = np.array([[2, 1], [3, 2]])
     T = permutation_matrix(n)
     assert np.array_equal(T.T @ T, np.eye(8))
-    # (texpress) for M = 2: rows x = [x11, x12, x21, x22], columns xbar = [x11, x21, x12, x22]
+    # eq. (9) `texpress` for M = 2: rows x = [x11, x12, x21, x22],
+    # columns xbar = [x11, x21, x12, x22]
     I = np.eye
     expected = np.block([
         [I(2), np.zeros((2, 3)), np.zeros((2, 1)), np.zeros((2, 2))],
@@ -63,9 +64,9 @@ def test_reformulated_model_is_block_diagonal_per_input():
     p = random_problem()
     r = Reformulation.of(p)
     assert np.array_equal(r.T.T @ r.T, np.eye(p.n_total))
-    Abar = r.T.T @ p.plant_A() @ r.T                     # (reformu)
+    Abar = r.T.T @ p.plant_A() @ r.T                     # eq. (11) `reformu`
     assert np.allclose(Abar, block_diag(*r.Abar))
-    for j in range(p.M):                                 # (nominal): Bbar_j = [0, Btilde_j, 0]
+    for j in range(p.M):           # eq. (12) `nominal`: Bbar_j = [0, Btilde_j, 0]
         assert np.allclose(r.T.T @ p.plant_B(j), r.Bbar(j))
     x = np.arange(p.n_total, dtype=float)
     assert np.allclose(r.to_x(r.to_xbar(x)), x)
@@ -79,7 +80,7 @@ def test_weight_partitions_follow_weights_equation():
     offs = [np.concatenate([[0], np.cumsum(n[i])]) for i in range(p.M)]
     for j in range(p.M):
         for l in range(p.M):
-            # (weights): Qbar_jl = diag_i(rho_i Q_i,(j,l)) (for M = 2: Q_i,j and Q_i,*)
+            # eq. (16) `weights`: Qbar_jl = diag_i(rho_i Q_i,(j,l)) (for M = 2: Q_i,j and Q_i,*)
             expected = block_diag(*(p.rho[i] * p.Q[i][offs[i][j]:offs[i][j + 1],
                                                       offs[i][l]:offs[i][l + 1]]
                                     for i in range(p.M)))
@@ -95,7 +96,7 @@ def test_lmi_certificate_holds_and_is_independent(academic):
     ex, d = academic
     cert = d.terminal.certificate
     assert cert.ok and cert.lmi_max_eig < 0 and min(cert.P_min_eig) > 0
-    # recompute (requirement1) directly: AK'(Pbar - Phat)AK <= Pbar - Phat
+    # recompute eq. (24) `requirement1` directly: AK'(Pbar - Phat)AK <= Pbar - Phat
     AK = block_diag(*d.terminal.closed_loop(d.reform))
     D = d.terminal.Pbar - d.terminal.Phat
     assert np.linalg.eigvalsh(AK.T @ D @ AK - D).max() <= 1e-8
@@ -209,7 +210,8 @@ def test_invariance_check_detects_non_invariant_polytope():
 
 # ----------------------------------------------------------------------- solvers
 def _cvxpy_centralized(p: DistributedProblem, d: DnCDesign, x0: np.ndarray, modified=False):
-    """(centralized) in the ORIGINAL coordinates x (sparse, states as variables), by Clarabel.
+    """The centralized problem eq. (21) ``centralized`` in the ORIGINAL coordinates x (sparse,
+    states as variables), by Clarabel.
 
     Independent of the condensed matrices, the permutation shortcuts and OSQP.
     """
@@ -264,7 +266,8 @@ def test_dnc_plan_solves_modcent(academic):
     Umod = CentralizedQP(d, modified=True).split(mod.U)
     ref, _ = _cvxpy_centralized(ex.problem, d, x0, modified=True)
     for j in range(ex.problem.M):
-        assert np.max(np.abs(dnc.U[j] - Umod[j])) < 1e-6      # (modcent) == stacked (local)
+        # eq. (30) `modcent` == the stacked eq. (25) `local` plans
+        assert np.max(np.abs(dnc.U[j] - Umod[j])) < 1e-6
         assert np.max(np.abs(dnc.U[j] - ref[j])) < 1e-6
     # and it is NOT the centralized plan (coupling dropped)
     cen = CentralizedMPC(d).step(xbar0)
@@ -406,7 +409,7 @@ def test_design_cache_reuses_only_certified_designs(tmp_path):
     assert 'cached, re-certified' in again.terminal.method
     for a, b in zip(first.terminal.P, again.terminal.P):
         assert np.array_equal(a, b)
-    # a tampered entry (P_i far too small: (requirement1) fails) is recomputed, not used
+    # a tampered entry (P_i far too small: eq. (24) `requirement1` fails) is recomputed, not used
     data = json.loads(files[0].read_text())
     data['P'] = [(0.001 * np.eye(len(P))).tolist() for P in data['P']]
     files[0].write_text(json.dumps(data))

@@ -27,7 +27,7 @@ def test_minimal_realizations_reproduce_every_output(setup):
         dx = lm.A_d @ dx + lm.B_d @ du
         a = [st.V[j].T @ lm.A_d @ st.V[j] @ a[j] + st.V[j].T @ lm.B_d[:, j] * du[j]
              for j in range(4)]
-        for i in range(4):   # y_i = sum_j C_ij x_ij with x_ij = W_ij' a_j  (sub)
+        for i in range(4):   # y_i = sum_j C_ij x_ij with x_ij = W_ij' a_j  eq. (1) `sub`
             y = sum(st.blocks_C[i][j] @ (st.W[i][j].T @ a[j]) for j in range(4))
             assert np.allclose(y, st.C[i] @ dx, atol=1e-10)
 

@@ -1,4 +1,5 @@
-"""``(requirement1)`` as a chordally decomposed LMI: the SDP route that scales.
+"""The condition eq. (24) ``requirement1`` as a chordally decomposed LMI: the SDP route that
+scales.
 
 The LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K'RK <= 0`` has a fixed sparsity
 pattern: ``Abar_K`` is block diagonal by virtual subsystem and ``Pbar = T' diag(rho_i P_i) T``

@@ -1,9 +1,9 @@
-"""Cost accounting: the global cost GC ``(cennewcost)`` and the coupled cost CC of a plan.
+"""Cost accounting: the global cost GC eq. (18) ``cennewcost`` and the coupled cost CC of a plan.
 
 ``GC = sum_k [xbar' Qbar xbar + u' R u] + xbar(N)' Pbar xbar(N)`` along the nominal
-prediction ``(nominal)``. CC is the part carried by the off-diagonal partitions,
-``Qtilde_a = Qbar - Qbar_a`` and ``Ptilde_a = Pbar - Pbar_a`` (after ``(modcent)``), so that
-``GC = Vbar^a + CC`` with ``Vbar^a`` the sum of the local costs of ``(local)``. For a plan
+prediction eq. (12) ``nominal``. CC is the part carried by the off-diagonal partitions,
+``Qtilde_a = Qbar - Qbar_a`` and ``Ptilde_a = Pbar - Pbar_a`` (after eq. (30) ``modcent``), so that
+``GC = Vbar^a + CC`` with ``Vbar^a`` the sum of the local costs of eq. (25) ``local``. For a plan
 computed without iterations the local problems ignore CC; GC adds it back.
 
 These functions simulate the trajectory directly (no condensed matrices), so they are an
@@ -21,7 +21,7 @@ from .design import DnCDesign
 
 @dataclass(frozen=True)
 class CostBreakdown:
-    """``gc = local + cc``; ``local`` is ``Vbar^a`` of ``(modcent)``."""
+    """``gc = local + cc``; ``local`` is ``Vbar^a`` of eq. (30) ``modcent``."""
 
     gc: float
     cc: float
@@ -46,7 +46,8 @@ def predicted_trajectory(design: DnCDesign, xbar0: np.ndarray,
 
 def cost_breakdown(design: DnCDesign, xbar0: np.ndarray,
                    U: Sequence[np.ndarray]) -> CostBreakdown:
-    """GC ``(cennewcost)``, CC and ``Vbar^a`` of the plan ``U = [U_1, .., U_M]`` from ``xbar0``."""
+    """GC eq. (18) ``cennewcost``, CC and ``Vbar^a`` of the plan ``U = [U_1, .., U_M]`` from
+    ``xbar0``."""
     r = design.reform
     X = predicted_trajectory(design, xbar0, U)
     Qbar, Pbar = r.Qbar, design.terminal.Pbar

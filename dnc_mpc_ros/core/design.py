@@ -34,7 +34,7 @@ class DnCDesign:
         terminal: gains ``K_j`` and weights ``P_i`` with their certificate (Section 4).
         sets: the terminal polytope ``Xbar_T^j`` of each virtual subsystem.
         set_reports: the LP invariance check of each polytope.
-        predictions: ``Prediction`` of each virtual subsystem ``(nominal)``.
+        predictions: ``Prediction`` of each virtual subsystem eq. (12) ``nominal``.
     """
 
     problem: DistributedProblem
@@ -105,7 +105,7 @@ class DnCDesign:
 
     def stacked_Q(self, j: int, l: int, modified: bool = False) -> np.ndarray:
         """``blkdiag(Qbar_jl x N, Pbar_jl)``; zero for ``j != l`` when ``modified``
-        (the weights of ``(modcent)``)."""
+        (the weights of eq. (30) ``modcent``)."""
         j, l = check_index(j, 'j', self.M), check_index(l, 'l', self.M)
         r = self.reform
         Qjl = r.partition(r.Qbar, j, l)

@@ -1,4 +1,4 @@
-"""A file cache of terminal designs: the SDP of ``(requirement1)`` is the slow part of a
+"""A file cache of terminal designs: the SDP of eq. (24) ``requirement1`` is the slow part of a
 design (seconds for the vehicle), and every node of a run designs the same thing.
 
 The key is a SHA-256 of the problem (every matrix, rounded to 12 significant digits), the

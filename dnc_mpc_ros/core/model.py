@@ -1,17 +1,19 @@
-"""The distributed model and its costs: Section 2 of the paper, ``(sub)``-``(originalcost)``.
+"""The distributed model and its costs: Section 2 of the paper, eq. (1) ``sub`` to eq. (5)
+``originalcost``.
 
-Subsystem ``i`` (of ``M``) is a collection of blocks ``x_ij``, one per input ``u_j``::
+Subsystem ``i`` (of ``M``) is a collection of blocks ``x_ij``, one per input ``u_j``, eq. (1)
+``sub``::
 
-    x_ij+ = A_ij x_ij + B_ij u_j,        y_i = sum_j C_ij x_ij                    (sub)
+    x_ij+ = A_ij x_ij + B_ij u_j,        y_i = sum_j C_ij x_ij
 
 Collecting the blocks of subsystem ``i`` gives ``x_i = [x_i1, ..., x_iM]`` and
-``A_i = diag(A_i1, ..., A_iM)`` ``(localsystem)``; the plant-wide model is
+``A_i = diag(A_i1, ..., A_iM)`` eq. (2) ``localsystem``; the plant-wide model is
 ``x+ = A x + sum_j B_j u_j`` with ``x = [x_1, ..., x_M]`` and ``A = diag(A_1, ..., A_M)``
-``(system)``, ``(overallplant)``. The model is non-minimal by construction.
+eq. (3) ``system``, eq. (31) ``overallplant``. The model is non-minimal by construction.
 
-Local costs ``V_i`` ``(localcost)`` use weights ``Q_i >= 0`` (``n_i x n_i``), ``R_i > 0``
+Local costs ``V_i`` eq. (4) ``localcost`` use weights ``Q_i >= 0`` (``n_i x n_i``), ``R_i > 0``
 (``m_i x m_i``) and a terminal weight ``P_i > 0`` that is designed later
-(:mod:`dnc_mpc_ros.core.terminal`). The plant-wide cost ``(originalcost)`` uses
+(:mod:`dnc_mpc_ros.core.terminal`). The plant-wide cost eq. (5) ``originalcost`` uses
 ``Q = diag(rho_i Q_i)``, ``R = diag(rho_i R_i)``, ``P = diag(rho_i P_i)``.
 """
 from __future__ import annotations
@@ -131,7 +133,8 @@ def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
 
 @dataclass(frozen=True)
 class DistributedProblem:
-    """A distributed MPC problem: dynamics ``(sub)``, local costs ``(localcost)``, box input sets.
+    """A distributed MPC problem: dynamics eq. (1) ``sub``, local costs eq. (4) ``localcost``,
+    box input sets.
 
     Attributes:
         A: ``A[i][j]``, the ``n_ij x n_ij`` block of ``x_ij`` (``n_ij = 0`` allowed).
@@ -273,7 +276,7 @@ class DistributedProblem:
 
     @property
     def n_virtual(self) -> np.ndarray:
-        """``nbar_j = sum_i n_ij`` ``(SS)``, the size of virtual subsystem ``j``'s state."""
+        """``nbar_j = sum_i n_ij`` eq. (8) ``SS``, the size of virtual subsystem ``j``'s state."""
         return self.n_blocks.sum(axis=0)
 
     @property
@@ -283,15 +286,16 @@ class DistributedProblem:
 
     # ------------------------------------------------------------------ plant-wide model
     def subsystem_A(self, i: int) -> np.ndarray:
-        """``A_i = diag(A_i1, ..., A_iM)`` ``(localsystem)``."""
+        """``A_i = diag(A_i1, ..., A_iM)`` eq. (2) ``localsystem``."""
         return block_diag(*self.A[i])
 
     def plant_A(self) -> np.ndarray:
-        """``A = diag(A_1, ..., A_M)`` ``(system)``."""
+        """``A = diag(A_1, ..., A_M)`` eq. (3) ``system``."""
         return block_diag(*(self.subsystem_A(i) for i in range(self.M)))
 
     def plant_B(self, j: int) -> np.ndarray:
-        """``B_j = [Bbar_1j; ..; Bbar_Mj]``, ``Bbar_ij = [0, .., B_ij, .., 0]`` ``(system)``."""
+        """``B_j = [Bbar_1j; ..; Bbar_Mj]``, ``Bbar_ij = [0, .., B_ij, .., 0]``, eq. (3)
+        ``system``."""
         rows = []
         for i in range(self.M):
             for l in range(self.M):
@@ -306,19 +310,20 @@ class DistributedProblem:
         return block_diag(*(np.hstack(row) for row in self.C))
 
     def plant_Q(self) -> np.ndarray:
-        """``Q = diag(rho_i Q_i)`` ``(originalcost)``."""
+        """``Q = diag(rho_i Q_i)`` eq. (5) ``originalcost``."""
         return block_diag(*(self.rho[i] * self.Q[i] for i in range(self.M)))
 
     def plant_R(self) -> np.ndarray:
-        """``R = diag(rho_i R_i)`` ``(originalcost)``."""
+        """``R = diag(rho_i R_i)`` eq. (5) ``originalcost``."""
         return block_diag(*(self.rho[i] * self.R[i] for i in range(self.M)))
 
     def plant_P(self, P: Sequence[np.ndarray]) -> np.ndarray:
-        """``P = diag(rho_i P_i)`` ``(originalcost)`` for given local terminal weights."""
+        """``P = diag(rho_i P_i)`` eq. (5) ``originalcost`` for given local terminal weights."""
         return block_diag(*(self.rho[i] * np.asarray(P[i]) for i in range(self.M)))
 
     def virtual_subsystem(self, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(Abar_j, Btilde_j)`` ``(ABT)``: ``diag(A_1j..A_Mj)`` and ``[B_1j; ...; B_Mj]``."""
+        """``(Abar_j, Btilde_j)``, eq. (7) ``ABT``: ``diag(A_1j..A_Mj)`` and
+        ``[B_1j; ...; B_Mj]``."""
         Abar = block_diag(*(self.A[i][j] for i in range(self.M)))
         Bt = np.vstack([self.B[i][j] for i in range(self.M)])
         return Abar, Bt

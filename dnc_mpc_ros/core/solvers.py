@@ -4,13 +4,14 @@ The QPs are solved by the backend ``SolverSettings.qp_backend`` (:mod:`.qp_backe
 ``'daqp'`` (a dense dual active-set solver, the default: these QPs are small and dense) or
 ``'osqp'`` (ADMM, sparse).
 
-- :class:`LocalQP`: node ``j``'s QP over ``U_j`` with the constraints of ``(local)``
+- :class:`LocalQP`: node ``j``'s QP over ``U_j`` with the constraints of eq. (25) ``local``
   (box ``U_j`` and terminal set ``Xbar_T^j`` on ``xbar_j(N)``, which only ``u_j`` moves,
-  ``(nominal)``). Without a coupling vector it *is* ``(local)`` and needs only ``xbar_j``; with
-  the coupling vector of the other nodes' plans it is the cooperative subproblem
-  ``(withoutiterations)`` (the full plant-wide cost over ``u_j``, others fixed). Both share
-  one Hessian, because ``xbar_j`` depends on ``u_j`` only.
-- :class:`CentralizedQP`: ``(centralized)``; with ``modified=True`` the ``(modcent)`` problem.
+  eq. (12) ``nominal``). Without a coupling vector it *is* eq. (25) ``local`` and needs only
+  ``xbar_j``; with the coupling vector of the other nodes' plans it is the cooperative
+  subproblem eq. (32) ``withoutiterations`` (the full plant-wide cost over ``u_j``, others
+  fixed). Both share one Hessian, because ``xbar_j`` depends on ``u_j`` only.
+- :class:`CentralizedQP`: eq. (21) ``centralized``; with ``modified=True`` the eq. (30)
+  ``modcent`` problem.
 - Strategies for closed loops: :class:`CentralizedMPC`, :class:`DnCMPC` (no iterations),
   :class:`CooperativeMPC` (standard cooperative iterations, Stewart et al. 2010, warm-started
   from the shifted previous plan with the ``K_j`` tail, or D&C with iterations when
@@ -191,7 +192,7 @@ def _check_plans(design: DnCDesign, U, field: str) -> list[np.ndarray]:
 
 class LocalQP:
     """Node ``j``'s QP, set up once: ``min U_j' H_j U_j + 2 q' U_j`` s.t. ``U_j in U_j^N``,
-    ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (``(local)``)."""
+    ``H_f (Phi_N xbar_j0 + Gamma_N U_j) <= h_f`` (eq. (25) ``local``)."""
 
     def __init__(self, design: DnCDesign, j: int, settings: SolverSettings | None = None,
                  coupling: bool = False):
@@ -324,9 +325,9 @@ class LocalQP:
 
 
 class CentralizedQP:
-    """``(centralized)`` over ``U = [U_1; ..; U_M]``; ``modified=True`` gives ``(modcent)``
-    (only the diagonal partitions ``Qbar_a``, ``Pbar_a``: separable into the ``(local)``
-    problems)."""
+    """The centralized problem, eq. (21) ``centralized``, over ``U = [U_1; ..; U_M]``;
+    ``modified=True`` gives eq. (30) ``modcent`` (only the diagonal partitions ``Qbar_a``,
+    ``Pbar_a``: separable into the eq. (25) ``local`` problems)."""
 
     def __init__(self, design: DnCDesign, settings: SolverSettings | None = None,
                  modified: bool = False):
@@ -464,9 +465,9 @@ class _PlanMemory:
 
 
 class DnCMPC:
-    """D&C without iterations ``(local)``: node ``j`` solves with ``xbar_j`` only.
+    """D&C without iterations, eq. (25) ``local``: node ``j`` solves with ``xbar_j`` only.
 
-    Each node is a :class:`CooperativeNode` used for its ``(local)`` plan alone, the same
+    Each node is a :class:`CooperativeNode` used for its eq. (25) ``local`` plan alone, the same
     object the ROS wheel nodes run, so both give the same numbers.
     """
 
@@ -504,7 +505,7 @@ class DnCMPC:
 
 
 class CentralizedMPC:
-    """``(centralized)``, one solver for all inputs."""
+    """The centralized problem eq. (21) ``centralized``, one solver for all inputs."""
 
     name = 'centralized'
 
@@ -571,7 +572,8 @@ class CooperativeNode:
         self.memory.reset()
 
     def dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
-        """``(local)`` from ``xbar_j`` alone, with the fallback: ``(U_j, status, fb, time)``."""
+        """The D&C plan, eq. (25) ``local``, from ``xbar_j`` alone, with the fallback:
+        ``(U_j, status, fb, time)``."""
         return self._dnc_plan(check_vector(xbar_j0, 'xbar_j0', self.qp.n))
 
     def _dnc_plan(self, xbar_j0: np.ndarray) -> tuple[np.ndarray, str, bool, float]:
@@ -628,7 +630,7 @@ class CooperativeNode:
 class CooperativeMPC:
     """Cooperative iterations (Stewart, Venkat, Rawlings, Wright, Pannocchia 2010).
 
-    Each iteration every node ``j`` minimizes the full plant-wide cost ``(cennewcost)`` over
+    Each iteration every node ``j`` minimizes the full plant-wide cost eq. (18) ``cennewcost`` over
     ``U_j`` with the others' plans fixed (a :class:`LocalQP` with a coupling vector), then
     ``U_j <- w_j U_j* + (1 - w_j) U_j`` (weights sum to 1). Every iterate is feasible (the
     constraints are uncoupled and convex) and the cost does not increase.

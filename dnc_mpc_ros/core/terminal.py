@@ -1,10 +1,10 @@
 """Terminal ingredients and the stability condition, Section 4 of the paper.
 
 - ``K_j`` by LQR on each virtual subsystem with ``(Q_Lj, R_Lj)``: ``Abar_Kj = Abar_j +
-  Btilde_j K_j`` is Schur ``(identity)``, ``Abar_K = diag(Abar_Kj)`` ``(KAK)``.
-- ``Phat`` solves the closed-loop Lyapunov equation ``(ARECen)``:
+  Btilde_j K_j`` is Schur eq. (19) ``identity``, ``Abar_K = diag(Abar_Kj)`` eq. (20) ``KAK``.
+- ``Phat`` solves the closed-loop Lyapunov equation eq. (22) ``ARECen``:
   ``Abar_K' Phat Abar_K + Qbar + K' R K = Phat``.
-- ``P_i > 0`` must satisfy ``(requirement1)``: ``Abar_K'(Pbar - Phat)Abar_K <= Pbar - Phat``,
+- ``P_i > 0`` must satisfy eq. (24) ``requirement1``: ``Abar_K'(Pbar - Phat)Abar_K <= Pbar - Phat``,
   i.e. the structured LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K' R K <= 0`` with
   ``Pbar = T' diag(rho_i P_i) T`` (DESIGN section 3). Two routes: an SDP (cvxpy + Clarabel)
   and Corollary 1's diagonal dominance, an LP (scipy ``linprog``).
@@ -38,7 +38,7 @@ class NumericalDesignError(DesignError):
 
 
 class InfeasibleDesignError(DesignError):
-    """``(requirement1)`` has no structured solution, with the evidence.
+    """The condition eq. (24) ``requirement1`` has no structured solution, with the evidence.
 
     Attributes:
         evidence: the numpy-checked Farkas certificate (:func:`infeasibility_certificate`).
@@ -57,7 +57,7 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
 
 @dataclass(frozen=True)
 class Certificate:
-    """Independent numpy check of ``(requirement1)`` and ``P_i > 0``.
+    """Independent numpy check of eq. (24) ``requirement1`` and ``P_i > 0``.
 
     Attributes:
         lmi_max_eig: largest eigenvalue of ``Abar_K' Pbar Abar_K - Pbar + Qbar + K'RK``.
@@ -100,10 +100,10 @@ class TerminalDesign:
     """Terminal gains and weights with their certificate.
 
     Attributes:
-        K: ``(K_1, .., K_M)`` ``(identity)``.
-        P: ``(P_1, .., P_M)``, local terminal weights of ``(localcost)``.
+        K: ``(K_1, .., K_M)`` eq. (19) ``identity``.
+        P: ``(P_1, .., P_M)``, local terminal weights of eq. (4) ``localcost``.
         Pbar: ``T' diag(rho_i P_i) T``.
-        Phat: the solution of ``(ARECen)``.
+        Phat: the solution of eq. (22) ``ARECen``.
         certificate: the independent check.
         method: the route that produced it: ``'lmi/closest'``, ``'lmi/min_trace'`` or
             ``'dd/min_trace'`` (Corollary 1).
@@ -147,7 +147,7 @@ def terminal_gains(reform: Reformulation, QL: Sequence, RL: Sequence) -> tuple[n
 
 
 def closed_loops(reform: Reformulation, K: Sequence[np.ndarray]) -> tuple[np.ndarray, ...]:
-    """``Abar_Kj = Abar_j + Btilde_j K_j`` ``(identity)``."""
+    """``Abar_Kj = Abar_j + Btilde_j K_j`` eq. (19) ``identity``."""
     return tuple(reform.Abar[j] + reform.Btilde[j] @ K[j] for j in range(reform.M))
 
 
@@ -160,14 +160,15 @@ def lyapunov_weight(reform: Reformulation, K: Sequence[np.ndarray]) -> np.ndarra
 
 
 def solve_phat(reform: Reformulation, K: Sequence[np.ndarray]) -> np.ndarray:
-    """``Phat`` of ``(ARECen)``: ``Abar_K' Phat Abar_K + Qbar + K'RK = Phat``."""
+    """``Phat`` of eq. (22) ``ARECen``: ``Abar_K' Phat Abar_K + Qbar + K'RK = Phat``."""
     AK = block_diag(*closed_loops(reform, K))
     Phat = solve_discrete_lyapunov(AK.T, lyapunov_weight(reform, K))
     return 0.5 * (Phat + Phat.T)
 
 
 def lmi_matrix(reform: Reformulation, K: Sequence[np.ndarray], Pbar: np.ndarray) -> np.ndarray:
-    """``Abar_K' Pbar Abar_K - Pbar + Qbar + K'RK``; ``(requirement1)`` iff this is ``<= 0``."""
+    """``Abar_K' Pbar Abar_K - Pbar + Qbar + K'RK``; eq. (24) ``requirement1`` holds iff this
+    is ``<= 0``."""
     AK = block_diag(*closed_loops(reform, K))
     L = AK.T @ Pbar @ AK - Pbar + lyapunov_weight(reform, K)
     return 0.5 * (L + L.T)
@@ -207,7 +208,8 @@ INFEASIBLE_TRACE_FACTOR = 1e3
 
 def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
               pattern: str = '', z_label: str = 'Z') -> None:
-    """Solve the cvxpy SDP of ``(requirement1)`` with ``solver`` (a key of :data:`_SDP_SOLVERS`),
+    """Solve the cvxpy SDP of eq. (24) ``requirement1`` with ``solver`` (a key of
+    :data:`_SDP_SOLVERS`),
     for every LMI route (dense or chordal). An infeasible status is a refusal only with the
     Farkas certificate ``certificate()`` returns (:class:`InfeasibleDesignError`; ``pattern``
     and ``z_label`` say where it holds); any other failure is a
@@ -239,7 +241,7 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
                objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
                normalize: bool = False) -> TerminalDesign:
-    """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy).
+    """``P_i > 0`` satisfying eq. (24) ``requirement1`` as a structured LMI, by SDP (cvxpy).
 
     Args:
         objective: ``'closest'`` minimizes ``||Pbar - Phat||_F``; ``'min_trace'`` minimizes
@@ -314,7 +316,8 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
 
 def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
                               K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
-    """A Farkas certificate that ``(requirement1)`` has no structured solution, checked in numpy.
+    """A Farkas certificate that eq. (24) ``requirement1`` has no structured solution, checked
+    in numpy.
 
     ``Z >= 0`` with ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i' >= 0`` for every subsystem ``i``
     (``S_i`` selects ``x_i``'s rows of ``xbar``) and ``<Z, W> > 0`` proves infeasibility: for any
@@ -384,7 +387,7 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
     """Corollary 1 as an LP (scipy ``linprog``, HiGHS), minimizing ``trace(Pbar)``.
 
     Imposes ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally dominant with
-    nonnegative diagonal (so ``(requirement1)`` holds), and each ``P_i`` diagonally dominant
+    nonnegative diagonal (so eq. (24) ``requirement1`` holds), and each ``P_i`` diagonally dominant
     with diagonal ``>= margin`` (a sufficient LP condition for ``P_i > 0``). Both are linear
     in the entries of ``P_i`` with auxiliaries ``t >= |offdiag|``.
     """
@@ -558,7 +561,7 @@ def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structur
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
                     RL: Sequence, method: str = 'lmi', objective: str = 'closest',
                     fallback: bool = True, structure: str = 'auto') -> TerminalDesign:
-    """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
+    """Gains by LQR eq. (19) ``identity``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
 
     With ``fallback`` (the default) a route that fails for numerics is followed by the next
     of :func:`fallback_routes`; every result is certified in numpy (:func:`certify`), and the

@@ -1,11 +1,11 @@
-"""The D&C state transformation, Sections 3 and 5: ``(texpress)``, ``(TM)``, ``(reformu)``,
-``(nominal)``, ``(QPnew)``, ``(weights)``.
+"""The D&C state transformation, Sections 3 and 5: eq. (9) ``texpress``, eq. (33) ``TM``,
+eq. (11) ``reformu``, eq. (12) ``nominal``, eq. (14) ``QPnew``, eq. (16) ``weights``.
 
 The plant-wide state is ordered by subsystem, ``x = [x_11, .., x_1M, x_21, .., x_MM]``; the
 transformed state is ordered by input, ``xbar = [xbar_1, .., xbar_M]`` with
-``xbar_j = [x_1j, .., x_Mj]``. ``x = T xbar`` with ``T`` the permutation ``T_M`` of ``(TM)``,
-so ``T' T = I`` and ``Abar = T' A T = diag(Abar_1, .., Abar_M)``: virtual subsystem ``j``
-is driven by ``u_j`` only ``(nominal)``.
+``xbar_j = [x_1j, .., x_Mj]``. ``x = T xbar`` with ``T`` the permutation ``T_M`` of eq. (33)
+``TM``, so ``T' T = I`` and ``Abar = T' A T = diag(Abar_1, .., Abar_M)``: virtual subsystem
+``j`` is driven by ``u_j`` only, eq. (12) ``nominal``.
 """
 from __future__ import annotations
 
@@ -64,7 +64,8 @@ def permutation_indices(n: np.ndarray) -> np.ndarray:
 
 
 def permutation_matrix(n: np.ndarray) -> np.ndarray:
-    """The explicit ``T_M`` of ``(TM)`` (``(texpress)`` for ``M = 2``): ``x = T xbar``."""
+    """The explicit ``T_M`` of eq. (33) ``TM`` (eq. (9) ``texpress`` for ``M = 2``):
+    ``x = T xbar``."""
     perm = permutation_indices(n)
     T = np.zeros((perm.size, perm.size))
     T[perm, np.arange(perm.size)] = 1.0
@@ -73,16 +74,17 @@ def permutation_matrix(n: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Reformulation:
-    """The reformulated model ``(reformu)``/``(nominal)`` and weights ``(QPnew)``/``(weights)``.
+    """The reformulated model, eq. (11) ``reformu`` and eq. (12) ``nominal``, and weights,
+    eq. (14) ``QPnew`` and eq. (16) ``weights``.
 
     Attributes:
         T: the permutation ``T_M`` (``x = T xbar``).
         perm: ``xbar = x[perm]``.
         slices: ``slices[j]`` selects ``xbar_j`` inside ``xbar``.
-        Abar: ``(Abar_1, .., Abar_M)`` ``(ABT)``.
-        Btilde: ``(Btilde_1, .., Btilde_M)`` ``(ABT)``.
-        Qbar: ``T' Q T`` ``(QPnew)`` with ``Q = diag(rho_i Q_i)``.
-        R: ``(rho_1 R_1, .., rho_M R_M)``, the input weights of ``(cennewcost)``.
+        Abar: ``(Abar_1, .., Abar_M)`` eq. (7) ``ABT``.
+        Btilde: ``(Btilde_1, .., Btilde_M)`` eq. (7) ``ABT``.
+        Qbar: ``T' Q T`` eq. (14) ``QPnew`` with ``Q = diag(rho_i Q_i)``.
+        R: ``(rho_1 R_1, .., rho_M R_M)``, the input weights of eq. (18) ``cennewcost``.
     """
 
     T: np.ndarray
@@ -116,11 +118,11 @@ class Reformulation:
         return len(self.Abar)
 
     def to_xbar(self, x: np.ndarray) -> np.ndarray:
-        """``xbar = T' x`` (``(transformation)``)."""
+        """``xbar = T' x`` (eq. (10) ``transformation``)."""
         return check_vector(x, 'x', self.perm.size)[self.perm]
 
     def to_x(self, xbar: np.ndarray) -> np.ndarray:
-        """``x = T xbar`` ``(transformation)``."""
+        """``x = T xbar`` eq. (10) ``transformation``."""
         xbar = check_vector(xbar, 'xbar', self.perm.size)
         x = np.empty_like(xbar)
         x[self.perm] = xbar
@@ -133,7 +135,7 @@ class Reformulation:
         return [xbar[s] for s in self.slices]
 
     def Abar_full(self) -> np.ndarray:
-        """``Abar = T' A T = diag(Abar_1, .., Abar_M)`` ``(reformu)``."""
+        """``Abar = T' A T = diag(Abar_1, .., Abar_M)`` eq. (11) ``reformu``."""
         return block_diag(*self.Abar)
 
     def Bbar(self, j: int) -> np.ndarray:
@@ -144,12 +146,12 @@ class Reformulation:
         return out
 
     def Pbar(self, problem: DistributedProblem, P: list[np.ndarray]) -> np.ndarray:
-        """``Pbar = T' diag(rho_i P_i) T`` ``(QPnew)``."""
+        """``Pbar = T' diag(rho_i P_i) T`` eq. (14) ``QPnew``."""
         Pbar = self.T.T @ problem.plant_P(P) @ self.T
         return 0.5 * (Pbar + Pbar.T)
 
     def partition(self, Wbar: np.ndarray, i: int, j: int) -> np.ndarray:
-        """The ``(i, j)`` partition of a weight in ``xbar`` coordinates ``(weights)``."""
+        """The ``(i, j)`` partition of a weight in ``xbar`` coordinates eq. (16) ``weights``."""
         i, j = check_index(i, 'i', self.M), check_index(j, 'j', self.M)
         Wbar = np.asarray(Wbar)
         if Wbar.shape != (self.perm.size, self.perm.size):
@@ -158,9 +160,9 @@ class Reformulation:
         return Wbar[self.slices[i], self.slices[j]]
 
     def block_diagonal_part(self, Wbar: np.ndarray) -> np.ndarray:
-        """``Wbar_a = diag(Wbar_11, .., Wbar_MM)`` (``(modcent)``)."""
+        """``Wbar_a = diag(Wbar_11, .., Wbar_MM)`` (eq. (30) ``modcent``)."""
         return block_diag(*(self.partition(Wbar, j, j) for j in range(self.M)))
 
     def coupled_part(self, Wbar: np.ndarray) -> np.ndarray:
-        """``Wtilde_a = Wbar - Wbar_a``, the hollow coupling weight after ``(modcent)``."""
+        """``Wtilde_a = Wbar - Wbar_a``, the hollow coupling weight after eq. (30) ``modcent``."""
         return np.asarray(Wbar) - self.block_diagonal_part(Wbar)

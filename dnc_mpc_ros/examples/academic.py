@@ -23,7 +23,8 @@ from ..paths import config_file
 
 @dataclass(frozen=True)
 class AcademicExample:
-    """The problem, the LQR weights of ``(identity)``, the design choice and the experiments."""
+    """The problem, the LQR weights of eq. (19) ``identity``, the design choice and the
+    experiments."""
 
     problem: DistributedProblem
     QL: tuple
@@ -71,7 +72,7 @@ def load_academic(path: str | Path | None = None) -> AcademicExample:
 
 
 def _advance(design: DnCDesign, xbar: np.ndarray, step: StepResult) -> np.ndarray:
-    """The nominal next state ``xbar+ = Abar xbar + sum_j Bbar_j u_j(0)`` ``(reformu)``."""
+    """The nominal next state ``xbar+ = Abar xbar + sum_j Bbar_j u_j(0)`` eq. (11) ``reformu``."""
     r = design.reform
     out = np.empty_like(xbar)
     for j, part in enumerate(r.split(xbar)):

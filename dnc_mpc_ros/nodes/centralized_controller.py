@@ -1,4 +1,5 @@
-"""``centralized_controller``: all four wheel torques from one centralized MPC ``(centralized)``.
+"""``centralized_controller``: all four wheel torques from one centralized MPC, eq. (21)
+``centralized``.
 
 The same managed start-up (linear model, stored design), stamp-paired inputs, validation,
 plant-loss detection and diagnostics as :mod:`~dnc_mpc_ros.nodes.wheel_controller`; per

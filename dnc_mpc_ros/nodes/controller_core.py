@@ -9,7 +9,7 @@
   structural or the plausibility check (:class:`Plausibility`) occupy their slot as rejected,
   so the set still completes and the node answers that sample with a safe command.
 - :class:`WheelControllerCore`: node ``j``'s side of one sample: attribution, the plan (D&C
-  ``(local)``, or cooperative rounds across message exchanges), the command
+  eq. (25) ``local``, or cooperative rounds across message exchanges), the command
   ``clip(u_ss_j + U_j(0), +-limit)``. The per-round API (:meth:`~WheelControllerCore.begin_sample`,
   :meth:`~WheelControllerCore.round`, :meth:`~WheelControllerCore.finish`,
   :meth:`~WheelControllerCore.degrade`) is the one
@@ -388,7 +388,7 @@ class _Active:
     times: list = field(default_factory=list)
     degraded: bool = False
     cut: bool = False                   # stopped before its last round (deadline)
-    dnc: tuple | None = None            # (U, status, fell_back) of (local), once computed
+    dnc: tuple | None = None            # (U, status, fell_back) of eq. (25) `local`, once computed
 
 
 class WheelControllerCore:
@@ -403,7 +403,7 @@ class WheelControllerCore:
     Args:
         ctrl: the designed controller (shared read-only; this core builds its own QP).
         wheel: one of :data:`~dnc_mpc_ros.interface.WHEELS`.
-        mode: ``'dnc'`` (``(local)``, needs only ``xbar_j``), ``'dnc_iter'`` (iterations from
+        mode: ``'dnc'`` (eq. (25) ``local``, needs only ``xbar_j``), ``'dnc_iter'`` (iterations from
             the D&C plan) or ``'coop'`` (iterations from the shifted previous plan).
         iterations: cooperative iterations per sample (iterative modes).
         attribution: estimator kind (default ``ctrl.config.attribution``).
@@ -467,7 +467,7 @@ class WheelControllerCore:
             raise ValueError(f'begin_sample: rejected sample ({"; ".join(sample.rejected)})')
         dx, du = deviations(self.ctrl, sample)
         if self.mode == 'dnc' and isinstance(self.estimator, SplitAttribution):
-            # (local) needs only xbar_j: apply this node's row block of the split
+            # eq. (25) `local` needs only xbar_j: apply this node's row block of the split
             parts = [None] * self.M
             parts[self.j] = self.estimator.node(self.j, dx)
         else:
@@ -554,7 +554,8 @@ class WheelControllerCore:
                              index=sample.index, info={'init': a.init, 'plan': U})
 
     def step(self, sample: Sample) -> CommandResult:
-        """A whole sample without peers: ``(local)`` in ``'dnc'`` mode (or a rejected sample)."""
+        """A whole sample without peers: eq. (25) ``local`` in ``'dnc'`` mode (or a rejected
+        sample)."""
         if not sample.ok:
             return self.hold(sample)
         self.begin_sample(sample)

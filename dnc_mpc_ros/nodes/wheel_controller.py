@@ -13,7 +13,7 @@ Per sample (:class:`~dnc_mpc_ros.nodes.controller_core.SampleGate`: the four sta
 paired by stamp) it publishes exactly one ``wheel/<name>/torque_cmd``
 (geometry_msgs/WrenchStamped, stamped with the sample's stamp). Modes:
 
-- ``dnc``: the no-iteration D&C plan ``(local)``, from this node's ``xbar_j`` alone;
+- ``dnc``: the no-iteration D&C plan eq. (25) ``local``, from this node's ``xbar_j`` alone;
 - ``dnc_iter`` / ``coop``: up to ``iterations`` cooperative rounds, initialized by the D&C
   plan / the shifted previous plan. The node publishes its plan after every round on
   ``wheel/<name>/plan`` (trajectory_msgs/JointTrajectory, ``header.frame_id`` =

@@ -16,7 +16,7 @@ Attribution (the ``x_ij`` are virtual, so each node must reconstruct its ``xbar_
   ``dx = sum_j V_j a_j`` (``a_j``: coordinates of input ``j``'s controllable subspace),
   minimizing ``sum_j a_j' Pi_j a_j``. With ``Pi_j = I`` this is the equal (minimum-norm)
   split; with ``Pi_j = E_j' S_j E_j``, ``S_j`` the unconstrained value matrix of node ``j``'s
-  ``(local)`` problem, it minimizes the sum of the nodes' local value functions. Either way
+  eq. (25) ``local`` problem, it minimizes the sum of the nodes' local value functions. Either way
   ``a_j = Pi_j^-1 V_j' (sum_l V_l Pi_l^-1 V_l')^-1 dx``, a fixed linear map computed once
   (for ``V_j = I`` it is the issue's ``P_j^-1 (sum_l P_l^-1)^-1 dx``); each node applies its
   own row block.
@@ -196,7 +196,7 @@ class LinearModelData:
 
 
 def local_value_matrix(design: DnCDesign, j: int) -> np.ndarray:
-    """``S_j``: the unconstrained optimal value of node ``j``'s ``(local)`` problem is
+    """``S_j``: the unconstrained optimal value of node ``j``'s eq. (25) ``local`` problem is
     ``xbar_j' S_j xbar_j`` (``S_j = Phi' Qbb Phi - F' H^-1 F``)."""
     pred = design.predictions[j]
     Q = design.stacked_Q(j, j)

@@ -3,7 +3,7 @@
 From the linear model ``dx+ = A_d dx + B_d du`` at the steady state, subsystem ``i`` (wheel
 ``i``) has outputs ``y_i = C_i dx`` (default ``[V, beta, yaw_rate, w_i]``) and block
 ``x_ij`` is a minimal realization of ``(A_d, b_j, C_i)``: the part of the state that input
-``j`` moves and output ``i`` sees ``(sub)``.
+``j`` moves and output ``i`` sees eq. (1) ``sub``.
 
 Coordinates: let ``z_j`` be the part of the plant deviation caused by ``u_j``
 (``z_j+ = A_d z_j + b_j u_j``, ``dx = sum_j z_j``). ``z_j`` lives in the controllable subspace
