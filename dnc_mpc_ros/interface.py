@@ -3,7 +3,7 @@
 Units: V in m/s, sideslip beta in rad, yaw rate in rad/s, wheel speeds in rad/s,
 torques in N m, time in s. Every per-sample message carries the sample's stamp (sim time
 ``t_k = k Ts``) in ``header.stamp``; consumers pair messages by that stamp exactly. The types
-are standard common_interfaces messages chosen for what they mean (README, "Interface"):
+are standard common_interfaces messages chosen for what they mean (docs/interface.md):
 
 =========================  ==================================  ===================================
 topic                      type                                field read

@@ -6,7 +6,7 @@
   ``Abar_K' Phat Abar_K + Qbar + K' R K = Phat``.
 - ``P_i > 0`` must satisfy eq. (24) ``requirement1``: ``Abar_K'(Pbar - Phat)Abar_K <= Pbar - Phat``,
   i.e. the structured LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K' R K <= 0`` with
-  ``Pbar = T' diag(rho_i P_i) T`` (DESIGN section 3). Two routes: an SDP (cvxpy + Clarabel)
+  ``Pbar = T' diag(rho_i P_i) T`` (docs/design.md section 3). Two routes: an SDP (cvxpy + Clarabel)
   and Corollary 1's diagonal dominance, an LP (scipy ``linprog``).
 
 Every design carries a :class:`Certificate` computed independently in numpy; a design whose

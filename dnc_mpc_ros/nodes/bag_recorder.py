@@ -1,4 +1,4 @@
-"""``bag_recorder``: record the contract topics (README, "Interface") into a rosbag2 bag.
+"""``bag_recorder``: record the contract topics (docs/interface.md) into a rosbag2 bag.
 
 Subscriptions are ``raw=True``: the serialized CDR bytes go straight into the bag, never
 deserialized and reserialized. Each message is stamped with the latest simulation time seen on

@@ -4,5 +4,6 @@ What both sides of a run need and neither owns: the node ``main()`` (:mod:`.ros_
 message conversions and QoS profiles of the interface (:mod:`.messages`, :mod:`.cdr`), the
 diagnostics payloads (:mod:`.diagnostics`), parameter descriptors (:mod:`.params`) and the
 single-writer check of a topic (:mod:`.sources`). It depends only on the interface contract
-and rclpy, never on the controller nodes or the plant.
+(:mod:`dnc_mpc_ros.interface`, docs/interface.md) and rclpy, never on the controller nodes
+or the plant.
 """

@@ -18,7 +18,7 @@ start-up and a sample or two when a node restarts mid-run.
 What this does not stop: a process that names its node like the expected one
 (impersonation). DDS
 security (SROS2 enclaves with a governance and permissions file per node) closes both on a
-real ROS install; the README's "Security" section says how.
+real ROS install; the README ("Reliability and security") says how.
 """
 from __future__ import annotations
 
