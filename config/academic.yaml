@@ -1,6 +1,7 @@
 # The academic example of Section 6.1 (Kong et al.): three subsystems, n_ij = 2, m_j = 1.
-# Exactly the paper's matrices. The text lists B_32 twice; as the issue directs we take
-# B_31 = B_32 = [0, 1]' and B_33 = [1, 0.8]'.
+# Exactly the paper's matrices. The paper's text lists B_32 twice ("B_31 = B_32 = [0, 1]'",
+# then "B_32 = [0, 1]'" again), consistently; we take B_31 = B_32 = [0, 1]' and
+# B_33 = [1, 0.8]'.
 # Blocks: A[i][j] acts on x_ij; B[i][j] is the effect of u_j on x_ij (indices from 1 in the
 # paper, from 0 here).
 name: academic

@@ -74,9 +74,10 @@ def test_closed_loop_costs_against_centralized(setup):
     dnc = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc')
     it5 = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc_iter', 5)
     assert cen.fallbacks == dnc.fallbacks == it5.fallbacks == 0
-    assert dnc.cost / cen.cost - 1 < 0.25          # the target for no iterations
+    # targets (docs/design.md section 10): D&C within 25 %, with 5 iterations within 2 %
+    assert dnc.cost / cen.cost - 1 < 0.25
     assert it5.cost < dnc.cost                     # iterations recover most of the loss
-    assert it5.cost / cen.cost - 1 < 0.02          # the target for 5 iterations
+    assert it5.cost / cen.cost - 1 < 0.02
     x_end = np.asarray(dnc.x[-1])
     assert abs(x_end[0] - ctrl.lm.x_ss[0]) < 0.2   # back near the cornering point
     for rec in (cen, dnc, it5):

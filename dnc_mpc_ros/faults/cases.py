@@ -15,7 +15,7 @@ Groups:
   recorder before, during and after a run (the bag read back as left, then repaired);
 - bad input: ``dnc-mpc run`` arguments, node parameters at start, parameter sets at run time.
 
-Every case checks the four things of the issue where they apply: the node keeps running (and
+Every case checks four things where they apply: the node keeps running (and
 answers samples after the fault), no non-finite or out-of-limit torque is applied (the
 commands the harness captured, or the efforts in the bag: the torques the simulator
 applied), the fault is reported (a ``/diagnostics`` status and counter, a log line), and the

@@ -18,7 +18,7 @@ Attribution (the ``x_ij`` are virtual, so each node must reconstruct its ``xbar_
   split; with ``Pi_j = E_j' S_j E_j``, ``S_j`` the unconstrained value matrix of node ``j``'s
   eq. (25) ``local`` problem, it minimizes the sum of the nodes' local value functions. Either way
   ``a_j = Pi_j^-1 V_j' (sum_l V_l Pi_l^-1 V_l')^-1 dx``, a fixed linear map computed once
-  (for ``V_j = I`` it is the issue's ``P_j^-1 (sum_l P_l^-1)^-1 dx``); each node applies its
+  (for ``V_j = I`` it is ``Pi_j^-1 (sum_l Pi_l^-1)^-1 dx``); each node applies its
   own row block.
 """
 from __future__ import annotations
