@@ -1,6 +1,7 @@
 # The academic example of Section 6.1 (Kong et al.): three subsystems, n_ij = 2, m_j = 1.
-# Exactly the paper's matrices. The text lists B_32 twice; as the issue directs we take
-# B_31 = B_32 = [0, 1]' and B_33 = [1, 0.8]'.
+# Exactly the paper's matrices. The paper's text lists B_32 twice ("B_31 = B_32 = [0, 1]'",
+# then "B_32 = [0, 1]'" again), consistently; we take B_31 = B_32 = [0, 1]' and
+# B_33 = [1, 0.8]'.
 # Blocks: A[i][j] acts on x_ij; B[i][j] is the effect of u_j on x_ij (indices from 1 in the
 # paper, from 0 here).
 name: academic
@@ -26,10 +27,10 @@ R: [1.0, 1.0, 0.5]
 rho: [1.0, 0.5, 1.0]
 u_lower: [-4.0, -4.0, -4.0]
 u_upper: [4.0, 4.0, 4.0]
-# Terminal LQR weights of each virtual subsystem (identity)
+# Terminal LQR weights of each virtual subsystem, for the gains of eq. (19) `identity`
 Q_L: [10.0, 5.0, 0.2]
 R_L: [0.1, 0.1, 0.01]
-# Terminal weight design for (requirement1): lmi (SDP) or dd (Corollary 1 LP)
+# Terminal weight design for eq. (24) `requirement1`: lmi (SDP) or dd (Corollary 1 LP)
 terminal_design:
   method: lmi
   objective: closest

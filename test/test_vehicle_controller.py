@@ -27,7 +27,7 @@ def test_minimal_realizations_reproduce_every_output(setup):
         dx = lm.A_d @ dx + lm.B_d @ du
         a = [st.V[j].T @ lm.A_d @ st.V[j] @ a[j] + st.V[j].T @ lm.B_d[:, j] * du[j]
              for j in range(4)]
-        for i in range(4):   # y_i = sum_j C_ij x_ij with x_ij = W_ij' a_j  (sub)
+        for i in range(4):   # y_i = sum_j C_ij x_ij with x_ij = W_ij' a_j  eq. (1) `sub`
             y = sum(st.blocks_C[i][j] @ (st.W[i][j].T @ a[j]) for j in range(4))
             assert np.allclose(y, st.C[i] @ dx, atol=1e-10)
 
@@ -74,9 +74,10 @@ def test_closed_loop_costs_against_centralized(setup):
     dnc = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc')
     it5 = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc_iter', 5)
     assert cen.fallbacks == dnc.fallbacks == it5.fallbacks == 0
-    assert dnc.cost / cen.cost - 1 < 0.25          # the issue's target for no iterations
+    # targets (docs/design.md section 10): D&C within 25 %, with 5 iterations within 2 %
+    assert dnc.cost / cen.cost - 1 < 0.25
     assert it5.cost < dnc.cost                     # iterations recover most of the loss
-    assert it5.cost / cen.cost - 1 < 0.02          # the issue's target for 5 iterations
+    assert it5.cost / cen.cost - 1 < 0.02
     x_end = np.asarray(dnc.x[-1])
     assert abs(x_end[0] - ctrl.lm.x_ss[0]) < 0.2   # back near the cornering point
     for rec in (cen, dnc, it5):

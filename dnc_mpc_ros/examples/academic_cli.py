@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     show = not args.no_progress
     st = SolverSettings() if args.qp_backend is None else SolverSettings(
         qp_backend=args.qp_backend)
-    print('designing terminal ingredients (LQR gains, LMI for (requirement1), '
+    print('designing terminal ingredients (LQR gains, LMI eq. (24), '
           'invariant polytopes) ...', flush=True)
     design = ex.design()
     cert = design.terminal.certificate
