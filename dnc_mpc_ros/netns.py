@@ -19,11 +19,13 @@ from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Self
 
+from .errors import DncMpcError
+
 #: the /16 the lab's /24 subnets come from (private, RFC 1918)
 SUBNET_PREFIX = '10.231'
 
 
-class NetnsUnavailable(RuntimeError):
+class NetnsUnavailable(DncMpcError, RuntimeError):
     """Network namespaces cannot be made here; the message says why in one line."""
 
 

@@ -9,6 +9,7 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
+from .errors import ConfigError
 from .modes import Mode, StrategySpec
 
 
@@ -47,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
-class BadInput(Exception):
+class BadInput(ConfigError):
     """A bad argument or input file: one line on stderr, exit code 2."""
 
 
