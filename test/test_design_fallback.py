@@ -41,10 +41,20 @@ def _fail_first_solves(monkeypatch, count: int | None = 1):
 
 
 def test_real_instance_where_closest_fails_numerically_falls_back_to_min_trace():
+    """random_problem(14): Clarabel fails on the 'closest' route on some machines (Intel,
+    the reference machine) and not on others (AMD EPYC); the chain is checked either way,
+    and deterministically by the forced failures below."""
     p = random_problem(14)
     r = Reformulation.of(p)
-    with pytest.raises(NumericalDesignError, match='solver failed'):
-        design_terminal(p, r, ONES, ONES, fallback=False)
+    try:
+        alone = design_terminal(p, r, ONES, ONES, fallback=False)
+    except NumericalDesignError as exc:
+        assert 'solver failed' in str(exc)
+    else:
+        d = DnCDesign.build(p, ONES, ONES)
+        assert alone.certificate.ok and d.terminal.method == 'lmi/closest'
+        assert not d.terminal.info.get('fallback')
+        return
     d = DnCDesign.build(p, ONES, ONES)
     t = d.terminal
     assert t.method == 'lmi/min_trace' and t.info['route'] == 'lmi/min_trace/clarabel'
