@@ -15,7 +15,8 @@ from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.solvers import (UNCONSTRAINED, CentralizedMPC, CentralizedQP,
                                       CooperativeMPC, DnCMPC, make_strategy)
 from dnc_mpc_ros.core.terminal import (certify, design_diagonal_dominance, design_from_P,
-                                       design_lmi, lmi_matrix, solve_phat, terminal_gains)
+                                       design_lmi, dominance_lp, lmi_matrix, solve_dominance_lp,
+                                       solve_phat, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation, permutation_matrix
 from dnc_mpc_ros.examples.academic import load_academic
 
@@ -150,6 +151,14 @@ def test_corollary1_lp_certifies_a_diagonally_dominant_design():
     assert np.all(np.diag(Mdd) >= off - 1e-7)
     for P in dd.P:                       # P_i diagonally dominant, positive diagonal
         assert np.all(np.diag(P) >= np.abs(P).sum(axis=1) - np.abs(np.diag(P)) - 1e-9)
+    # the LP's named blocks partition its variables and constraints, and its solution's
+    # bounds t >= |D_offdiag| hold for the D recomputed in numpy from the P_i
+    lp = dominance_lp(p, r, K)
+    assert sum(s.stop - s.start for s in lp.columns.values()) == lp.A_ub.shape[1]
+    assert sum(s.stop - s.start for s in lp.rows.values()) == lp.A_ub.shape[0]
+    res = solve_dominance_lp(lp)
+    iu = np.triu_indices(Mdd.shape[0], 1)
+    assert np.all(res.x[lp.columns['t']] >= np.abs(Mdd[iu]) - 1e-7)
 
 
 def test_failed_certificate_is_refused(academic):

@@ -379,39 +379,59 @@ def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation
             'Z': Zp.tolist()}
 
 
-def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
-                              K: Sequence[np.ndarray], margin: float = 1e-6) -> TerminalDesign:
-    """Corollary 1 as an LP (scipy ``linprog``, HiGHS), minimizing ``trace(Pbar)``.
+@dataclass(frozen=True)
+class DominanceLP:
+    """Corollary 1's LP ``min cost'z  s.t.  A_ub z <= b_ub``, ``bounds``, with its variables
+    and constraints in named blocks (:func:`dominance_lp` builds it).
 
-    Imposes ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally dominant with
-    nonnegative diagonal (so ``(requirement1)`` holds), and each ``P_i`` diagonally dominant
-    with diagonal ``>= margin`` (a sufficient LP condition for ``P_i > 0``). Both are linear
-    in the entries of ``P_i`` with auxiliaries ``t >= |offdiag|``.
+    Attributes:
+        columns: the variable blocks of ``z``: ``'p'`` the upper-triangular entries of every
+            ``P_i`` (listed in ``entries``), ``'t'`` the bounds ``t_e >= |D_e|`` on the
+            off-diagonal entries of ``D``, ``'s'`` the bounds ``s >= |P_i,rc|`` on the
+            off-diagonal entries of the ``P_i``.
+        rows: the constraint blocks of ``A_ub``: ``'D_offdiag+'`` and ``'D_offdiag-'``
+            (``+-D_e <= t_e``), ``'D_dominance'`` (``sum_c t_rc <= D_rr``), ``'P_offdiag'``
+            (``+-P_rc <= s_rc``, two rows per entry), ``'P_dominance'`` (``sum_c s_rc <=
+            P_rr - margin``).
+        entries: ``(i, r, c)`` of each column of block ``'p'``: ``P_i[r, c]``, ``r <= c``.
+        Phat: the ``(ARECen)`` solution ``D`` is built from.
     """
+
+    cost: np.ndarray
+    A_ub: sp.csr_matrix
+    b_ub: np.ndarray
+    bounds: list
+    columns: dict
+    rows: dict
+    entries: tuple
+    Phat: np.ndarray
+
+
+def dominance_lp(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
+                 margin: float = 1e-6) -> DominanceLP:
+    """Build Corollary 1's LP: ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally
+    dominant with nonnegative diagonal, each ``P_i`` diagonally dominant with diagonal
+    ``>= margin``, minimizing ``trace(Pbar)``. ``D`` is affine in the entries ``p`` of the
+    ``P_i``: ``D = D0 + sum_k p_k G_k`` with ``G_k = E_k - Abar_K' E_k Abar_K`` and ``E_k``
+    the ``Pbar`` of basis entry ``k``; the ``G_k`` are local, so the LP has ``O(nhat^2)``
+    nonzeros."""
     Phat = solve_phat(reform, K)
     AK = block_diag(*closed_loops(reform, K))
     nh = reform.T.shape[0]
     idx = _subsystem_Pbar_maps(problem, reform)
-    # decision variables: upper-triangular entries of every P_i
-    var_i, var_r, var_c = [], [], []
-    for i, ix in enumerate(idx):
-        for r in range(len(ix)):
-            for c in range(r, len(ix)):
-                var_i.append(i)
-                var_r.append(r)
-                var_c.append(c)
-    nv = len(var_i)
-    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k; every
-    # matrix below is sparse (the G_k are local), so the LP's size is O(nhat^2) nonzeros
+    # block 'p': the upper triangle of every P_i, row by row
+    entries = tuple((i, int(r), int(c)) for i, ix in enumerate(idx)
+                    for r, c in zip(*np.triu_indices(len(ix))))
+    n_p = len(entries)
+    # the entries of D are indexed by its upper triangle
     tri = np.triu_indices(nh)
-    ne = tri[0].size
+    n_e = tri[0].size
     pos = np.full((nh, nh), -1, dtype=np.int64)
-    pos[tri] = np.arange(ne)
+    pos[tri] = np.arange(n_e)
     AKs = sp.csr_matrix(AK)
     g_rows, g_cols, g_vals = [], [], []
-    trace_cost = np.empty(nv)
-    for k in range(nv):
-        i, r, c = var_i[k], var_r[k], var_c[k]
+    trace_cost = np.empty(n_p)
+    for k, (i, r, c) in enumerate(entries):
         a, b = int(idx[i][r]), int(idx[i][c])
         E = sp.coo_matrix(([problem.rho[i]], ([a], [b])), shape=(nh, nh)).tocsr()
         if a != b:
@@ -423,76 +443,113 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
         g_vals.append(G.data[keep])
         trace_cost[k] = problem.rho[i] * (1.0 if a == b else 0.0)
     Gm = sp.csr_matrix((np.concatenate(g_vals), (np.concatenate(g_rows),
-                                                 np.concatenate(g_cols))), shape=(ne, nv))
-    D0 = -(Phat - AK.T @ Phat @ AK)
-    d0 = D0[tri]
-    diag_mask = tri[0] == tri[1]
-    off = np.flatnonzero(~diag_mask)
-    diag_pos = np.flatnonzero(diag_mask)
-    # auxiliaries: t_e >= |D_e| for each off-diagonal entry e of D
+                                                 np.concatenate(g_cols))), shape=(n_e, n_p))
+    d0 = (-(Phat - AK.T @ Phat @ AK))[tri]
+    on_diag = tri[0] == tri[1]
+    off, diag = np.flatnonzero(~on_diag), np.flatnonzero(on_diag)
+    # block 't': one bound per off-diagonal entry of D
     n_t = off.size
-    t_index = np.full(ne, -1, dtype=np.int64)
-    t_index[off] = np.arange(n_t)
+    t_of = np.full(n_e, -1, dtype=np.int64)
+    t_of[off] = np.arange(n_t)
     I_t = sp.identity(n_t, format='csr')
-    # +-(d0 + G p)_e - t_e <= 0  ->  +-G_e p - t_e <= -+d0_e
-    A1 = sp.hstack([Gm[off], -I_t])
-    A2 = sp.hstack([-Gm[off], -I_t])
-    # diagonal dominance: sum_{c != r} t_rc - D_rr <= 0
+    # 'D_offdiag+-':  +-(d0 + G p)_e <= t_e
+    D_plus = sp.hstack([Gm[off], -I_t])
+    D_minus = sp.hstack([-Gm[off], -I_t])
+    # 'D_dominance':  sum_{c != r} t_rc - (d0 + G p)_rr <= 0
     r3, c3 = [], []
     for r in range(nh):
         cs = np.delete(np.arange(nh), r)
         r3.append(np.full(cs.size, r))
-        c3.append(t_index[pos[np.minimum(r, cs), np.maximum(r, cs)]])
+        c3.append(t_of[pos[np.minimum(r, cs), np.maximum(r, cs)]])
     T3 = sp.csr_matrix((np.ones(sum(x.size for x in r3)),
                         (np.concatenate(r3), np.concatenate(c3))), shape=(nh, n_t))
-    A3 = sp.hstack([-Gm[diag_pos], T3])
-    b3 = d0[diag_pos]
-    # each P_i diagonally dominant with diagonal >= margin: |P_rc| <= s_rc, sum s - P_rr <= -m
-    off_vars = [k for k in range(nv) if var_r[k] != var_c[k]]
-    n_s = len(off_vars)
-    ncol = nv + n_t + n_s
-    s_index = {k: nv + n_t + q for q, k in enumerate(off_vars)}
-    sr, sc, sv, s_rhs = [], [], [], []
-    row = 0
-    for k, sp_k in s_index.items():
-        for sign in (1.0, -1.0):
-            sr += [row, row]
-            sc += [k, sp_k]
+    D_dom = sp.hstack([-Gm[diag], T3])
+    # block 's': one bound per off-diagonal entry of a P_i
+    p_off = [k for k, (_, r, c) in enumerate(entries) if r != c]
+    n_s = len(p_off)
+    columns = {'p': slice(0, n_p), 't': slice(n_p, n_p + n_t),
+               's': slice(n_p + n_t, n_p + n_t + n_s)}
+    s_col = {k: columns['s'].start + q for q, k in enumerate(p_off)}
+    # 'P_offdiag':  +-P_rc - s_rc <= 0
+    sr, sc, sv = [], [], []
+    for q, (k, s) in enumerate(s_col.items()):
+        for h, sign in enumerate((1.0, -1.0)):
+            sr += [2 * q + h] * 2
+            sc += [k, s]
             sv += [sign, -1.0]
-            s_rhs.append(0.0)
-            row += 1
-    diag_var = {(var_i[k], var_r[k]): k for k in range(nv) if var_r[k] == var_c[k]}
+    n_poff = 2 * n_s
+    # 'P_dominance':  sum_{c != r} s_rc - P_rr <= -margin
+    p_diag = {(i, r): k for k, (i, r, c) in enumerate(entries) if r == c}
+    row = n_poff
     for i, ix in enumerate(idx):
         for r in range(len(ix)):
             sr.append(row)
-            sc.append(diag_var[(i, r)])
+            sc.append(p_diag[(i, r)])
             sv.append(-1.0)
-            for k, sp_k in s_index.items():
-                if var_i[k] == i and (var_r[k] == r or var_c[k] == r):
+            for k, s in s_col.items():
+                if entries[k][0] == i and r in entries[k][1:]:
                     sr.append(row)
-                    sc.append(sp_k)
+                    sc.append(s)
                     sv.append(1.0)
-            s_rhs.append(-margin)
             row += 1
-    A_s = sp.csr_matrix((sv, (sr, sc)), shape=(row, ncol))
+    n_pdom = row - n_poff
+    A_P = sp.csr_matrix((sv, (sr, sc)), shape=(row, columns['s'].stop))
     pad = sp.csr_matrix((2 * n_t + nh, n_s))
-    A_ub = sp.vstack([sp.hstack([sp.vstack([A1, A2, A3]), pad]), A_s]).tocsr()
-    b_ub = np.concatenate([-d0[off], d0[off], b3, np.array(s_rhs)])
+    A_ub = sp.vstack([sp.hstack([sp.vstack([D_plus, D_minus, D_dom]), pad]), A_P]).tocsr()
+    b_ub = np.concatenate([-d0[off], d0[off], d0[diag], np.zeros(n_poff),
+                           np.full(n_pdom, -margin)])
+    sizes = {'D_offdiag+': n_t, 'D_offdiag-': n_t, 'D_dominance': nh, 'P_offdiag': n_poff,
+             'P_dominance': n_pdom}
+    rows, start = {}, 0
+    for name, size in sizes.items():
+        rows[name] = slice(start, start + size)
+        start += size
     cost = np.concatenate([trace_cost, np.zeros(n_t + n_s)])
-    bounds = [(None, None)] * nv + [(0, None)] * (n_t + n_s)
-    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method='highs')
+    bounds = [(None, None)] * n_p + [(0, None)] * (n_t + n_s)
+    return DominanceLP(cost=cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, columns=columns,
+                       rows=rows, entries=entries, Phat=Phat)
+
+
+def solve_dominance_lp(lp: DominanceLP):
+    """Solve :func:`dominance_lp`'s LP (scipy ``linprog``, HiGHS); the ``OptimizeResult``.
+
+    Raises:
+        DesignError: no optimum (for Corollary 1, only sufficient, this says nothing about
+            ``(requirement1)`` itself).
+    """
+    res = linprog(lp.cost, A_ub=lp.A_ub, b_ub=lp.b_ub, bounds=lp.bounds, method='highs')
     if res.status != 0:
         raise DesignError(f'Corollary 1 LP: {res.message} (no diagonally dominant design for '
                           'these weights and gains)')
-    p = res.x[:nv]
-    P = [np.zeros((len(ix), len(ix))) for ix in idx]
-    for k in range(nv):
-        i, r, c = var_i[k], var_r[k], var_c[k]
-        P[i][r, c] = p[k]
-        P[i][c, r] = p[k]
-    return _finish(problem, reform, K, tuple(_frozen(x) for x in P), Phat, 'dd/min_trace',
+    return res
+
+
+def dominance_design(problem: DistributedProblem, reform: Reformulation,
+                     K: Sequence[np.ndarray], lp: DominanceLP, res) -> TerminalDesign:
+    """The ``P_i`` of the LP's solution ``res`` (block ``'p'``), certified in numpy
+    (:func:`certify`, independent of the LP). DesignError if the certificate fails."""
+    p = res.x[lp.columns['p']]
+    P = [np.zeros((int(n), int(n))) for n in problem.n_sub]
+    for v, (i, r, c) in zip(p, lp.entries):
+        P[i][r, c] = P[i][c, r] = v
+    return _finish(problem, reform, K, tuple(_frozen(x) for x in P), lp.Phat, 'dd/min_trace',
                    {'route': 'dd/min_trace/highs', 'solver_status': res.message,
                     'objective_value': float(res.fun)})
+
+
+def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
+                              K: Sequence[np.ndarray], margin: float = 1e-6) -> TerminalDesign:
+    """Corollary 1 as an LP (scipy ``linprog``, HiGHS), minimizing ``trace(Pbar)``: built by
+    :func:`dominance_lp`, solved by :func:`solve_dominance_lp`, certified by
+    :func:`dominance_design`.
+
+    Imposes ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally dominant with
+    nonnegative diagonal (so ``(requirement1)`` holds), and each ``P_i`` diagonally dominant
+    with diagonal ``>= margin`` (a sufficient LP condition for ``P_i > 0``). Both are linear
+    in the entries of ``P_i`` with auxiliaries ``t >= |offdiag|``.
+    """
+    lp = dominance_lp(problem, reform, K, margin)
+    return dominance_design(problem, reform, K, lp, solve_dominance_lp(lp))
 
 
 def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
