@@ -17,8 +17,8 @@ from dnc_mpc_ros.core.errors import DesignError
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, NumericalDesignError,
                                        _subsystem_Pbar_maps, certify, closed_loops,
-                                       design_terminal, lyapunov_weight, solve_phat,
-                                       terminal_gains)
+                                       design_terminal, lyapunov_weight,
+                                       sdp_memory_estimate, solve_phat, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.examples.generated import random_problem
 
@@ -149,3 +149,68 @@ def test_chordal_route_falls_back_too(monkeypatch):
     assert t.info['route'] == 'lmi-chordal/min_trace/clarabel' and t.certificate.ok
     with pytest.raises(ValueError, match='structure'):
         design_terminal(p, Reformulation.of(p), ONES, ONES, structure='banded')
+
+
+def _estimates(p):
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * p.M, [1.0] * p.M)
+    cl = chordal_cliques(lmi_pattern(p, r, K))
+    return {s: sdp_memory_estimate(p, r, cl, 'lmi', s)['bytes'] for s in ('clarabel', 'scs')}
+
+
+def test_sdp_route_over_the_memory_limit_is_skipped_and_logged():
+    """A limit between SCS's and Clarabel's estimate: the three Clarabel routes are not
+    started (logged with estimate and limit), and the chain goes on to a certified design."""
+    p = random_problem(2)
+    est = _estimates(p)
+    assert est['scs'] < est['clarabel']
+    limit = 0.5 * (est['scs'] + est['clarabel'])
+    t = design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=limit)
+    assert t.certificate.ok and t.info['fallback']
+    assert t.info['route'] in ('lmi/min_trace/scs/normalized', 'dd/min_trace/highs')
+    skipped = [a for a in t.info['attempts'] if a['outcome'] == 'skipped']
+    assert [a['route'] for a in skipped] == ['lmi/closest/clarabel', 'lmi/min_trace/clarabel',
+                                             'lmi/closest/clarabel/normalized']
+    for a in skipped:
+        assert a['memory_estimate_bytes'] == est['clarabel'] and a['memory_limit_bytes'] == limit
+        assert 'estimated memory' in a['message'] and '> limit' in a['message']
+    d = DnCDesign.build(p, ONES, ONES, memory_limit=limit)
+    assert d.terminal.info['attempts'][0]['outcome'] == 'skipped'
+    json.dumps(d.to_dict())
+
+
+def test_no_sdp_fits_ends_in_the_lp_or_a_refusal_that_says_why():
+    # the LP certifies this weakly coupled plant: every SDP skipped, then the LP
+    rng = np.random.default_rng(0)
+    M, n = 3, 2
+    A = [[0.05 * rng.standard_normal((n, n)) for _ in range(M)] for _ in range(M)]
+    B = [[0.1 * rng.standard_normal((n, 1)) for _ in range(M)] for _ in range(M)]
+    p = DistributedProblem.create(A, B, [np.eye(M * n)] * M, [np.eye(1)] * M, rho=[1, 0.5, 2],
+                                  u_lower=[[-1]] * M, u_upper=[[1]] * M, N=5)
+    t = design_terminal(p, Reformulation.of(p), [1.0] * M, [1.0] * M, memory_limit=1.0)
+    assert t.info['route'] == 'dd/min_trace/highs' and t.certificate.ok
+    assert [a['outcome'] for a in t.info['attempts']] == ['skipped'] * 4
+    # an infeasible instance: the LP fails, the Farkas SDP does not fit either: a refusal
+    # that names every skipped route and why infeasibility was not certified
+    p = random_problem(3, a_scale=0.9, q_coupling=1.0, q_diag=0.5)
+    with pytest.raises(DesignError) as info:
+        design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=1.0)
+    assert not isinstance(info.value, InfeasibleDesignError)
+    msg = str(info.value)
+    assert 'infeasibility could not be certified (the certificate SDP is skipped: estimated ' \
+           'memory' in msg
+    assert msg.count(': skipped: estimated memory') == 4 and 'dd/min_trace/highs' in msg
+    # without the fallback chain the requested route is refused, not started
+    with pytest.raises(DesignError, match=r'lmi/closest/clarabel: skipped: estimated memory'):
+        design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=1.0, fallback=False)
+
+
+def test_memory_estimate_follows_the_cones():
+    """Fully coupled: one dense cone, Clarabel's block grows like nhat^4; the neighbour plant:
+    Clarabel's cones are the small cliques, so its dense route stays small."""
+    from dnc_mpc_ros.core.terminal import default_memory_limit
+    from dnc_mpc_ros.examples.generated import neighbour_plant
+    full = [_estimates(random_problem(0, M=M, n_max=1))['clarabel'] for M in (6, 8, 12)]
+    assert full[0] < full[1] < full[2] and full[2] > 4 * 2 ** 30     # M = 12: over 4 GiB
+    assert _estimates(neighbour_plant(32))['clarabel'] < 0.2 * 2 ** 30
+    assert 0 < default_memory_limit() <= 4 * 2 ** 30

@@ -42,9 +42,10 @@ class DnCDesign:
     @classmethod
     def build(cls, problem: DistributedProblem, QL: Sequence, RL: Sequence,
               method: str = 'lmi', objective: str = 'closest', fallback: bool = True,
-              structure: str = 'auto') -> 'DnCDesign':
+              structure: str = 'auto', memory_limit: float | None = None) -> 'DnCDesign':
         """Design with the fallback chain of :func:`~dnc_mpc_ros.core.terminal.design_terminal`
-        (``terminal.method`` / ``terminal.info['route']`` say which route produced it).
+        (``terminal.method`` / ``terminal.info['route']`` say which route produced it;
+        ``memory_limit`` in bytes caps each SDP route's estimated memory, see there).
 
         ModelError naming the argument: ``problem`` a DistributedProblem, ``QL`` (``Q_L``)
         and ``RL`` (``R_L``) one weight per virtual subsystem (shapes are checked by
@@ -63,7 +64,8 @@ class DnCDesign:
                                        f'({problem.M}), got {count}')
         reform = Reformulation.of(problem)
         terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
-                                   fallback=fallback, structure=structure)
+                                   fallback=fallback, structure=structure,
+                                   memory_limit=memory_limit)
         return cls.from_terminal(problem, reform, terminal)
 
     @classmethod

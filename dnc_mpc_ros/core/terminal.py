@@ -298,17 +298,28 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
 
 
 def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
-                       K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+                       K: Sequence[np.ndarray], margin: float = 1e-7,
+                       memory_limit: float | None = None) -> dict:
     """The Farkas certificate the design uses: on the chordal pattern
     (:func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: only the cliques'
     entries of ``Z``, sparse maps) when its largest clique has at most
-    :data:`DENSE_CERTIFICATE_MAX_NHAT` states, else skipped (not certified, with the reason)."""
+    :data:`DENSE_CERTIFICATE_MAX_NHAT` states and its SDP's memory estimate
+    (:func:`sdp_memory_estimate`) is within ``memory_limit`` (bytes; None:
+    :func:`default_memory_limit`), else skipped (not certified, with the reason)."""
     from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
 
-    biggest = max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    biggest = max(len(c) for c in cliques)
     if biggest > DENSE_CERTIFICATE_MAX_NHAT:
         return {'certified': False, 'reason': f'the certificate SDP is skipped: a clique of '
                                               f'{biggest} > {DENSE_CERTIFICATE_MAX_NHAT} states'}
+    limit = default_memory_limit() if memory_limit is None else float(memory_limit)
+    est = sdp_memory_estimate(problem, reform, cliques, 'certificate', 'clarabel')
+    if est['bytes'] > limit:
+        return {'certified': False, 'reason': f"the certificate SDP is skipped: estimated "
+                                              f"memory {_gib(est['bytes'])} > limit "
+                                              f"{_gib(limit)} ({est['detail']})",
+                'memory_estimate_bytes': est['bytes'], 'memory_limit_bytes': limit}
     return chordal_infeasibility_certificate(problem, reform, K, margin=margin)
 
 
@@ -571,6 +582,89 @@ DD_LP_MAX_NHAT = 2000
 #: the LMI (largest clique at most half of ``nhat``)
 CHORDAL_MIN_NHAT = 48
 
+#: The memory model of an SDP route (:func:`sdp_memory_estimate`), in bytes per entry.
+#: Calibrated with ``VmHWM`` increments (peak RSS, reset through ``/proc/self/clear_refs``)
+#: of the dense route ``lmi/min_trace`` on fully coupled ``random_problem(0, M, n_max=1)``
+#: (``nhat = M^2``) and on ``neighbour_plant(M)``, cvxpy 1.9.3, Clarabel 0.11.1, SCS 3.3.2:
+#:
+#: - Clarabel keeps a dense ``d x d`` block per PSD cone in its KKT system (``d = n(n+1)/2``
+#:   for an ``n x n`` cone) and factors it: 72 B per entry of ``sum d^2`` at ``nhat = 36``
+#:   (31 MB, 2.2 s), 62 B at ``nhat = 64`` (256 MB, 56 s); checked at ``nhat = 81``: 61 B
+#:   (648 MB, 70 s; the model below says 916 MB). Clarabel decomposes a chordal
+#:   cone pattern itself, so for the neighbour plant the dense route's cones are the cliques
+#:   of :func:`~dnc_mpc_ros.core.chordal.chordal_cliques` (``nhat = 94``: 4 MB).
+#: - cvxpy's canonicalization of ``Abar_K' Pbar Abar_K`` holds a dense coefficient column of
+#:   ``nhat^2`` entries per entry of every ``P_i``: 14 B per entry of ``nhat^2 sum n_i^2`` at
+#:   ``nhat = 36``, 13 B at ``nhat = 94`` (31 MB), 9 B at ``nhat = 190`` (183 MB).
+#: - SCS has no dense block (a sparse factorization, and eigendecompositions of each
+#:   ``n x n`` cone, undecomposed): 26 MB at ``nhat = 64``, the library's loading included,
+#:   so it is charged cvxpy's term and 64 B per entry of ``sum n^2`` of its cones.
+#:
+#: The constants round these up (about 1.1x to 1.8x above the measurements).
+CLARABEL_BYTES_PER_ENTRY = 80
+CVXPY_BYTES_PER_ENTRY = 16
+SCS_BYTES_PER_ENTRY = 64
+#: the default memory limit of an SDP route: ``min(MEMORY_LIMIT_CAP, MEMORY_LIMIT_SHARE *
+#: MemAvailable)`` (:func:`default_memory_limit`)
+MEMORY_LIMIT_CAP = 4 * 2 ** 30
+MEMORY_LIMIT_SHARE = 0.5
+
+
+def default_memory_limit() -> float:
+    """``min(4 GiB, 50 % of MemAvailable)`` in bytes (4 GiB when ``/proc/meminfo`` cannot be
+    read)."""
+    try:
+        with open('/proc/meminfo', encoding='ascii') as fh:
+            for line in fh:
+                if line.startswith('MemAvailable:'):
+                    avail = 1024.0 * float(line.split()[1])
+                    return float(min(MEMORY_LIMIT_CAP, MEMORY_LIMIT_SHARE * avail))
+    except (OSError, ValueError, IndexError):
+        pass
+    return float(MEMORY_LIMIT_CAP)
+
+
+def _svec_dim(n: int) -> int:
+    return n * (n + 1) // 2
+
+
+def sdp_memory_estimate(problem: DistributedProblem, reform: Reformulation,
+                        cliques: Sequence[np.ndarray], kind: str, solver: str) -> dict:
+    """Bytes an SDP route of ``(requirement1)`` is expected to need (on top of the process),
+    from ``nhat``, the ``P_i`` and the PSD cones the solver sees; the constants and their
+    calibration are at :data:`CLARABEL_BYTES_PER_ENTRY`.
+
+    ``kind``: ``'lmi'`` (the dense route: one ``nhat x nhat`` LMI, which Clarabel splits on
+    ``cliques``, the chordal extension of the LMI pattern; SCS does not), ``'chordal'``
+    (:mod:`.chordal`: the clique cones, sparse maps) or ``'certificate'`` (the Farkas SDP of
+    :func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: the clique blocks of
+    ``Z`` and one cone ``G_i`` per subsystem). Returns ``{'bytes', 'largest_cone',
+    'cone_entries', 'detail'}``."""
+    nh = reform.T.shape[0]
+    ns = [int(n) for n in problem.n_sub]
+    if solver == 'scs':         # no dense block; eigendecompositions of the whole cones
+        cones = [nh] + ns
+        entries = float(sum(float(n) ** 2 for n in cones))
+        per = SCS_BYTES_PER_ENTRY
+        detail = f'{len(cones)} PSD cones, largest {nh} x {nh}, sum n^2 = {entries:.3g} x {per} B'
+    else:
+        cones = [_svec_dim(len(c)) for c in cliques] + [_svec_dim(n) for n in ns]
+        entries = float(sum(float(d) ** 2 for d in cones))
+        per = CLARABEL_BYTES_PER_ENTRY
+        detail = (f'{len(cones)} PSD cones, largest svec {max(cones)}, sum d^2 = '
+                  f'{entries:.3g} x {per} B')
+    est = per * entries
+    if kind == 'lmi':
+        canon = float(nh) ** 2 * sum(n * n for n in ns)
+        est += CVXPY_BYTES_PER_ENTRY * canon
+        detail += f' + cvxpy nhat^2 sum n_i^2 = {canon:.3g} x {CVXPY_BYTES_PER_ENTRY} B'
+    return {'bytes': float(est), 'largest_cone': int(max(cones)), 'cone_entries': entries,
+            'detail': f'nhat = {nh}: {detail}'}
+
+
+def _gib(b: float) -> str:
+    return f'{b / 2 ** 30:.3g} GiB' if b >= 2 ** 30 else f'{b / 2 ** 20:.3g} MiB'
+
 
 def fallback_routes(method: str = 'lmi', objective: str = 'closest',
                     chordal: bool = False) -> list[dict]:
@@ -598,7 +692,7 @@ def _route_name(r: dict) -> str:
     return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
 
 
-def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structure: str) -> bool:
+def _use_chordal(reform: Reformulation, cliques: Sequence[np.ndarray], structure: str) -> bool:
     if structure == 'dense':
         return False
     if structure == 'chordal':
@@ -608,13 +702,13 @@ def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structur
     nh = reform.T.shape[0]
     if nh < CHORDAL_MIN_NHAT:
         return False
-    from .chordal import chordal_cliques, lmi_pattern
-    return max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K))) <= nh // 2
+    return max(len(c) for c in cliques) <= nh // 2
 
 
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
                     RL: Sequence, method: str = 'lmi', objective: str = 'closest',
-                    fallback: bool = True, structure: str = 'auto') -> TerminalDesign:
+                    fallback: bool = True, structure: str = 'auto',
+                    memory_limit: float | None = None) -> TerminalDesign:
     """Gains by LQR ``(identity)``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
 
     With ``fallback`` (the default) a route that fails for numerics is followed by the next
@@ -629,6 +723,12 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
     ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
     beyond :data:`DD_LP_MAX_NHAT` is skipped (recorded as such in the attempts); a route that
     runs out of memory counts as failed and the next one is tried.
+
+    ``memory_limit`` (bytes; None: :func:`default_memory_limit`, ``min(4 GiB, 50 % of
+    MemAvailable)``): an SDP route (and the final Farkas certificate) whose
+    :func:`sdp_memory_estimate` exceeds it is not started; the attempt records
+    ``outcome='skipped'`` with the estimate and the limit. With ``fallback=False`` such a
+    route is refused (DesignError) instead.
     """
     if method not in ('lmi', 'dd'):
         raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
@@ -636,7 +736,10 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
     nh = reform.T.shape[0]
-    chordal = _use_chordal(problem, reform, K, structure)
+    from .chordal import chordal_cliques, lmi_pattern
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    chordal = _use_chordal(reform, cliques, structure)
+    mem_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     routes = fallback_routes(method, objective, chordal)
     if not fallback:
         routes = routes[:1]
@@ -649,6 +752,17 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
             attempts.append({'route': name, 'outcome': 'skipped',
                              'message': f'nhat = {nh} > {limit} (memory)'})
             continue
+        if r['kind'] != 'dd':
+            est = sdp_memory_estimate(problem, reform, cliques, r['kind'], r['solver'])
+            if est['bytes'] > mem_limit:
+                msg = (f"skipped: estimated memory {_gib(est['bytes'])} > limit "
+                       f"{_gib(mem_limit)} ({est['detail']})")
+                if not fallback:
+                    raise DesignError(f'{name}: {msg}')
+                attempts.append({'route': name, 'outcome': 'skipped', 'message': msg,
+                                 'memory_estimate_bytes': est['bytes'],
+                                 'memory_limit_bytes': mem_limit})
+                continue
         try:
             if r['kind'] == 'dd':
                 d = design_diagonal_dominance(problem, reform, K)
@@ -675,7 +789,7 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
     # no route produced a certified design and no SDP reported infeasibility: ask directly
-    evidence = certify_infeasible(problem, reform, K)
+    evidence = certify_infeasible(problem, reform, K, memory_limit=mem_limit)
     lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
     if evidence['certified']:
         exc = InfeasibleDesignError(
