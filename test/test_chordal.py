@@ -4,12 +4,14 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from dnc_mpc_ros.core.chordal import chordal_cliques, design_lmi_chordal, lmi_pattern
 from dnc_mpc_ros.core.design import DnCDesign
 from dnc_mpc_ros.core.terminal import certify, design_lmi, lmi_matrix, terminal_gains
 from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.examples.generated import neighbour_plant
+from farkas_check import check_farkas
 
 
 def test_neighbour_plant_has_the_framework_sparsity():
@@ -77,13 +79,8 @@ def test_scaling_rows_have_the_documented_fields(tmp_path):
 
 
 def test_sparse_infeasible_problem_is_refused_with_a_chordal_farkas_certificate():
-    import pytest
-
     from dnc_mpc_ros.core.chordal import chordal_infeasibility_certificate
-    from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, _subsystem_Pbar_maps,
-                                           closed_loops, infeasibility_certificate,
-                                           lyapunov_weight, solve_phat)
-    from scipy.linalg import block_diag
+    from dnc_mpc_ros.core.terminal import InfeasibleDesignError, infeasibility_certificate
     M = 20                                      # nhat = 58: the chordal route
     p = neighbour_plant(M, coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2))
     r = Reformulation.of(p)
@@ -92,19 +89,30 @@ def test_sparse_infeasible_problem_is_refused_with_a_chordal_farkas_certificate(
     ev = info.value.evidence
     assert ev['certified'] and ev['chordal']
     # numpy: the partial Z's clique blocks are PSD (Grone: a PSD completion exists); the G_i
-    # and <Z, W> need only its entries; the bound exceeds 1e3 trace(Phat)
+    # and <Z, W> need only its entries; the (weighted) bound exceeds 1e3 times Phat's
     K = terminal_gains(r, [1.0] * M, [1.0] * M)
-    Z = np.zeros((p.n_total,) * 2)
-    for k, v in ev['Z_entries'].items():
-        x, y = map(int, k.split(','))
-        Z[x, y] = Z[y, x] = v
-    for c in chordal_cliques(lmi_pattern(p, r, K)):
-        assert np.linalg.eigvalsh(Z[np.ix_(c, c)]).min() >= 0.0
-    AK = block_diag(*closed_loops(r, K))
-    D = AK @ Z @ AK.T - Z
-    eps = -min(np.linalg.eigvalsh(D[np.ix_(ix, ix)]).min() for ix in _subsystem_Pbar_maps(p, r))
-    zw = float(np.sum(lyapunov_weight(r, K) * Z))
-    assert zw > 0 and zw / max(eps, 1e-300) >= 1e3 * np.trace(solve_phat(r, K))
-    # the dense certificate agrees on this size
+    check_farkas(p, r, K, ev)
+    # the dense certificate agrees on this size, in the original coordinates
     assert infeasibility_certificate(p, r, K)['certified']
     assert chordal_infeasibility_certificate(p, r, K)['certified']
+
+
+@pytest.mark.slow
+def test_neighbour_plant_with_data_at_1e10_is_decided():
+    """M = 64 with strong coupling: nearly uncontrollable pairs in a virtual subsystem (two
+    neighbour modes 1.1428 and 1.1429 on one input) give LQR gains ~7e4, W up to 9e9, Phat
+    up to 1e11. The Farkas SDP fails in the original coordinates; in the scaled ones it
+    certifies (checked here in numpy, in the original coordinates)."""
+    from dnc_mpc_ros.core.terminal import InfeasibleDesignError, lmi_conditioning
+    M = 64
+    p = neighbour_plant(M, coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2))
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * M, [1.0] * M)
+    assert lmi_conditioning(r, K)['W_max_eig'] > 1e9
+    with pytest.raises(InfeasibleDesignError, match='chordal') as info:
+        DnCDesign.build(p, [1.0] * M, [1.0] * M)
+    ev = info.value.evidence
+    assert ev['coordinates'] == 'scaled' and ev['chordal']
+    assert check_farkas(p, r, K, ev) >= 10 * ev['threshold']
+    # one certificate for the whole chain (not one per route): the first route decides
+    assert [a['outcome'] for a in info.value.attempts] == ['infeasible']

@@ -15,8 +15,8 @@ from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.solvers import (UNCONSTRAINED, CentralizedMPC, CentralizedQP,
                                       CooperativeMPC, DnCMPC, make_strategy)
 from dnc_mpc_ros.core.terminal import (certify, design_diagonal_dominance, design_from_P,
-                                       design_lmi, dominance_lp, lmi_matrix, solve_dominance_lp,
-                                       solve_phat, terminal_gains)
+                                       design_lmi, design_terminal, dominance_lp, lmi_matrix,
+                                       solve_dominance_lp, solve_phat, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation, permutation_matrix
 from dnc_mpc_ros.examples.academic import load_academic
 
@@ -111,7 +111,10 @@ def test_min_trace_and_corollary1_routes():
     r = Reformulation.of(p)
     K = terminal_gains(r, [1.0] * 3, [1.0] * 3)
     tr = design_lmi(p, r, K, objective='min_trace')
-    cl = design_lmi(p, r, K, objective='closest')
+    # 'closest' through the fallback chain: on some machines Clarabel fails on this instance
+    # in the original coordinates and the chain certifies it in scaled ones
+    cl = design_terminal(p, r, [1.0] * 3, [1.0] * 3, objective='closest')
+    assert cl.method == 'lmi/closest' and cl.info['route'].startswith('lmi/closest/clarabel')
     assert tr.certificate.ok and cl.certificate.ok
     assert np.trace(tr.Pbar) <= np.trace(cl.Pbar) + 1e-6
     try:

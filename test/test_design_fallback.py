@@ -8,7 +8,6 @@ import json
 import cvxpy as cp
 import numpy as np
 import pytest
-from scipy.linalg import block_diag
 
 from dnc_mpc_ros.core.chordal import chordal_cliques, lmi_pattern
 from dnc_mpc_ros.core.design import DnCDesign
@@ -16,11 +15,11 @@ from dnc_mpc_ros.core.design_cache import build_cached, cache_path
 from dnc_mpc_ros.core.errors import DesignError
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, NumericalDesignError,
-                                       _subsystem_Pbar_maps, certify, closed_loops,
-                                       design_terminal, lyapunov_weight,
-                                       sdp_memory_estimate, solve_phat, terminal_gains)
+                                       _route_name, certify, design_terminal, fallback_routes,
+                                       sdp_memory_estimate, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.examples.generated import random_problem
+from farkas_check import check_farkas
 
 ONES = [1.0] * 4
 
@@ -40,23 +39,35 @@ def _fail_first_solves(monkeypatch, count: int | None = 1):
     return calls
 
 
-def test_real_instance_where_closest_fails_numerically_falls_back_to_min_trace():
-    p = random_problem(14)
-    r = Reformulation.of(p)
-    with pytest.raises(NumericalDesignError, match='solver failed'):
-        design_terminal(p, r, ONES, ONES, fallback=False)
+def test_real_instance_where_closest_fails_numerically_falls_back():
+    """A real instance where Clarabel fails on 'closest'. Which one fails depends on the
+    machine's floating point (random_problem(14) on one machine, random_problem(4) on
+    another, both in the same pinned versions), so the first of them that fails here is used;
+    the chain then goes on to the next route (here: the same objective in scaled
+    coordinates), certified in numpy."""
+    for seed in (4, 14):
+        p = random_problem(seed)
+        r = Reformulation.of(p)
+        try:
+            design_terminal(p, r, ONES, ONES, fallback=False)
+        except NumericalDesignError as exc:
+            assert 'solver failed' in str(exc)
+            break
+    else:
+        pytest.skip("Clarabel solves 'closest' for random_problem(4) and (14) on this machine")
     d = DnCDesign.build(p, ONES, ONES)
     t = d.terminal
-    assert t.method == 'lmi/min_trace' and t.info['route'] == 'lmi/min_trace/clarabel'
     assert t.info['requested'] == 'lmi/closest/clarabel' and t.info['fallback']
-    assert [a['route'] for a in t.info['attempts']] == ['lmi/closest/clarabel']
+    assert t.info['attempts'][0]['route'] == 'lmi/closest/clarabel'
     assert 'solver failed' in t.info['attempts'][0]['message']
+    names = [_route_name(x) for x in fallback_routes()]
+    assert t.info['route'] == names[len(t.info['attempts'])]
+    assert [a['route'] for a in t.info['attempts']] == names[:len(t.info['attempts'])]
     # certified independently of the solver
     cert = certify(p, r, t.K, t.P)
     assert cert.ok and t.certificate.ok
     card = d.to_dict()
-    assert card['method'] == 'lmi/min_trace' and card['route'] == 'lmi/min_trace/clarabel'
-    assert card['requested'] == 'lmi/closest/clarabel'
+    assert card['route'] == t.info['route'] and card['requested'] == 'lmi/closest/clarabel'
     json.dumps(card)
 
 
@@ -66,19 +77,20 @@ def test_forced_failure_engages_fallback_and_cache_records_the_route(monkeypatch
     d = build_cached(p, ONES, ONES, cache_dir=tmp_path)
     assert calls['n'] >= 2
     t = d.terminal
-    assert t.certificate.ok and t.info['route'] == 'lmi/min_trace/clarabel'
-    assert t.info['attempts'][0]['outcome'] == 'failed'
+    # the next route: the same objective in the scaled coordinates
+    assert t.certificate.ok and t.info['route'] == 'lmi/closest/clarabel/scaled'
+    assert t.info['attempts'][0]['outcome'] == 'failed' and t.info['scaling']['d_max'] > 0
     # the key is the request (lmi/closest); the entry says which route produced it
     path = cache_path(p, ONES, ONES, 'lmi', 'closest', tmp_path)
     stored = json.loads(path.read_text())
-    assert stored['method'] == 'lmi/min_trace'
-    assert stored['info']['route'] == 'lmi/min_trace/clarabel'
+    assert stored['method'] == 'lmi/closest'
+    assert stored['info']['route'] == 'lmi/closest/clarabel/scaled'
     assert stored['info']['requested'] == 'lmi/closest/clarabel'
     again = build_cached(p, ONES, ONES, cache_dir=tmp_path)
-    assert again.terminal.method == 'lmi/min_trace (cached, re-certified)'
-    assert again.terminal.info['route'] == 'lmi/min_trace/clarabel'
+    assert again.terminal.method == 'lmi/closest (cached, re-certified)'
+    assert again.terminal.info['route'] == 'lmi/closest/clarabel/scaled'
     assert again.terminal.info['cached'] and again.terminal.certificate.ok
-    assert again.to_dict()['route'] == 'lmi/min_trace/clarabel'
+    assert again.to_dict()['route'] == 'lmi/closest/clarabel/scaled'
 
 
 def test_every_sdp_failing_ends_in_the_lp_or_an_undecided_refusal(monkeypatch):
@@ -94,13 +106,15 @@ def test_every_sdp_failing_ends_in_the_lp_or_an_undecided_refusal(monkeypatch):
     except DesignError as exc:
         msg = str(exc)
         assert 'infeasibility could not be certified' in msg
-        for route in ('lmi/closest/clarabel', 'lmi/min_trace/clarabel',
+        assert msg.startswith('undecided') and 'cond(W) = ' in msg
+        for route in ('lmi/closest/clarabel', 'lmi/closest/clarabel/scaled',
+                      'lmi/min_trace/clarabel', 'lmi/min_trace/clarabel/scaled',
                       'lmi/closest/clarabel/normalized', 'lmi/min_trace/scs/normalized',
                       'dd/min_trace/highs'):
             assert route in msg
     else:
         assert t.info['route'] == 'dd/min_trace/highs' and t.certificate.ok
-        assert len(t.info['attempts']) == 4
+        assert len(t.info['attempts']) == 6
 
 
 def test_lp_route_is_recorded_when_it_is_the_one_that_works(monkeypatch):
@@ -114,7 +128,7 @@ def test_lp_route_is_recorded_when_it_is_the_one_that_works(monkeypatch):
     _fail_first_solves(monkeypatch, None)
     t = design_terminal(p, Reformulation.of(p), [1.0] * M, [1.0] * M)
     assert t.method == 'dd/min_trace' and t.info['route'] == 'dd/min_trace/highs'
-    assert len(t.info['attempts']) == 4 and t.certificate.ok
+    assert len(t.info['attempts']) == 6 and t.certificate.ok
 
 
 def test_infeasible_problem_is_refused_with_a_farkas_certificate():
@@ -122,23 +136,8 @@ def test_infeasible_problem_is_refused_with_a_farkas_certificate():
     r = Reformulation.of(p)
     with pytest.raises(InfeasibleDesignError, match='Farkas certificate') as info:
         DnCDesign.build(p, ONES, ONES)
-    ev = info.value.evidence
-    assert ev['certified']
-    # check the certificate in numpy: Z >= 0, G_i = S_i(AK Z AK' - Z)S_i' >= -eps I,
-    # <Z, W> > 0, so any solution has trace(Pbar) >= (<Z, W>) / eps, far above trace(Phat)
-    K = terminal_gains(r, ONES, ONES)
-    Z = np.zeros((p.n_total,) * 2)      # Z on the LMI pattern's cliques (here: one clique)
-    for k, v in ev['Z_entries'].items():
-        x, y = map(int, k.split(','))
-        Z[x, y] = Z[y, x] = v
-    for c in chordal_cliques(lmi_pattern(p, r, K)):
-        assert np.linalg.eigvalsh(Z[np.ix_(c, c)]).min() >= 0.0
-    assert abs(np.trace(Z) - 1) < 1e-9
-    AK = block_diag(*closed_loops(r, K))
-    D = AK @ Z @ AK.T - Z
-    eps = -min(np.linalg.eigvalsh(D[np.ix_(ix, ix)]).min() for ix in _subsystem_Pbar_maps(p, r))
-    zw = float(np.sum(lyapunov_weight(r, K) * Z))
-    assert zw > 0 and zw / max(eps, 1e-300) >= 1e3 * np.trace(solve_phat(r, K))
+    # check the certificate in numpy (Z on the LMI pattern's cliques, here one clique)
+    check_farkas(p, r, terminal_gains(r, ONES, ONES), info.value.evidence)
 
 
 def test_chordal_route_falls_back_too(monkeypatch):
@@ -146,7 +145,7 @@ def test_chordal_route_falls_back_too(monkeypatch):
     _fail_first_solves(monkeypatch, 1)
     t = design_terminal(p, Reformulation.of(p), ONES, ONES, structure='chordal')
     assert t.info['requested'] == 'lmi-chordal/closest/clarabel'
-    assert t.info['route'] == 'lmi-chordal/min_trace/clarabel' and t.certificate.ok
+    assert t.info['route'] == 'lmi-chordal/closest/clarabel/scaled' and t.certificate.ok
     with pytest.raises(ValueError, match='structure'):
         design_terminal(p, Reformulation.of(p), ONES, ONES, structure='banded')
 
@@ -169,8 +168,9 @@ def test_sdp_route_over_the_memory_limit_is_skipped_and_logged():
     assert t.certificate.ok and t.info['fallback']
     assert t.info['route'] in ('lmi/min_trace/scs/normalized', 'dd/min_trace/highs')
     skipped = [a for a in t.info['attempts'] if a['outcome'] == 'skipped']
-    assert [a['route'] for a in skipped] == ['lmi/closest/clarabel', 'lmi/min_trace/clarabel',
-                                             'lmi/closest/clarabel/normalized']
+    assert [a['route'] for a in skipped] == [
+        'lmi/closest/clarabel', 'lmi/closest/clarabel/scaled', 'lmi/min_trace/clarabel',
+        'lmi/min_trace/clarabel/scaled', 'lmi/closest/clarabel/normalized']
     for a in skipped:
         assert a['memory_estimate_bytes'] == est['clarabel'] and a['memory_limit_bytes'] == limit
         assert 'estimated memory' in a['message'] and '> limit' in a['message']
@@ -189,7 +189,7 @@ def test_no_sdp_fits_ends_in_the_lp_or_a_refusal_that_says_why():
                                   u_lower=[[-1]] * M, u_upper=[[1]] * M, N=5)
     t = design_terminal(p, Reformulation.of(p), [1.0] * M, [1.0] * M, memory_limit=1.0)
     assert t.info['route'] == 'dd/min_trace/highs' and t.certificate.ok
-    assert [a['outcome'] for a in t.info['attempts']] == ['skipped'] * 4
+    assert [a['outcome'] for a in t.info['attempts']] == ['skipped'] * 6
     # an infeasible instance: the LP fails, the Farkas SDP does not fit either: a refusal
     # that names every skipped route and why infeasibility was not certified
     p = random_problem(3, a_scale=0.9, q_coupling=1.0, q_diag=0.5)
@@ -199,7 +199,7 @@ def test_no_sdp_fits_ends_in_the_lp_or_a_refusal_that_says_why():
     msg = str(info.value)
     assert 'infeasibility could not be certified (the certificate SDP is skipped: estimated ' \
            'memory' in msg
-    assert msg.count(': skipped: estimated memory') == 4 and 'dd/min_trace/highs' in msg
+    assert msg.count(': skipped: estimated memory') == 6 and 'dd/min_trace/highs' in msg
     # without the fallback chain the requested route is refused, not started
     with pytest.raises(DesignError, match=r'lmi/closest/clarabel: skipped: estimated memory'):
         design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=1.0, fallback=False)
@@ -214,3 +214,23 @@ def test_memory_estimate_follows_the_cones():
     assert full[0] < full[1] < full[2] and full[2] > 4 * 2 ** 30     # M = 12: over 4 GiB
     assert _estimates(neighbour_plant(32))['clarabel'] < 0.2 * 2 ** 30
     assert 0 < default_memory_limit() <= 4 * 2 ** 30
+
+
+def test_badly_scaled_instance_is_decided_in_scaled_coordinates():
+    """random_problem(55): Phat's diagonal spans 5 decades (up to 5e5), the Farkas SDP in the
+    original coordinates is near its tolerance; in the coordinates of diagonal_scaling the
+    refusal's certificate is far above the threshold, and it is checked here in numpy in the
+    original coordinates."""
+    from dnc_mpc_ros.core.terminal import diagonal_scaling, lmi_conditioning
+    p = random_problem(55)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, ONES, ONES)
+    cond = lmi_conditioning(r, K)
+    assert cond['Phat_diag_span'][1] / cond['Phat_diag_span'][0] > 1e4
+    with pytest.raises(InfeasibleDesignError, match=r'sum_a Pbar_aa / Phat_aa >= ') as info:
+        DnCDesign.build(p, ONES, ONES)
+    ev = info.value.evidence
+    assert ev['coordinates'] == 'scaled'
+    assert np.allclose(ev['scaling'], diagonal_scaling(r, K))
+    bound = check_farkas(p, r, K, ev)
+    assert bound >= 10 * ev['threshold']        # not at the edge of the threshold

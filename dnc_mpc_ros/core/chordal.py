@@ -22,7 +22,8 @@ from scipy.linalg import block_diag
 
 from .errors import DesignError, ModelError
 from .model import DistributedProblem, _frozen
-from .terminal import (_SDP_SOLVERS, NumericalDesignError, TerminalDesign, _finish,
+from .terminal import (_SDP_SOLVERS, CERTIFICATE_SCS_SHORT_ITERS, NumericalDesignError,
+                       TerminalDesign, _finish,
                        _subsystem_Pbar_maps, closed_loops, lyapunov_weight, solve_lmi,
                        solve_phat)
 from .transform import Reformulation
@@ -63,9 +64,12 @@ def chordal_cliques(pattern: np.ndarray) -> list[np.ndarray]:
 
 def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
                        K: Sequence[np.ndarray], objective: str = 'closest',
-                       margin: float = 1e-7, solver: str = 'clarabel') -> TerminalDesign:
+                       margin: float = 1e-7, solver: str = 'clarabel',
+                       certificate=None) -> TerminalDesign:
     """The structured LMI of :func:`~dnc_mpc_ros.core.terminal.design_lmi`, decomposed on the
-    cliques of :func:`chordal_cliques` (same objectives, margin and certificate).
+    cliques of :func:`chordal_cliques` (same objectives, margin and certificate;
+    ``certificate``: called on a reported infeasibility, default
+    :func:`chordal_infeasibility_certificate` of these data).
 
     Raises:
         NumericalDesignError: the solver failed or is not optimal, or the certificate fails.
@@ -147,7 +151,8 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
         obj = cp.Minimize(sum(problem.rho[i] * cp.trace(Pvars[i]) for i in range(len(idx))))
     prob = cp.Problem(obj, cons)
     solve_lmi(prob, Pvars, solver, route,
-              lambda: chordal_infeasibility_certificate(problem, reform, K, margin=margin),
+              certificate or (lambda: chordal_infeasibility_certificate(problem, reform, K,
+                                                                       margin=margin)),
               pattern=' on the chordal pattern', z_label="of Z's clique blocks")
     P = tuple(_frozen(0.5 * (p.value + p.value.T)) for p in Pvars)
     # the objective over the whole matrix (the SDP's 'closest' leaves out the constant part)
@@ -228,23 +233,7 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
         wv[e] = W[x, y] * (1.0 if x == y else 2.0)
     cons.append(diag @ z == 1.0)
     prob = cp.Problem(cp.Maximize(wv @ z / scale), cons)
-    reasons = []
-    for name in ('clarabel', 'scs'):
-        solver, opts = _SDP_SOLVERS[name]
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter('ignore', UserWarning)
-                prob.solve(solver=getattr(cp, solver), **opts)
-        except cp.error.SolverError as exc:
-            reasons.append(f'chordal certificate SDP ({name}) failed: {exc}')
-            continue
-        if z.value is not None and prob.status in ('optimal', 'optimal_inaccurate'):
-            break
-        reasons.append(f'chordal certificate SDP ({name}) {prob.status}')
-    else:
-        return {'certified': False, 'reason': '; '.join(reasons)}
-    # numpy check: shift until every clique block is PSD, recompute G_i and the bound
-    zv = np.array(z.value, dtype=float)
+    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(solve_phat(reform, K))))
 
     def clique_min(v):
         out = np.inf
@@ -252,21 +241,54 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
             Zc = np.array([[v[key(int(a), int(b))] for b in c] for a in c])
             out = min(out, float(np.linalg.eigvalsh(Zc).min()))
         return out
-    delta = max(0.0, -clique_min(zv))
-    if delta > 0:
-        zv = zv + (delta * (1.0 + 1e-6) + 1e-15) * diag
-    zv = zv / float(diag @ zv)
-    g_min = min(float(np.linalg.eigvalsh(
-        0.5 * ((Mg @ zv).reshape(ni, ni, order='F') + (Mg @ zv).reshape(ni, ni, order='F').T)
-    ).min()) for ni, Mg in G_maps)
-    zw = float(wv @ zv)
-    eps = max(0.0, -g_min)
-    bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
-    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(solve_phat(reform, K))))
-    certified = zw > 0 and bound >= threshold and clique_min(zv) >= 0.0
-    return {'certified': bool(certified),
-            'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
-            'Z_min_eig': clique_min(zv), 'G_min_eig': g_min, 'Z_dot_W': zw,
-            'trace_lower_bound': float(bound), 'threshold': threshold,
-            'cliques': len(cliques), 'nhat': nh, 'chordal': True,
-            'Z_entries': {f'{x},{y}': float(zv[e]) for (x, y), e in ent.items()}}
+
+    def check(zv: np.ndarray) -> dict:
+        """numpy, independent of the solver: shift until every clique block is PSD,
+        recompute G_i and the bound"""
+        delta = max(0.0, -clique_min(zv))
+        if delta > 0:
+            zv = zv + (delta * (1.0 + 1e-6) + 1e-15) * diag
+        zv = zv / float(diag @ zv)
+        g_min = min(float(np.linalg.eigvalsh(
+            0.5 * ((Mg @ zv).reshape(ni, ni, order='F') + (Mg @ zv).reshape(ni, ni, order='F').T)
+        ).min()) for ni, Mg in G_maps)
+        zw = float(wv @ zv)
+        eps = max(0.0, -g_min)
+        bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
+        certified = zw > 0 and bound >= threshold and clique_min(zv) >= 0.0
+        return {'certified': bool(certified),
+                'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
+                'Z_min_eig': clique_min(zv), 'G_min_eig': g_min, 'Z_dot_W': zw,
+                'trace_lower_bound': float(bound), 'threshold': threshold,
+                'cliques': len(cliques), 'nhat': nh, 'chordal': True,
+                'Z_entries': {f'{x},{y}': float(zv[e]) for (x, y), e in ent.items()}}
+
+    # Clarabel, then SCS with a short budget, then SCS continued (warm) to its full budget;
+    # the first answer whose numpy check certifies is returned, else the best one
+    reasons, best = [], None
+    for name, budget in (('clarabel', None), ('scs', CERTIFICATE_SCS_SHORT_ITERS), ('scs', None)):
+        solver, opts = _SDP_SOLVERS[name]
+        opts = dict(opts)
+        if budget is not None:
+            opts['max_iters'] = budget
+        label = name if budget is None else f'{name}, {budget} iterations'
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                prob.solve(solver=getattr(cp, solver), warm_start=name == 'scs', **opts)
+        except cp.error.SolverError as exc:
+            reasons.append(f'chordal certificate SDP ({label}) failed: {exc}')
+            continue
+        if z.value is None or prob.status not in ('optimal', 'optimal_inaccurate'):
+            reasons.append(f'chordal certificate SDP ({label}) {prob.status}')
+            continue
+        ev = check(np.array(z.value, dtype=float))
+        ev['solver'] = label
+        if ev['certified']:
+            return ev
+        reasons.append(f"chordal certificate SDP ({label}): {ev['reason']}")
+        if best is None or ev['trace_lower_bound'] > best['trace_lower_bound']:
+            best = ev
+    if best is None:
+        return {'certified': False, 'reason': '; '.join(reasons), 'threshold': threshold}
+    return dict(best, reason='; '.join(reasons))

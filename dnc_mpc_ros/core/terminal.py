@@ -7,7 +7,9 @@
 - ``P_i > 0`` must satisfy ``(requirement1)``: ``Abar_K'(Pbar - Phat)Abar_K <= Pbar - Phat``,
   i.e. the structured LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K' R K <= 0`` with
   ``Pbar = T' diag(rho_i P_i) T`` (DESIGN section 3). Two routes: an SDP (cvxpy + Clarabel)
-  and Corollary 1's diagonal dominance, an LP (scipy ``linprog``).
+  and Corollary 1's diagonal dominance, an LP (scipy ``linprog``). The SDP can also be solved
+  in the coordinates of a diagonal state scaling (:func:`diagonal_scaling`, a congruence
+  that keeps the LMI's structure), its ``P_i`` mapped back and certified in the original ones.
 
 Every design carries a :class:`Certificate` computed independently in numpy; a design whose
 certificate fails is refused with :class:`~dnc_mpc_ros.core.errors.DesignError`.
@@ -202,7 +204,16 @@ _SDP_SOLVERS = {'clarabel': ('CLARABEL', {}),
 #: the infeasibility certificate counts when it proves every solution has
 #: ``trace(Pbar) >= INFEASIBLE_TRACE_FACTOR * max(1, trace(Phat))`` (``Pbar >= Phat`` always)
 INFEASIBLE_TRACE_FACTOR = 1e3
+#: the Farkas SDP's first SCS attempt stops after this many iterations (the numpy check
+#: decides whether its answer certifies; if not, SCS continues, warm, to its full budget)
+CERTIFICATE_SCS_SHORT_ITERS = 2000
 
+
+def _certificate_text(ev: dict) -> str:
+    """What a certified Farkas evidence proves, in words."""
+    if ev.get('statement'):
+        return ev['statement']
+    return f"trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution"
 
 
 def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
@@ -228,7 +239,7 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
             raise InfeasibleDesignError(
                 f'LMI (requirement1) is infeasible ({route}: {prob.status}): no structured P_i '
                 f'satisfies it for these weights and gains; Farkas certificate{pattern}: '
-                f"trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution, "
+                f"{_certificate_text(ev)}, "
                 f"<Z, W> = {ev['Z_dot_W']:.3g}, min eig {z_label} = {ev['Z_min_eig']:.2g}, "
                 f"min eig G_i = {ev['G_min_eig']:.2g}", ev)
         raise NumericalDesignError(f'LMI (requirement1), {route}: {prob.status}, but the '
@@ -236,9 +247,10 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
         raise NumericalDesignError(f'LMI (requirement1), {route}: solver status {prob.status}')
 
+
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
                objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
-               normalize: bool = False) -> TerminalDesign:
+               normalize: bool = False, certificate=None) -> TerminalDesign:
     """``P_i > 0`` satisfying ``(requirement1)`` as a structured LMI, by SDP (cvxpy).
 
     Args:
@@ -249,12 +261,14 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         solver: ``'clarabel'`` (interior point) or ``'scs'`` (first order).
         normalize: solve for ``P / scale`` (the data ``W``, ``Phat`` divided by ``scale``), a
             better conditioned but equivalent problem (the LMI is homogeneous in ``(P, W)``).
+        certificate: called when the solver reports infeasibility, returns the Farkas
+            evidence (default :func:`certify_infeasible` of these data).
 
     Raises:
         NumericalDesignError: the solver failed or gave an inaccurate status, or its answer
             fails the numpy certificate.
         InfeasibleDesignError: the solver reports infeasibility and the Farkas certificate of
-            :func:`infeasibility_certificate` confirms it.
+            :func:`certify_infeasible` confirms it.
     """
     import cvxpy as cp
 
@@ -287,7 +301,7 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
     solve_lmi(prob, Pvars, solver, route,
-              lambda: certify_infeasible(problem, reform, K, margin=margin))
+              certificate or (lambda: certify_infeasible(problem, reform, K, margin=margin)))
     P = tuple(_frozen(unit * 0.5 * (p.value + p.value.T)) for p in Pvars)
     try:
         return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
@@ -295,6 +309,72 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
                         'objective_value': float(prob.value) * unit})
     except DesignError as exc:
         raise NumericalDesignError(str(exc)) from exc
+
+
+def diagonal_scaling(reform: Reformulation, K: Sequence[np.ndarray]) -> np.ndarray:
+    """``d`` of the state scaling ``xbar = diag(d) z`` that gives ``Phat`` a unit diagonal,
+    ``d_a = Phat_aa^(-1/2)`` (1 where ``Phat_aa`` is not positive and finite)."""
+    ph = np.diag(solve_phat(reform, K)).astype(float)
+    d = np.ones_like(ph)
+    ok = np.isfinite(ph) & (ph > 0)
+    d[ok] = 1.0 / np.sqrt(ph[ok])
+    return d
+
+
+def scaled_coordinates(reform: Reformulation, K: Sequence[np.ndarray], d: np.ndarray
+                       ) -> tuple[Reformulation, tuple[np.ndarray, ...]]:
+    """The reformulation and gains in the coordinates ``z`` of ``xbar = D z``, ``D =
+    diag(d)``: ``Abar_j -> D_j^-1 Abar_j D_j``, ``Btilde_j -> D_j^-1 Btilde_j``, ``Qbar -> D
+    Qbar D``, ``K_j -> K_j D_j``, so ``Abar_K -> D^-1 Abar_K D``, ``W -> D W D``, ``Phat -> D
+    Phat D`` and ``L(P)`` of ``(requirement1)`` becomes ``D L(P) D`` with ``P_i -> D_i P_i
+    D_i`` (``D_i``: ``d`` on subsystem ``i``'s rows of ``xbar``). A diagonal ``D`` keeps both
+    structures (``Abar_K`` block diagonal by virtual subsystem, ``Pbar`` by subsystem), and
+    the congruence keeps (in)feasibility: the same LMI, better conditioned for the solver when
+    ``Phat``'s diagonal spans many decades."""
+    import dataclasses
+
+    d = np.asarray(d, dtype=float)
+    D = [d[s] for s in reform.slices]
+    rs = dataclasses.replace(
+        reform,
+        Abar=tuple(_frozen(a / Dj[:, None] * Dj[None, :]) for a, Dj in zip(reform.Abar, D)),
+        Btilde=tuple(_frozen(b / Dj[:, None]) for b, Dj in zip(reform.Btilde, D)),
+        Qbar=_frozen(reform.Qbar * d[:, None] * d[None, :]))
+    return rs, tuple(_frozen(k * Dj[None, :]) for k, Dj in zip(K, D))
+
+
+def design_scaled(design_fn, problem: DistributedProblem, reform: Reformulation,
+                  K: Sequence[np.ndarray], certificate=None, **kw) -> TerminalDesign:
+    """Run the SDP route ``design_fn`` (:func:`design_lmi` or
+    :func:`~dnc_mpc_ros.core.chordal.design_lmi_chordal`) in the coordinates of
+    :func:`diagonal_scaling`, map its ``P_i`` back (``P_i = D_i^-1 P_z,i D_i^-1``) and certify
+    them in numpy in the original coordinates. The objective is the route's own in the scaled
+    coordinates (``'closest'``: ``||D (Pbar - Phat) D||_F``, ``'min_trace'``: ``sum_a d_a^2
+    Pbar_aa``); ``info['objective_value']`` is the original one.
+
+    Raises:
+        NumericalDesignError: as the route, or the mapped ``P_i`` fail the certificate.
+        InfeasibleDesignError: as the route (``certificate``, default
+            :func:`certify_infeasible` in the original coordinates).
+    """
+    d = diagonal_scaling(reform, K)
+    rs, Ks = scaled_coordinates(reform, K, d)
+    cert = certificate or (lambda: certify_infeasible(problem, reform, K))
+    ds = design_fn(problem, rs, Ks, certificate=cert, **kw)
+    idx = _subsystem_Pbar_maps(problem, reform)
+    P = tuple(_frozen(0.5 * (p + p.T) / np.outer(d[ix], d[ix])) for p, ix in zip(ds.P, idx))
+    Phat = solve_phat(reform, K)
+    Pbar = reform.Pbar(problem, list(P))
+    objective = kw.get('objective', 'closest')
+    info = dict(ds.info, route=ds.info['route'] + '/scaled',
+                objective_value=float(np.linalg.norm(Pbar - Phat) if objective == 'closest'
+                                      else np.trace(Pbar)),
+                scaling={'kind': 'diag(Phat)^(-1/2)', 'd_min': float(d.min()),
+                         'd_max': float(d.max())})
+    try:
+        return _finish(problem, reform, K, P, Phat, ds.method, info)
+    except DesignError as exc:
+        raise NumericalDesignError(f"{info['route']}: {exc}") from exc
 
 
 def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
@@ -305,7 +385,13 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
     entries of ``Z``, sparse maps) when its largest clique has at most
     :data:`DENSE_CERTIFICATE_MAX_NHAT` states and its SDP's memory estimate
     (:func:`sdp_memory_estimate`) is within ``memory_limit`` (bytes; None:
-    :func:`default_memory_limit`), else skipped (not certified, with the reason)."""
+    :func:`default_memory_limit`), else skipped (not certified, with the reason).
+
+    Tried first in the coordinates of :func:`diagonal_scaling` (:func:`_scaled_certificate`:
+    the solver's ``Z`` mapped back and checked in numpy in the original coordinates; the
+    bound is then on ``sum_a Pbar_aa / Phat_aa``), then in the original ones (the bound on
+    ``trace(Pbar)``). Not certified: the evidence of the stronger attempt, with both reasons
+    and the conditioning of the data (``conditioning``)."""
     from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
 
     cliques = chordal_cliques(lmi_pattern(problem, reform, K))
@@ -320,7 +406,89 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
                                               f"memory {_gib(est['bytes'])} > limit "
                                               f"{_gib(limit)} ({est['detail']})",
                 'memory_estimate_bytes': est['bytes'], 'memory_limit_bytes': limit}
-    return chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+    scaled = _scaled_certificate(problem, reform, K, margin)
+    if scaled['certified']:
+        return scaled
+    plain = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+    if plain['certified']:
+        return plain
+    ratio = [_bound(ev) / ev['threshold'] if ev.get('threshold') else 0.0
+             for ev in (scaled, plain)]
+    best = scaled if ratio[0] >= ratio[1] else plain
+    return dict(best, reason=f"scaled coordinates: {scaled['reason']}; original coordinates: "
+                             f"{plain['reason']}", conditioning=lmi_conditioning(reform, K))
+
+
+def _bound(ev: dict) -> float:
+    return float(ev.get('weighted_trace_lower_bound', ev.get('trace_lower_bound', 0.0)))
+
+
+def lmi_conditioning(reform: Reformulation, K: Sequence[np.ndarray]) -> dict:
+    """Numbers that say how hard the LMI's data are for a solver: the condition number of
+    ``W = Qbar + K'RK``, before and after :func:`diagonal_scaling`; the spans of ``Phat`` and
+    ``W``; the largest entry of ``Abar_K`` (a large entry with a Schur ``Abar_K``: a nearly
+    uncontrollable pair, a very non-normal closed loop) and of ``K``."""
+    W = lyapunov_weight(reform, K)
+    Phat = solve_phat(reform, K)
+    d = diagonal_scaling(reform, K)
+    Ws = W * d[:, None] * d[None, :]
+    AK = block_diag(*closed_loops(reform, K))
+    return {'cond_W': float(np.linalg.cond(W)), 'cond_W_scaled': float(np.linalg.cond(Ws)),
+            'W_max_eig': float(np.linalg.eigvalsh(W).max()),
+            'Phat_diag_span': [float(np.diag(Phat).min()), float(np.diag(Phat).max())],
+            'AK_max_abs': float(np.abs(AK).max()),
+            'K_max_abs': float(max(np.abs(k).max() for k in K))}
+
+
+def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
+                        K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """The chordal Farkas SDP in the coordinates of :func:`diagonal_scaling`, checked in numpy
+    in the original coordinates.
+
+    ``Z = D Z_z D`` (only the cliques' entries; each clique block is PSD iff the scaled one
+    is); ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i'`` from it, and ``eps = -min_i min eig(D_i^-1
+    G_i D_i^-1)``. For any ``P_i`` with ``L(P) <= 0``: ``0 >= <Z, L(P)> = sum_i rho_i <G_i,
+    P_i> + <Z, W>`` and ``<G_i, P_i> >= -eps trace(D_i P_i D_i)``, so ``sum_a d_a^2 Pbar_aa =
+    sum_a Pbar_aa / Phat_aa >= <Z, W> / eps``. It counts when that exceeds
+    :data:`INFEASIBLE_TRACE_FACTOR` times the same sum for ``Phat`` (``nhat``; ``Pbar >= Phat``
+    always): no solution within that factor of ``Phat`` on its diagonal."""
+    from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
+
+    d = diagonal_scaling(reform, K)
+    rs, Ks = scaled_coordinates(reform, K, d)
+    ev = chordal_infeasibility_certificate(problem, rs, Ks, margin=margin)
+    nh = reform.T.shape[0]
+    Phat = solve_phat(reform, K)
+    threshold = INFEASIBLE_TRACE_FACTOR * float(np.sum(d ** 2 * np.diag(Phat)))
+    out = {'certified': False, 'coordinates': 'scaled', 'threshold': threshold,
+           'scaling': d.tolist()}
+    if 'Z_entries' not in ev:
+        return dict(out, reason=ev['reason'])
+    Z = np.zeros((nh, nh))
+    for k, v in ev['Z_entries'].items():
+        x, y = map(int, k.split(','))
+        Z[x, y] = Z[y, x] = v * d[x] * d[y]
+    z_min = min(float(np.linalg.eigvalsh(Z[np.ix_(c, c)]).min())
+                for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    AK = block_diag(*closed_loops(reform, K))
+    G = AK @ Z @ AK.T - Z
+    g_min = min(float(np.linalg.eigvalsh(
+        0.5 * (G[np.ix_(ix, ix)] + G[np.ix_(ix, ix)].T) / np.outer(d[ix], d[ix])).min())
+        for ix in _subsystem_Pbar_maps(problem, reform))
+    zw = float(np.sum(lyapunov_weight(reform, K) * Z))
+    eps = max(0.0, -g_min)
+    bound = zw / eps if eps > 0 else float('inf')
+    certified = zw > 0 and z_min >= 0.0 and bound >= threshold
+    statement = (f'sum_a Pbar_aa / Phat_aa >= {bound:.3g} for any solution ({bound / nh:.3g} '
+                 f'times the value {nh} of Phat)')
+    return dict(out, certified=bool(certified),
+                reason='ok' if certified else (f'weighted bound {bound:.3g} below '
+                                               f'{threshold:.3g}'),
+                Z_min_eig=z_min, G_min_eig=g_min, Z_dot_W=zw, weighted_trace_lower_bound=bound,
+                statement=statement, chordal=True,
+                cliques=ev.get('cliques'), nhat=nh, solver=ev.get('solver'),
+                Z_entries={f'{x},{y}': float(Z[x, y]) for x, y in
+                           (map(int, k.split(',')) for k in ev['Z_entries'])})
 
 
 def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
@@ -566,7 +734,9 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
 def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
     cert = certify(problem, reform, K, P)
     if not cert.ok:
-        raise DesignError(f'{method}: certificate failed: {cert.to_dict()}')
+        exc = DesignError(f'{method}: certificate failed: {cert.to_dict()}')
+        exc.certificate = cert
+        raise exc
     return TerminalDesign(K=tuple(K), P=P, Pbar=_frozen(reform.Pbar(problem, list(P))),
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
@@ -669,17 +839,23 @@ def _gib(b: float) -> str:
 def fallback_routes(method: str = 'lmi', objective: str = 'closest',
                     chordal: bool = False) -> list[dict]:
     """The routes :func:`design_terminal` tries, in order: the requested one first, then the
-    other objective, the normalized SDP, the first-order solver, and Corollary 1's LP (or, for
-    ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
-    (:mod:`~dnc_mpc_ros.core.chordal`) comes first, with both objectives."""
+    same in the coordinates of :func:`diagonal_scaling` (``/scaled``), the other objective
+    (plain and scaled), the normalized SDP, the first-order solver, and Corollary 1's LP (or,
+    for ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
+    (:mod:`~dnc_mpc_ros.core.chordal`) comes first: the requested objective (plain and
+    scaled), then the other."""
     other = 'min_trace' if objective == 'closest' else 'closest'
-    sdp = [{'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': False},
-           {'kind': 'lmi', 'objective': other, 'solver': 'clarabel', 'normalize': False},
-           {'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': True},
-           {'kind': 'lmi', 'objective': 'min_trace', 'solver': 'scs', 'normalize': True}]
+
+    def lmi(obj, solver='clarabel', normalize=False, scaled=False):
+        return {'kind': 'lmi', 'objective': obj, 'solver': solver, 'normalize': normalize,
+                'scaled': scaled}
+
+    def ch(obj, scaled=False):
+        return {'kind': 'chordal', 'objective': obj, 'solver': 'clarabel', 'scaled': scaled}
+    sdp = [lmi(objective), lmi(objective, scaled=True), lmi(other), lmi(other, scaled=True),
+           lmi(objective, normalize=True), lmi('min_trace', 'scs', normalize=True)]
     if chordal:
-        sdp = [{'kind': 'chordal', 'objective': objective, 'solver': 'clarabel'},
-               {'kind': 'chordal', 'objective': other, 'solver': 'clarabel'}] + sdp
+        sdp = [ch(objective), ch(objective, scaled=True), ch(other)] + sdp
     dd = [{'kind': 'dd'}]
     return dd + sdp if method == 'dd' else sdp + dd
 
@@ -687,9 +863,10 @@ def fallback_routes(method: str = 'lmi', objective: str = 'closest',
 def _route_name(r: dict) -> str:
     if r['kind'] == 'dd':
         return 'dd/min_trace/highs'
+    tail = '/scaled' if r.get('scaled') else ''
     if r['kind'] == 'chordal':
-        return f"lmi-chordal/{r['objective']}/{r['solver']}"
-    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
+        return f"lmi-chordal/{r['objective']}/{r['solver']}{tail}"
+    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '') + tail
 
 
 def _use_chordal(reform: Reformulation, cliques: Sequence[np.ndarray], structure: str) -> bool:
@@ -715,9 +892,11 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
     of :func:`fallback_routes`; every result is certified in numpy (:func:`certify`), and the
     design records the route that produced it (``method``, ``info['route']``) and every
     attempt before it (``info['attempts']``). The design is refused only when the SDP is
-    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate), or,
-    as a plain :class:`DesignError` listing every attempt, when no route succeeded and none
-    could certify infeasibility.
+    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate of
+    :func:`certify_infeasible`, computed once per call), or, as a plain :class:`DesignError`
+    that says ``undecided`` and lists every attempt, the best candidate's residual and the
+    data's conditioning (:func:`lmi_conditioning`), when no route succeeded and none could
+    certify infeasibility.
 
     ``structure``: ``'dense'`` (one LMI), ``'chordal'`` (the decomposed LMI first) or
     ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
@@ -745,6 +924,13 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         routes = routes[:1]
     requested = _route_name(routes[0])
     attempts = []
+    evidence: dict = {}
+
+    def certificate() -> dict:
+        """the Farkas evidence, computed once (it depends on the data, not on the route)"""
+        if not evidence:
+            evidence.update(certify_infeasible(problem, reform, K, memory_limit=mem_limit))
+        return evidence
     for r in routes:
         name = _route_name(r)
         limit = DD_LP_MAX_NHAT if r['kind'] == 'dd' else None
@@ -766,13 +952,18 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         try:
             if r['kind'] == 'dd':
                 d = design_diagonal_dominance(problem, reform, K)
-            elif r['kind'] == 'chordal':
-                from .chordal import design_lmi_chordal
-                d = design_lmi_chordal(problem, reform, K, objective=r['objective'],
-                                       solver=r['solver'])
             else:
-                d = design_lmi(problem, reform, K, objective=r['objective'], solver=r['solver'],
-                               normalize=r['normalize'])
+                if r['kind'] == 'chordal':
+                    from .chordal import design_lmi_chordal as fn
+                    kw = {'objective': r['objective'], 'solver': r['solver']}
+                else:
+                    fn = design_lmi
+                    kw = {'objective': r['objective'], 'solver': r['solver'],
+                          'normalize': r['normalize']}
+                if r.get('scaled'):
+                    d = design_scaled(fn, problem, reform, K, certificate=certificate, **kw)
+                else:
+                    d = fn(problem, reform, K, certificate=certificate, **kw)
         except InfeasibleDesignError as exc:
             attempts.append({'route': name, 'outcome': 'infeasible', 'message': str(exc)})
             exc.attempts = attempts
@@ -781,25 +972,43 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
             # MemoryError: a dense SDP too large for this machine (the next route may fit)
             if not fallback:
                 raise
-            attempts.append({'route': name, 'outcome': 'failed',
-                             'message': str(exc) or type(exc).__name__})
+            attempt = {'route': name, 'outcome': 'failed',
+                       'message': str(exc) or type(exc).__name__}
+            cert = getattr(exc, 'certificate', None) or getattr(exc.__cause__, 'certificate',
+                                                                None)
+            if cert is not None:           # a candidate that failed the numpy certificate
+                attempt['lmi_residual'] = cert.lmi_max_eig / cert.lmi_scale
+                attempt['P_min_eig'] = min(cert.P_min_eig)
+            attempts.append(attempt)
             continue
         info = dict(d.info, route=name, requested=requested, attempts=attempts,
                     fallback=bool(attempts))
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
-    # no route produced a certified design and no SDP reported infeasibility: ask directly
-    evidence = certify_infeasible(problem, reform, K, memory_limit=mem_limit)
+    # no route produced a certified design and no SDP reported a certified infeasibility
+    ev = certificate()
     lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
-    if evidence['certified']:
+    if ev['certified']:
         exc = InfeasibleDesignError(
             'LMI (requirement1) is infeasible: no structured P_i satisfies it for these weights '
-            f"and gains; Farkas certificate: trace(Pbar) >= {evidence['trace_lower_bound']:.3g} "
-            f"for any solution, <Z, W> = {evidence['Z_dot_W']:.3g}; attempts: {lines}", evidence)
+            f"and gains; Farkas certificate: {_certificate_text(ev)}, "
+            f"<Z, W> = {ev['Z_dot_W']:.3g}; attempts: {lines}", ev)
         exc.attempts = attempts
         raise exc
-    raise DesignError(f'no route produced a certified design, and infeasibility could not be '
-                      f"certified ({evidence['reason']}); attempts: {lines}")
+    cond = ev.get('conditioning') or lmi_conditioning(reform, K)
+    tried = [a for a in attempts if 'lmi_residual' in a]
+    best = (f"best candidate {min(tried, key=lambda a: a['lmi_residual'])['route']}: LMI max "
+            f"eig / scale = {min(a['lmi_residual'] for a in tried):.3g} (needs <= "
+            f"{CERTIFICATE_RTOL:g}); " if tried else 'no candidate P_i; ')
+    exc = DesignError(
+        f'undecided: no route produced a certified design, and infeasibility could not be '
+        f"certified ({ev['reason']}); {best}conditioning: cond(W) = {cond['cond_W']:.3g} "
+        f"({cond['cond_W_scaled']:.3g} scaled), Phat diagonal in "
+        f"[{cond['Phat_diag_span'][0]:.3g}, {cond['Phat_diag_span'][1]:.3g}], "
+        f"max |Abar_K| = {cond['AK_max_abs']:.3g}, max |K| = {cond['K_max_abs']:.3g}; "
+        f'attempts: {lines}')
+    exc.attempts, exc.evidence, exc.conditioning = attempts, ev, cond
+    raise exc
 
 
 def design_from_P(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],

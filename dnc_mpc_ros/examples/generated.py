@@ -15,9 +15,13 @@ def random_problem(seed: int, M: int = 4, n_max: int = 2, a_scale: float = 0.6,
     q_diag I`` with a Gaussian ``G`` (coupled states), ``R_j = (0.5 + j) I``, one input per
     subsystem, ``rho`` uniform in ``[0.5, 2]``.
 
-    ``random_problem(14)`` is an instance where the default objective ('closest') stops with
-    Clarabel's numerical error while 'min_trace' certifies; with ``a_scale=0.9,
-    q_coupling=1.0, q_diag=0.5`` most seeds (e.g. 3) are certified infeasible.
+    Clarabel stops with a numerical error on the default objective ('closest') for a few
+    seeds, which ones depending on the machine's floating point (14 on one machine, 4 on
+    another); the fallback chain then certifies another route. ``random_problem(55)`` (``Phat``'s
+    diagonal over 5 decades) is certified infeasible in the scaled coordinates of
+    :func:`~dnc_mpc_ros.core.terminal.diagonal_scaling`; ``random_problem(26)`` is undecided.
+    With ``a_scale=0.9, q_coupling=1.0, q_diag=0.5`` most seeds (e.g. 3) are certified
+    infeasible.
     """
     rng = np.random.default_rng(seed)
     n = rng.integers(1, n_max + 1, size=(M, M))
@@ -43,7 +47,8 @@ def neighbour_plant(M: int, seed: int = 0, N: int = 8, coupling: float = 0.1,
     ``a_neighbour``, ``B_jj = 1``, ``B_ij`` in ``+-b_neighbour``; ``Q_i = I + coupling (11' -
     I)`` (the states of one subsystem coupled), ``R_j = 1``, ``rho_i = 1``, ``|u_j| <= 1``.
     With ``coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2)`` the LMI is
-    infeasible (certified, on the chordal pattern)."""
+    infeasible (certified, on the chordal pattern; at ``M = 64``, where nearly uncontrollable
+    pairs give ``K`` ~ 7e4 and ``W`` ~ 9e9, in the scaled coordinates)."""
     rng = np.random.default_rng(seed)
     near = [[abs(i - j) <= 1 for j in range(M)] for i in range(M)]
     A, B = [], []
