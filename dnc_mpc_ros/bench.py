@@ -214,16 +214,21 @@ def run(args: argparse.Namespace) -> int:
         ctrl, plant, scenario, _ = build('cornering')
         est = ctrl.make_estimator('value_optimal')
         scale = np.array([1.0, np.radians(2), np.radians(5), 3.0, 3.0, 3.0, 3.0])
-        vstates = [np.concatenate(est.update(rng.uniform(-1, 1, 7) * scale))
-                   for _ in range(args.samples)]
+        vdx = [rng.uniform(-1, 1, 7) * scale for _ in range(args.samples)]
+        vstates = [np.concatenate(est.update(dx)) for dx in vdx]
         results['vehicle'] = bench_design(ctrl.design, vstates)
         # the same states at 3 times the spread: constraints bind in about a fifth of the
         # local solves (against 2 %), so the "active" columns rest on more samples
         results['vehicle_x3'] = bench_design(ctrl.design, [3.0 * x for x in vstates])
-        from .bench_dompc import bench_dompc
+        from .bench_dompc import bench_dompc, bench_standard_mpc, standard_vehicle_mpc
         ours = results['vehicle']['daqp']   # the default backend (config/controller.yaml)
+        # do-mpc on our centralized problem in the D&C coordinates (no terminal polytope)
         results['vehicle']['do_mpc'] = bench_dompc(
             ctrl.design, vstates, {k: ours[k]['median_us'] for k in ('centralized', 'local')})
+        # the standard centralized MPC on the 7 states (the same physical states): do-mpc and
+        # our condensed QP, beside our D&C node on these states
+        results['vehicle']['standard_mpc'] = bench_standard_mpc(
+            standard_vehicle_mpc(ctrl.lm, ctrl.config), vdx, ours['local']['median_us'])
         results['vehicle']['plant_step_median_ms'] = 1e3 * benchmark_step(50, plant)
     _print(results)
     if not args.skip_ros:
@@ -254,14 +259,43 @@ def _print(results: dict) -> None:
               f'{r["max_solution_deviation"]:.1e}')
         dm = r.get('do_mpc')
         if dm and 'skipped' in dm:
-            print(f'{dname:<10} do-mpc row skipped: {dm["skipped"]}')
+            print(f'{dname:<10} do-mpc (D&C coordinates) row skipped: {dm["skipped"]}')
         elif dm:
-            print(f'{dname:<10} do-mpc {dm["do_mpc_version"]} (IPOPT), the same centralized '
-                  f'MPC: median {dm["median_us"]:.1f} us, p99 {dm["p99_us"]:.1f} us over '
+            print(f'{dname:<10} do-mpc {dm["do_mpc_version"]} (IPOPT), D&C coordinates: our '
+                  f'centralized problem without the terminal polytope: median '
+                  f'{dm["median_us"]:.1f} us, p99 {dm["p99_us"]:.1f} us over '
                   f'{dm["count"]} states (plan = ours to {dm["plan_error_max"]:.1e} of the '
                   f'torque span); do-mpc / our centralized (daqp) = '
                   f'{dm["ratio_dompc_over_centralized"]:.1f}, do-mpc / our D&C node = '
                   f'{dm["ratio_dompc_over_local"]:.1f}')
+        if r.get('standard_mpc'):
+            _print_standard(dname, r['standard_mpc'])
         if 'plant_step_median_ms' in r:
             print(f'{dname:<10} plant one-sample integration (CVODES) median: '
                   f'{r["plant_step_median_ms"]:.3f} ms')
+
+
+def _print_standard(dname: str, sm: dict) -> None:
+    """The standard centralized MPC rows (:func:`.bench_dompc.bench_standard_mpc`)."""
+    print(f'{dname:<10} standard centralized MPC (7 states, 4 inputs, N = 8, Q and R of the '
+          'closed-loop cost, P = DARE, torque bounds; no terminal constraint: do-mpc 5.1.2 '
+          'cannot bound x_N by a polytope)')
+    if 'rows' not in sm:
+        print(f'{dname:<10}   skipped: {sm.get("skipped")}')
+        return
+    err = ', '.join(f'{k} {v:.1e}' for k, v in sm['plan_error_max'].items())
+    print(f'{dname:<10}   plans equal (max |dU| / torque span, tolerance {sm["plan_tol"]:g}): '
+          f'{err}; a torque bound active in {100 * sm["active_share"]:.0f} % of '
+          f'{sm["count"]} states')
+    rows, ratios = sm['rows'], sm['ratios']
+    print(f'{dname:<10}   {"solver":<32} {"median us":>10} {"p99 us":>9} {"do-mpc / x":>11}')
+    names = {'do_mpc': 'do-mpc (IPOPT)', 'dnc_node': 'our D&C node (local, daqp)'}
+    for lab, v in rows.items():
+        name = names.get(lab, f'our condensed QP, {lab}')
+        if 'skipped' in v:
+            print(f'{dname:<10}   {name:<32} skipped: {v["skipped"]}')
+            continue
+        p99 = f'{v["p99_us"]:>9.1f}' if 'p99_us' in v else f'{"":>9}'
+        ratio = ratios.get(f'do_mpc_over_{lab}')
+        ratio = f'{ratio:>11.1f}' if ratio is not None else f'{"":>11}'
+        print(f'{dname:<10}   {name:<32} {v["median_us"]:>10.1f} {p99} {ratio}')
