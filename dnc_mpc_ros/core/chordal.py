@@ -224,7 +224,10 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
                 vals.append(-1.0)
         Mg = sp.csr_matrix((vals, (rows, cols)), shape=(ni * ni, ne))
         G_maps.append((ni, Mg))
-        Gi = cp.reshape(Mg @ z, (ni, ni), order='F')
+        # the same cone constraint divided by its largest coefficient (c G_i >= 0 iff G_i >= 0
+        # for c > 0): with a nearly uncontrollable pair Abar_K has entries ~7e4, the map ~5e9,
+        # and Clarabel stops at its first iteration on the unscaled form
+        Gi = cp.reshape((Mg / max(abs(Mg).max(), 1e-300)) @ z, (ni, ni), order='F')
         cons.append(0.5 * (Gi + Gi.T) >> 0)
     diag = np.zeros(ne)
     wv = np.zeros(ne)                       # <Z, W> = sum over entries, off-diagonal twice
