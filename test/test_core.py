@@ -14,9 +14,9 @@ from dnc_mpc_ros.core.invariant import (Polytope, check_ball_invariance,
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.solvers import (UNCONSTRAINED, CentralizedMPC, CentralizedQP,
                                       CooperativeMPC, DnCMPC, make_strategy)
-from dnc_mpc_ros.core.terminal import (NumericalDesignError, certify, design_diagonal_dominance,
-                                       design_from_P, design_lmi, design_terminal, lmi_matrix,
-                                       solve_phat, terminal_gains)
+from dnc_mpc_ros.core.terminal import (certify, design_diagonal_dominance, design_from_P,
+                                       design_lmi, design_terminal, dominance_lp, lmi_matrix,
+                                       solve_dominance_lp, solve_phat, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation, permutation_matrix
 from dnc_mpc_ros.examples.academic import load_academic
 
@@ -112,18 +112,12 @@ def test_min_trace_and_corollary1_routes():
     r = Reformulation.of(p)
     K = terminal_gains(r, [1.0] * 3, [1.0] * 3)
     tr = design_lmi(p, r, K, objective='min_trace')
-    assert tr.certificate.ok
-    try:
-        cl = design_lmi(p, r, K, objective='closest')
-    except NumericalDesignError:
-        # One route may fail for numerics (seen with Clarabel on AMD EPYC for this seed);
-        # the fallback chain then answers with a certified design and says which route.
-        chain = design_terminal(p, r, [1.0] * 3, [1.0] * 3)
-        assert chain.certificate.ok and chain.info['requested'] == 'lmi/closest/clarabel'
-        assert chain.info['attempts'][0]['outcome'] == 'failed'
-    else:
-        assert cl.certificate.ok
-        assert np.trace(tr.Pbar) <= np.trace(cl.Pbar) + 1e-6
+    # 'closest' through the fallback chain: on some machines Clarabel fails on this instance
+    # in the original coordinates and the chain certifies it in scaled ones
+    cl = design_terminal(p, r, [1.0] * 3, [1.0] * 3, objective='closest')
+    assert cl.method == 'lmi/closest' and cl.info['route'].startswith('lmi/closest/clarabel')
+    assert tr.certificate.ok and cl.certificate.ok
+    assert np.trace(tr.Pbar) <= np.trace(cl.Pbar) + 1e-6
     try:
         dd = design_diagonal_dominance(p, r, K)
     except DesignError as exc:           # Corollary 1 is only sufficient: report, not hide
@@ -161,6 +155,14 @@ def test_corollary1_lp_certifies_a_diagonally_dominant_design():
     assert np.all(np.diag(Mdd) >= off - 1e-7)
     for P in dd.P:                       # P_i diagonally dominant, positive diagonal
         assert np.all(np.diag(P) >= np.abs(P).sum(axis=1) - np.abs(np.diag(P)) - 1e-9)
+    # the LP's named blocks partition its variables and constraints, and its solution's
+    # bounds t >= |D_offdiag| hold for the D recomputed in numpy from the P_i
+    lp = dominance_lp(p, r, K)
+    assert sum(s.stop - s.start for s in lp.columns.values()) == lp.A_ub.shape[1]
+    assert sum(s.stop - s.start for s in lp.rows.values()) == lp.A_ub.shape[0]
+    res = solve_dominance_lp(lp)
+    iu = np.triu_indices(Mdd.shape[0], 1)
+    assert np.all(res.x[lp.columns['t']] >= np.abs(Mdd[iu]) - 1e-7)
 
 
 def test_failed_certificate_is_refused(academic):

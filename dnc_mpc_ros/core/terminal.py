@@ -7,7 +7,9 @@
 - ``P_i > 0`` must satisfy eq. (24) ``requirement1``: ``Abar_K'(Pbar - Phat)Abar_K <= Pbar - Phat``,
   i.e. the structured LMI ``L(P) = Abar_K' Pbar Abar_K - Pbar + Qbar + K' R K <= 0`` with
   ``Pbar = T' diag(rho_i P_i) T`` (docs/design.md section 3). Two routes: an SDP (cvxpy + Clarabel)
-  and Corollary 1's diagonal dominance, an LP (scipy ``linprog``).
+  and Corollary 1's diagonal dominance, an LP (scipy ``linprog``). The SDP can also be solved
+  in the coordinates of a diagonal state scaling (:func:`diagonal_scaling`, a congruence
+  that keeps the LMI's structure), its ``P_i`` mapped back and certified in the original ones.
 
 Every design carries a :class:`Certificate` computed independently in numpy; a design whose
 certificate fails is refused with :class:`~dnc_mpc_ros.errors.DesignError`.
@@ -203,7 +205,16 @@ _SDP_SOLVERS = {'clarabel': ('CLARABEL', {}),
 #: the infeasibility certificate counts when it proves every solution has
 #: ``trace(Pbar) >= INFEASIBLE_TRACE_FACTOR * max(1, trace(Phat))`` (``Pbar >= Phat`` always)
 INFEASIBLE_TRACE_FACTOR = 1e3
+#: the Farkas SDP's first SCS attempt stops after this many iterations (the numpy check
+#: decides whether its answer certifies; if not, SCS continues, warm, to its full budget)
+CERTIFICATE_SCS_SHORT_ITERS = 2000
 
+
+def _certificate_text(ev: dict) -> str:
+    """What a certified Farkas evidence proves, in words."""
+    if ev.get('statement'):
+        return ev['statement']
+    return f"trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution"
 
 
 def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
@@ -230,7 +241,7 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
             raise InfeasibleDesignError(
                 f'LMI eq. (24) is infeasible ({route}: {prob.status}): no structured P_i '
                 f'satisfies it for these weights and gains; Farkas certificate{pattern}: '
-                f"trace(Pbar) >= {ev['trace_lower_bound']:.3g} for any solution, "
+                f"{_certificate_text(ev)}, "
                 f"<Z, W> = {ev['Z_dot_W']:.3g}, min eig {z_label} = {ev['Z_min_eig']:.2g}, "
                 f"min eig G_i = {ev['G_min_eig']:.2g}", ev)
         raise NumericalDesignError(f'LMI eq. (24), {route}: {prob.status}, but the '
@@ -238,9 +249,10 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
     if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
         raise NumericalDesignError(f'LMI eq. (24), {route}: solver status {prob.status}')
 
+
 def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
                objective: str = 'closest', margin: float = 1e-7, solver: str = 'clarabel',
-               normalize: bool = False) -> TerminalDesign:
+               normalize: bool = False, certificate=None) -> TerminalDesign:
     """``P_i > 0`` satisfying eq. (24) ``requirement1`` as a structured LMI, by SDP (cvxpy).
 
     Args:
@@ -251,12 +263,14 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         solver: ``'clarabel'`` (interior point) or ``'scs'`` (first order).
         normalize: solve for ``P / scale`` (the data ``W``, ``Phat`` divided by ``scale``), a
             better conditioned but equivalent problem (the LMI is homogeneous in ``(P, W)``).
+        certificate: called when the solver reports infeasibility, returns the Farkas
+            evidence (default :func:`certify_infeasible` of these data).
 
     Raises:
         NumericalDesignError: the solver failed or gave an inaccurate status, or its answer
             fails the numpy certificate.
         InfeasibleDesignError: the solver reports infeasibility and the Farkas certificate of
-            :func:`infeasibility_certificate` confirms it.
+            :func:`certify_infeasible` confirms it.
     """
     import cvxpy as cp
 
@@ -289,7 +303,7 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         obj = cp.Minimize(cp.trace(Pbar))
     prob = cp.Problem(obj, cons)
     solve_lmi(prob, Pvars, solver, route,
-              lambda: certify_infeasible(problem, reform, K, margin=margin))
+              certificate or (lambda: certify_infeasible(problem, reform, K, margin=margin)))
     P = tuple(_frozen(unit * 0.5 * (p.value + p.value.T)) for p in Pvars)
     try:
         return _finish(problem, reform, K, P, Phat, f'lmi/{objective}',
@@ -299,19 +313,184 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         raise NumericalDesignError(str(exc)) from exc
 
 
+def diagonal_scaling(reform: Reformulation, K: Sequence[np.ndarray]) -> np.ndarray:
+    """``d`` of the state scaling ``xbar = diag(d) z`` that gives ``Phat`` a unit diagonal,
+    ``d_a = Phat_aa^(-1/2)`` (1 where ``Phat_aa`` is not positive and finite)."""
+    ph = np.diag(solve_phat(reform, K)).astype(float)
+    d = np.ones_like(ph)
+    ok = np.isfinite(ph) & (ph > 0)
+    d[ok] = 1.0 / np.sqrt(ph[ok])
+    return d
+
+
+def scaled_coordinates(reform: Reformulation, K: Sequence[np.ndarray], d: np.ndarray
+                       ) -> tuple[Reformulation, tuple[np.ndarray, ...]]:
+    """The reformulation and gains in the coordinates ``z`` of ``xbar = D z``, ``D =
+    diag(d)``: ``Abar_j -> D_j^-1 Abar_j D_j``, ``Btilde_j -> D_j^-1 Btilde_j``, ``Qbar -> D
+    Qbar D``, ``K_j -> K_j D_j``, so ``Abar_K -> D^-1 Abar_K D``, ``W -> D W D``, ``Phat -> D
+    Phat D`` and ``L(P)`` of eq. (24) ``requirement1`` becomes ``D L(P) D`` with ``P_i -> D_i P_i
+    D_i`` (``D_i``: ``d`` on subsystem ``i``'s rows of ``xbar``). A diagonal ``D`` keeps both
+    structures (``Abar_K`` block diagonal by virtual subsystem, ``Pbar`` by subsystem), and
+    the congruence keeps (in)feasibility: the same LMI, better conditioned for the solver when
+    ``Phat``'s diagonal spans many decades."""
+    import dataclasses
+
+    d = np.asarray(d, dtype=float)
+    D = [d[s] for s in reform.slices]
+    rs = dataclasses.replace(
+        reform,
+        Abar=tuple(_frozen(a / Dj[:, None] * Dj[None, :]) for a, Dj in zip(reform.Abar, D)),
+        Btilde=tuple(_frozen(b / Dj[:, None]) for b, Dj in zip(reform.Btilde, D)),
+        Qbar=_frozen(reform.Qbar * d[:, None] * d[None, :]))
+    return rs, tuple(_frozen(k * Dj[None, :]) for k, Dj in zip(K, D))
+
+
+def design_scaled(design_fn, problem: DistributedProblem, reform: Reformulation,
+                  K: Sequence[np.ndarray], certificate=None, **kw) -> TerminalDesign:
+    """Run the SDP route ``design_fn`` (:func:`design_lmi` or
+    :func:`~dnc_mpc_ros.core.chordal.design_lmi_chordal`) in the coordinates of
+    :func:`diagonal_scaling`, map its ``P_i`` back (``P_i = D_i^-1 P_z,i D_i^-1``) and certify
+    them in numpy in the original coordinates. The objective is the route's own in the scaled
+    coordinates (``'closest'``: ``||D (Pbar - Phat) D||_F``, ``'min_trace'``: ``sum_a d_a^2
+    Pbar_aa``); ``info['objective_value']`` is the original one.
+
+    Raises:
+        NumericalDesignError: as the route, or the mapped ``P_i`` fail the certificate.
+        InfeasibleDesignError: as the route (``certificate``, default
+            :func:`certify_infeasible` in the original coordinates).
+    """
+    d = diagonal_scaling(reform, K)
+    rs, Ks = scaled_coordinates(reform, K, d)
+    cert = certificate or (lambda: certify_infeasible(problem, reform, K))
+    ds = design_fn(problem, rs, Ks, certificate=cert, **kw)
+    idx = _subsystem_Pbar_maps(problem, reform)
+    P = tuple(_frozen(0.5 * (p + p.T) / np.outer(d[ix], d[ix])) for p, ix in zip(ds.P, idx))
+    Phat = solve_phat(reform, K)
+    Pbar = reform.Pbar(problem, list(P))
+    objective = kw.get('objective', 'closest')
+    info = dict(ds.info, route=ds.info['route'] + '/scaled',
+                objective_value=float(np.linalg.norm(Pbar - Phat) if objective == 'closest'
+                                      else np.trace(Pbar)),
+                scaling={'kind': 'diag(Phat)^(-1/2)', 'd_min': float(d.min()),
+                         'd_max': float(d.max())})
+    try:
+        return _finish(problem, reform, K, P, Phat, ds.method, info)
+    except DesignError as exc:
+        raise NumericalDesignError(f"{info['route']}: {exc}") from exc
+
+
 def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
-                       K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+                       K: Sequence[np.ndarray], margin: float = 1e-7,
+                       memory_limit: float | None = None) -> dict:
     """The Farkas certificate the design uses: on the chordal pattern
     (:func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: only the cliques'
     entries of ``Z``, sparse maps) when its largest clique has at most
-    :data:`DENSE_CERTIFICATE_MAX_NHAT` states, else skipped (not certified, with the reason)."""
+    :data:`DENSE_CERTIFICATE_MAX_NHAT` states and its SDP's memory estimate
+    (:func:`sdp_memory_estimate`) is within ``memory_limit`` (bytes; None:
+    :func:`default_memory_limit`), else skipped (not certified, with the reason).
+
+    Tried first in the coordinates of :func:`diagonal_scaling` (:func:`_scaled_certificate`:
+    the solver's ``Z`` mapped back and checked in numpy in the original coordinates; the
+    bound is then on ``sum_a Pbar_aa / Phat_aa``), then in the original ones (the bound on
+    ``trace(Pbar)``). Not certified: the evidence of the stronger attempt, with both reasons
+    and the conditioning of the data (``conditioning``)."""
     from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
 
-    biggest = max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    biggest = max(len(c) for c in cliques)
     if biggest > DENSE_CERTIFICATE_MAX_NHAT:
         return {'certified': False, 'reason': f'the certificate SDP is skipped: a clique of '
                                               f'{biggest} > {DENSE_CERTIFICATE_MAX_NHAT} states'}
-    return chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+    limit = default_memory_limit() if memory_limit is None else float(memory_limit)
+    est = sdp_memory_estimate(problem, reform, cliques, 'certificate', 'clarabel')
+    if est['bytes'] > limit:
+        return {'certified': False, 'reason': f"the certificate SDP is skipped: estimated "
+                                              f"memory {_gib(est['bytes'])} > limit "
+                                              f"{_gib(limit)} ({est['detail']})",
+                'memory_estimate_bytes': est['bytes'], 'memory_limit_bytes': limit}
+    scaled = _scaled_certificate(problem, reform, K, margin)
+    if scaled['certified']:
+        return scaled
+    plain = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
+    if plain['certified']:
+        return plain
+    ratio = [_bound(ev) / ev['threshold'] if ev.get('threshold') else 0.0
+             for ev in (scaled, plain)]
+    best = scaled if ratio[0] >= ratio[1] else plain
+    return dict(best, reason=f"scaled coordinates: {scaled['reason']}; original coordinates: "
+                             f"{plain['reason']}", conditioning=lmi_conditioning(reform, K))
+
+
+def _bound(ev: dict) -> float:
+    return float(ev.get('weighted_trace_lower_bound', ev.get('trace_lower_bound', 0.0)))
+
+
+def lmi_conditioning(reform: Reformulation, K: Sequence[np.ndarray]) -> dict:
+    """Numbers that say how hard the LMI's data are for a solver: the condition number of
+    ``W = Qbar + K'RK``, before and after :func:`diagonal_scaling`; the spans of ``Phat`` and
+    ``W``; the largest entry of ``Abar_K`` (a large entry with a Schur ``Abar_K``: a nearly
+    uncontrollable pair, a very non-normal closed loop) and of ``K``."""
+    W = lyapunov_weight(reform, K)
+    Phat = solve_phat(reform, K)
+    d = diagonal_scaling(reform, K)
+    Ws = W * d[:, None] * d[None, :]
+    AK = block_diag(*closed_loops(reform, K))
+    return {'cond_W': float(np.linalg.cond(W)), 'cond_W_scaled': float(np.linalg.cond(Ws)),
+            'W_max_eig': float(np.linalg.eigvalsh(W).max()),
+            'Phat_diag_span': [float(np.diag(Phat).min()), float(np.diag(Phat).max())],
+            'AK_max_abs': float(np.abs(AK).max()),
+            'K_max_abs': float(max(np.abs(k).max() for k in K))}
+
+
+def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
+                        K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+    """The chordal Farkas SDP in the coordinates of :func:`diagonal_scaling`, checked in numpy
+    in the original coordinates.
+
+    ``Z = D Z_z D`` (only the cliques' entries; each clique block is PSD iff the scaled one
+    is); ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i'`` from it, and ``eps = -min_i min eig(D_i^-1
+    G_i D_i^-1)``. For any ``P_i`` with ``L(P) <= 0``: ``0 >= <Z, L(P)> = sum_i rho_i <G_i,
+    P_i> + <Z, W>`` and ``<G_i, P_i> >= -eps trace(D_i P_i D_i)``, so ``sum_a d_a^2 Pbar_aa =
+    sum_a Pbar_aa / Phat_aa >= <Z, W> / eps``. It counts when that exceeds
+    :data:`INFEASIBLE_TRACE_FACTOR` times the same sum for ``Phat`` (``nhat``; ``Pbar >= Phat``
+    always): no solution within that factor of ``Phat`` on its diagonal."""
+    from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
+
+    d = diagonal_scaling(reform, K)
+    rs, Ks = scaled_coordinates(reform, K, d)
+    ev = chordal_infeasibility_certificate(problem, rs, Ks, margin=margin)
+    nh = reform.T.shape[0]
+    Phat = solve_phat(reform, K)
+    threshold = INFEASIBLE_TRACE_FACTOR * float(np.sum(d ** 2 * np.diag(Phat)))
+    out = {'certified': False, 'coordinates': 'scaled', 'threshold': threshold,
+           'scaling': d.tolist()}
+    if 'Z_entries' not in ev:
+        return dict(out, reason=ev['reason'])
+    Z = np.zeros((nh, nh))
+    for k, v in ev['Z_entries'].items():
+        x, y = map(int, k.split(','))
+        Z[x, y] = Z[y, x] = v * d[x] * d[y]
+    z_min = min(float(np.linalg.eigvalsh(Z[np.ix_(c, c)]).min())
+                for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+    AK = block_diag(*closed_loops(reform, K))
+    G = AK @ Z @ AK.T - Z
+    g_min = min(float(np.linalg.eigvalsh(
+        0.5 * (G[np.ix_(ix, ix)] + G[np.ix_(ix, ix)].T) / np.outer(d[ix], d[ix])).min())
+        for ix in _subsystem_Pbar_maps(problem, reform))
+    zw = float(np.sum(lyapunov_weight(reform, K) * Z))
+    eps = max(0.0, -g_min)
+    bound = zw / eps if eps > 0 else float('inf')
+    certified = zw > 0 and z_min >= 0.0 and bound >= threshold
+    statement = (f'sum_a Pbar_aa / Phat_aa >= {bound:.3g} for any solution ({bound / nh:.3g} '
+                 f'times the value {nh} of Phat)')
+    return dict(out, certified=bool(certified),
+                reason='ok' if certified else (f'weighted bound {bound:.3g} below '
+                                               f'{threshold:.3g}'),
+                Z_min_eig=z_min, G_min_eig=g_min, Z_dot_W=zw, weighted_trace_lower_bound=bound,
+                statement=statement, chordal=True,
+                cliques=ev.get('cliques'), nhat=nh, solver=ev.get('solver'),
+                Z_entries={f'{x},{y}': float(Z[x, y]) for x, y in
+                           (map(int, k.split(',')) for k in ev['Z_entries'])})
 
 
 def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
@@ -382,39 +561,59 @@ def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation
             'Z': Zp.tolist()}
 
 
-def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
-                              K: Sequence[np.ndarray], margin: float = 1e-6) -> TerminalDesign:
-    """Corollary 1 as an LP (scipy ``linprog``, HiGHS), minimizing ``trace(Pbar)``.
+@dataclass(frozen=True)
+class DominanceLP:
+    """Corollary 1's LP ``min cost'z  s.t.  A_ub z <= b_ub``, ``bounds``, with its variables
+    and constraints in named blocks (:func:`dominance_lp` builds it).
 
-    Imposes ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally dominant with
-    nonnegative diagonal (so eq. (24) ``requirement1`` holds), and each ``P_i`` diagonally dominant
-    with diagonal ``>= margin`` (a sufficient LP condition for ``P_i > 0``). Both are linear
-    in the entries of ``P_i`` with auxiliaries ``t >= |offdiag|``.
+    Attributes:
+        columns: the variable blocks of ``z``: ``'p'`` the upper-triangular entries of every
+            ``P_i`` (listed in ``entries``), ``'t'`` the bounds ``t_e >= |D_e|`` on the
+            off-diagonal entries of ``D``, ``'s'`` the bounds ``s >= |P_i,rc|`` on the
+            off-diagonal entries of the ``P_i``.
+        rows: the constraint blocks of ``A_ub``: ``'D_offdiag+'`` and ``'D_offdiag-'``
+            (``+-D_e <= t_e``), ``'D_dominance'`` (``sum_c t_rc <= D_rr``), ``'P_offdiag'``
+            (``+-P_rc <= s_rc``, two rows per entry), ``'P_dominance'`` (``sum_c s_rc <=
+            P_rr - margin``).
+        entries: ``(i, r, c)`` of each column of block ``'p'``: ``P_i[r, c]``, ``r <= c``.
+        Phat: the eq. (22) ``ARECen`` solution ``D`` is built from.
     """
+
+    cost: np.ndarray
+    A_ub: sp.csr_matrix
+    b_ub: np.ndarray
+    bounds: list
+    columns: dict
+    rows: dict
+    entries: tuple
+    Phat: np.ndarray
+
+
+def dominance_lp(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
+                 margin: float = 1e-6) -> DominanceLP:
+    """Build Corollary 1's LP: ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally
+    dominant with nonnegative diagonal, each ``P_i`` diagonally dominant with diagonal
+    ``>= margin``, minimizing ``trace(Pbar)``. ``D`` is affine in the entries ``p`` of the
+    ``P_i``: ``D = D0 + sum_k p_k G_k`` with ``G_k = E_k - Abar_K' E_k Abar_K`` and ``E_k``
+    the ``Pbar`` of basis entry ``k``; the ``G_k`` are local, so the LP has ``O(nhat^2)``
+    nonzeros."""
     Phat = solve_phat(reform, K)
     AK = block_diag(*closed_loops(reform, K))
     nh = reform.T.shape[0]
     idx = _subsystem_Pbar_maps(problem, reform)
-    # decision variables: upper-triangular entries of every P_i
-    var_i, var_r, var_c = [], [], []
-    for i, ix in enumerate(idx):
-        for r in range(len(ix)):
-            for c in range(r, len(ix)):
-                var_i.append(i)
-                var_r.append(r)
-                var_c.append(c)
-    nv = len(var_i)
-    # D(p) = D0 + sum_k p_k G_k, with G_k = E_k - AK' E_k AK, E_k the Pbar of basis k; every
-    # matrix below is sparse (the G_k are local), so the LP's size is O(nhat^2) nonzeros
+    # block 'p': the upper triangle of every P_i, row by row
+    entries = tuple((i, int(r), int(c)) for i, ix in enumerate(idx)
+                    for r, c in zip(*np.triu_indices(len(ix))))
+    n_p = len(entries)
+    # the entries of D are indexed by its upper triangle
     tri = np.triu_indices(nh)
-    ne = tri[0].size
+    n_e = tri[0].size
     pos = np.full((nh, nh), -1, dtype=np.int64)
-    pos[tri] = np.arange(ne)
+    pos[tri] = np.arange(n_e)
     AKs = sp.csr_matrix(AK)
     g_rows, g_cols, g_vals = [], [], []
-    trace_cost = np.empty(nv)
-    for k in range(nv):
-        i, r, c = var_i[k], var_r[k], var_c[k]
+    trace_cost = np.empty(n_p)
+    for k, (i, r, c) in enumerate(entries):
         a, b = int(idx[i][r]), int(idx[i][c])
         E = sp.coo_matrix(([problem.rho[i]], ([a], [b])), shape=(nh, nh)).tocsr()
         if a != b:
@@ -426,82 +625,121 @@ def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation
         g_vals.append(G.data[keep])
         trace_cost[k] = problem.rho[i] * (1.0 if a == b else 0.0)
     Gm = sp.csr_matrix((np.concatenate(g_vals), (np.concatenate(g_rows),
-                                                 np.concatenate(g_cols))), shape=(ne, nv))
-    D0 = -(Phat - AK.T @ Phat @ AK)
-    d0 = D0[tri]
-    diag_mask = tri[0] == tri[1]
-    off = np.flatnonzero(~diag_mask)
-    diag_pos = np.flatnonzero(diag_mask)
-    # auxiliaries: t_e >= |D_e| for each off-diagonal entry e of D
+                                                 np.concatenate(g_cols))), shape=(n_e, n_p))
+    d0 = (-(Phat - AK.T @ Phat @ AK))[tri]
+    on_diag = tri[0] == tri[1]
+    off, diag = np.flatnonzero(~on_diag), np.flatnonzero(on_diag)
+    # block 't': one bound per off-diagonal entry of D
     n_t = off.size
-    t_index = np.full(ne, -1, dtype=np.int64)
-    t_index[off] = np.arange(n_t)
+    t_of = np.full(n_e, -1, dtype=np.int64)
+    t_of[off] = np.arange(n_t)
     I_t = sp.identity(n_t, format='csr')
-    # +-(d0 + G p)_e - t_e <= 0  ->  +-G_e p - t_e <= -+d0_e
-    A1 = sp.hstack([Gm[off], -I_t])
-    A2 = sp.hstack([-Gm[off], -I_t])
-    # diagonal dominance: sum_{c != r} t_rc - D_rr <= 0
+    # 'D_offdiag+-':  +-(d0 + G p)_e <= t_e
+    D_plus = sp.hstack([Gm[off], -I_t])
+    D_minus = sp.hstack([-Gm[off], -I_t])
+    # 'D_dominance':  sum_{c != r} t_rc - (d0 + G p)_rr <= 0
     r3, c3 = [], []
     for r in range(nh):
         cs = np.delete(np.arange(nh), r)
         r3.append(np.full(cs.size, r))
-        c3.append(t_index[pos[np.minimum(r, cs), np.maximum(r, cs)]])
+        c3.append(t_of[pos[np.minimum(r, cs), np.maximum(r, cs)]])
     T3 = sp.csr_matrix((np.ones(sum(x.size for x in r3)),
                         (np.concatenate(r3), np.concatenate(c3))), shape=(nh, n_t))
-    A3 = sp.hstack([-Gm[diag_pos], T3])
-    b3 = d0[diag_pos]
-    # each P_i diagonally dominant with diagonal >= margin: |P_rc| <= s_rc, sum s - P_rr <= -m
-    off_vars = [k for k in range(nv) if var_r[k] != var_c[k]]
-    n_s = len(off_vars)
-    ncol = nv + n_t + n_s
-    s_index = {k: nv + n_t + q for q, k in enumerate(off_vars)}
-    sr, sc, sv, s_rhs = [], [], [], []
-    row = 0
-    for k, sp_k in s_index.items():
-        for sign in (1.0, -1.0):
-            sr += [row, row]
-            sc += [k, sp_k]
+    D_dom = sp.hstack([-Gm[diag], T3])
+    # block 's': one bound per off-diagonal entry of a P_i
+    p_off = [k for k, (_, r, c) in enumerate(entries) if r != c]
+    n_s = len(p_off)
+    columns = {'p': slice(0, n_p), 't': slice(n_p, n_p + n_t),
+               's': slice(n_p + n_t, n_p + n_t + n_s)}
+    s_col = {k: columns['s'].start + q for q, k in enumerate(p_off)}
+    # 'P_offdiag':  +-P_rc - s_rc <= 0
+    sr, sc, sv = [], [], []
+    for q, (k, s) in enumerate(s_col.items()):
+        for h, sign in enumerate((1.0, -1.0)):
+            sr += [2 * q + h] * 2
+            sc += [k, s]
             sv += [sign, -1.0]
-            s_rhs.append(0.0)
-            row += 1
-    diag_var = {(var_i[k], var_r[k]): k for k in range(nv) if var_r[k] == var_c[k]}
+    n_poff = 2 * n_s
+    # 'P_dominance':  sum_{c != r} s_rc - P_rr <= -margin
+    p_diag = {(i, r): k for k, (i, r, c) in enumerate(entries) if r == c}
+    row = n_poff
     for i, ix in enumerate(idx):
         for r in range(len(ix)):
             sr.append(row)
-            sc.append(diag_var[(i, r)])
+            sc.append(p_diag[(i, r)])
             sv.append(-1.0)
-            for k, sp_k in s_index.items():
-                if var_i[k] == i and (var_r[k] == r or var_c[k] == r):
+            for k, s in s_col.items():
+                if entries[k][0] == i and r in entries[k][1:]:
                     sr.append(row)
-                    sc.append(sp_k)
+                    sc.append(s)
                     sv.append(1.0)
-            s_rhs.append(-margin)
             row += 1
-    A_s = sp.csr_matrix((sv, (sr, sc)), shape=(row, ncol))
+    n_pdom = row - n_poff
+    A_P = sp.csr_matrix((sv, (sr, sc)), shape=(row, columns['s'].stop))
     pad = sp.csr_matrix((2 * n_t + nh, n_s))
-    A_ub = sp.vstack([sp.hstack([sp.vstack([A1, A2, A3]), pad]), A_s]).tocsr()
-    b_ub = np.concatenate([-d0[off], d0[off], b3, np.array(s_rhs)])
+    A_ub = sp.vstack([sp.hstack([sp.vstack([D_plus, D_minus, D_dom]), pad]), A_P]).tocsr()
+    b_ub = np.concatenate([-d0[off], d0[off], d0[diag], np.zeros(n_poff),
+                           np.full(n_pdom, -margin)])
+    sizes = {'D_offdiag+': n_t, 'D_offdiag-': n_t, 'D_dominance': nh, 'P_offdiag': n_poff,
+             'P_dominance': n_pdom}
+    rows, start = {}, 0
+    for name, size in sizes.items():
+        rows[name] = slice(start, start + size)
+        start += size
     cost = np.concatenate([trace_cost, np.zeros(n_t + n_s)])
-    bounds = [(None, None)] * nv + [(0, None)] * (n_t + n_s)
-    res = linprog(cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method='highs')
+    bounds = [(None, None)] * n_p + [(0, None)] * (n_t + n_s)
+    return DominanceLP(cost=cost, A_ub=A_ub, b_ub=b_ub, bounds=bounds, columns=columns,
+                       rows=rows, entries=entries, Phat=Phat)
+
+
+def solve_dominance_lp(lp: DominanceLP):
+    """Solve :func:`dominance_lp`'s LP (scipy ``linprog``, HiGHS); the ``OptimizeResult``.
+
+    Raises:
+        DesignError: no optimum (for Corollary 1, only sufficient, this says nothing about
+            eq. (24) ``requirement1`` itself).
+    """
+    res = linprog(lp.cost, A_ub=lp.A_ub, b_ub=lp.b_ub, bounds=lp.bounds, method='highs')
     if res.status != 0:
         raise DesignError(f'Corollary 1 LP: {res.message} (no diagonally dominant design for '
                           'these weights and gains)')
-    p = res.x[:nv]
-    P = [np.zeros((len(ix), len(ix))) for ix in idx]
-    for k in range(nv):
-        i, r, c = var_i[k], var_r[k], var_c[k]
-        P[i][r, c] = p[k]
-        P[i][c, r] = p[k]
-    return _finish(problem, reform, K, tuple(_frozen(x) for x in P), Phat, 'dd/min_trace',
+    return res
+
+
+def dominance_design(problem: DistributedProblem, reform: Reformulation,
+                     K: Sequence[np.ndarray], lp: DominanceLP, res) -> TerminalDesign:
+    """The ``P_i`` of the LP's solution ``res`` (block ``'p'``), certified in numpy
+    (:func:`certify`, independent of the LP). DesignError if the certificate fails."""
+    p = res.x[lp.columns['p']]
+    P = [np.zeros((int(n), int(n))) for n in problem.n_sub]
+    for v, (i, r, c) in zip(p, lp.entries):
+        P[i][r, c] = P[i][c, r] = v
+    return _finish(problem, reform, K, tuple(_frozen(x) for x in P), lp.Phat, 'dd/min_trace',
                    {'route': 'dd/min_trace/highs', 'solver_status': res.message,
                     'objective_value': float(res.fun)})
+
+
+def design_diagonal_dominance(problem: DistributedProblem, reform: Reformulation,
+                              K: Sequence[np.ndarray], margin: float = 1e-6) -> TerminalDesign:
+    """Corollary 1 as an LP (scipy ``linprog``, HiGHS), minimizing ``trace(Pbar)``: built by
+    :func:`dominance_lp`, solved by :func:`solve_dominance_lp`, certified by
+    :func:`dominance_design`.
+
+    Imposes ``D = Pbar - Phat - Abar_K'(Pbar - Phat)Abar_K`` diagonally dominant with
+    nonnegative diagonal (so eq. (24) ``requirement1`` holds), and each ``P_i`` diagonally dominant
+    with diagonal ``>= margin`` (a sufficient LP condition for ``P_i > 0``). Both are linear
+    in the entries of ``P_i`` with auxiliaries ``t >= |offdiag|``.
+    """
+    lp = dominance_lp(problem, reform, K, margin)
+    return dominance_design(problem, reform, K, lp, solve_dominance_lp(lp))
 
 
 def _finish(problem, reform, K, P, Phat, method, info) -> TerminalDesign:
     cert = certify(problem, reform, K, P)
     if not cert.ok:
-        raise DesignError(f'{method}: certificate failed: {cert.to_dict()}')
+        exc = DesignError(f'{method}: certificate failed: {cert.to_dict()}')
+        exc.certificate = cert
+        raise exc
     return TerminalDesign(K=tuple(K), P=P, Pbar=_frozen(reform.Pbar(problem, list(P))),
                           Phat=_frozen(Phat), certificate=cert, method=method, info=info)
 
@@ -517,21 +755,110 @@ DD_LP_MAX_NHAT = 2000
 #: the LMI (largest clique at most half of ``nhat``)
 CHORDAL_MIN_NHAT = 48
 
+#: The memory model of an SDP route (:func:`sdp_memory_estimate`), in bytes per entry.
+#: Calibrated with ``VmHWM`` increments (peak RSS, reset through ``/proc/self/clear_refs``)
+#: of the dense route ``lmi/min_trace`` on fully coupled ``random_problem(0, M, n_max=1)``
+#: (``nhat = M^2``) and on ``neighbour_plant(M)``, cvxpy 1.9.3, Clarabel 0.11.1, SCS 3.3.2:
+#:
+#: - Clarabel keeps a dense ``d x d`` block per PSD cone in its KKT system (``d = n(n+1)/2``
+#:   for an ``n x n`` cone) and factors it: 72 B per entry of ``sum d^2`` at ``nhat = 36``
+#:   (31 MB, 2.2 s), 62 B at ``nhat = 64`` (256 MB, 56 s); checked at ``nhat = 81``: 61 B
+#:   (648 MB, 70 s; the model below says 916 MB). Clarabel decomposes a chordal
+#:   cone pattern itself, so for the neighbour plant the dense route's cones are the cliques
+#:   of :func:`~dnc_mpc_ros.core.chordal.chordal_cliques` (``nhat = 94``: 4 MB).
+#: - cvxpy's canonicalization of ``Abar_K' Pbar Abar_K`` holds a dense coefficient column of
+#:   ``nhat^2`` entries per entry of every ``P_i``: 14 B per entry of ``nhat^2 sum n_i^2`` at
+#:   ``nhat = 36``, 13 B at ``nhat = 94`` (31 MB), 9 B at ``nhat = 190`` (183 MB).
+#: - SCS has no dense block (a sparse factorization, and eigendecompositions of each
+#:   ``n x n`` cone, undecomposed): 26 MB at ``nhat = 64``, the library's loading included,
+#:   so it is charged cvxpy's term and 64 B per entry of ``sum n^2`` of its cones.
+#:
+#: The constants round these up (about 1.1x to 1.8x above the measurements).
+CLARABEL_BYTES_PER_ENTRY = 80
+CVXPY_BYTES_PER_ENTRY = 16
+SCS_BYTES_PER_ENTRY = 64
+#: the default memory limit of an SDP route: ``min(MEMORY_LIMIT_CAP, MEMORY_LIMIT_SHARE *
+#: MemAvailable)`` (:func:`default_memory_limit`)
+MEMORY_LIMIT_CAP = 4 * 2 ** 30
+MEMORY_LIMIT_SHARE = 0.5
+
+
+def default_memory_limit() -> float:
+    """``min(4 GiB, 50 % of MemAvailable)`` in bytes (4 GiB when ``/proc/meminfo`` cannot be
+    read)."""
+    try:
+        with open('/proc/meminfo', encoding='ascii') as fh:
+            for line in fh:
+                if line.startswith('MemAvailable:'):
+                    avail = 1024.0 * float(line.split()[1])
+                    return float(min(MEMORY_LIMIT_CAP, MEMORY_LIMIT_SHARE * avail))
+    except (OSError, ValueError, IndexError):
+        pass
+    return float(MEMORY_LIMIT_CAP)
+
+
+def _svec_dim(n: int) -> int:
+    return n * (n + 1) // 2
+
+
+def sdp_memory_estimate(problem: DistributedProblem, reform: Reformulation,
+                        cliques: Sequence[np.ndarray], kind: str, solver: str) -> dict:
+    """Bytes an SDP route of eq. (24) ``requirement1`` is expected to need (on top of the process),
+    from ``nhat``, the ``P_i`` and the PSD cones the solver sees; the constants and their
+    calibration are at :data:`CLARABEL_BYTES_PER_ENTRY`.
+
+    ``kind``: ``'lmi'`` (the dense route: one ``nhat x nhat`` LMI, which Clarabel splits on
+    ``cliques``, the chordal extension of the LMI pattern; SCS does not), ``'chordal'``
+    (:mod:`.chordal`: the clique cones, sparse maps) or ``'certificate'`` (the Farkas SDP of
+    :func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: the clique blocks of
+    ``Z`` and one cone ``G_i`` per subsystem). Returns ``{'bytes', 'largest_cone',
+    'cone_entries', 'detail'}``."""
+    nh = reform.T.shape[0]
+    ns = [int(n) for n in problem.n_sub]
+    if solver == 'scs':         # no dense block; eigendecompositions of the whole cones
+        cones = [nh] + ns
+        entries = float(sum(float(n) ** 2 for n in cones))
+        per = SCS_BYTES_PER_ENTRY
+        detail = f'{len(cones)} PSD cones, largest {nh} x {nh}, sum n^2 = {entries:.3g} x {per} B'
+    else:
+        cones = [_svec_dim(len(c)) for c in cliques] + [_svec_dim(n) for n in ns]
+        entries = float(sum(float(d) ** 2 for d in cones))
+        per = CLARABEL_BYTES_PER_ENTRY
+        detail = (f'{len(cones)} PSD cones, largest svec {max(cones)}, sum d^2 = '
+                  f'{entries:.3g} x {per} B')
+    est = per * entries
+    if kind == 'lmi':
+        canon = float(nh) ** 2 * sum(n * n for n in ns)
+        est += CVXPY_BYTES_PER_ENTRY * canon
+        detail += f' + cvxpy nhat^2 sum n_i^2 = {canon:.3g} x {CVXPY_BYTES_PER_ENTRY} B'
+    return {'bytes': float(est), 'largest_cone': int(max(cones)), 'cone_entries': entries,
+            'detail': f'nhat = {nh}: {detail}'}
+
+
+def _gib(b: float) -> str:
+    return f'{b / 2 ** 30:.3g} GiB' if b >= 2 ** 30 else f'{b / 2 ** 20:.3g} MiB'
+
 
 def fallback_routes(method: str = 'lmi', objective: str = 'closest',
                     chordal: bool = False) -> list[dict]:
     """The routes :func:`design_terminal` tries, in order: the requested one first, then the
-    other objective, the normalized SDP, the first-order solver, and Corollary 1's LP (or, for
-    ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
-    (:mod:`~dnc_mpc_ros.core.chordal`) comes first, with both objectives."""
+    same in the coordinates of :func:`diagonal_scaling` (``/scaled``), the other objective
+    (plain and scaled), the normalized SDP, the first-order solver, and Corollary 1's LP (or,
+    for ``method='dd'``, the LP first and the SDPs after). With ``chordal`` the decomposed SDP
+    (:mod:`~dnc_mpc_ros.core.chordal`) comes first: the requested objective (plain and
+    scaled), then the other."""
     other = 'min_trace' if objective == 'closest' else 'closest'
-    sdp = [{'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': False},
-           {'kind': 'lmi', 'objective': other, 'solver': 'clarabel', 'normalize': False},
-           {'kind': 'lmi', 'objective': objective, 'solver': 'clarabel', 'normalize': True},
-           {'kind': 'lmi', 'objective': 'min_trace', 'solver': 'scs', 'normalize': True}]
+
+    def lmi(obj, solver='clarabel', normalize=False, scaled=False):
+        return {'kind': 'lmi', 'objective': obj, 'solver': solver, 'normalize': normalize,
+                'scaled': scaled}
+
+    def ch(obj, scaled=False):
+        return {'kind': 'chordal', 'objective': obj, 'solver': 'clarabel', 'scaled': scaled}
+    sdp = [lmi(objective), lmi(objective, scaled=True), lmi(other), lmi(other, scaled=True),
+           lmi(objective, normalize=True), lmi('min_trace', 'scs', normalize=True)]
     if chordal:
-        sdp = [{'kind': 'chordal', 'objective': objective, 'solver': 'clarabel'},
-               {'kind': 'chordal', 'objective': other, 'solver': 'clarabel'}] + sdp
+        sdp = [ch(objective), ch(objective, scaled=True), ch(other)] + sdp
     dd = [{'kind': 'dd'}]
     return dd + sdp if method == 'dd' else sdp + dd
 
@@ -539,12 +866,13 @@ def fallback_routes(method: str = 'lmi', objective: str = 'closest',
 def _route_name(r: dict) -> str:
     if r['kind'] == 'dd':
         return 'dd/min_trace/highs'
+    tail = '/scaled' if r.get('scaled') else ''
     if r['kind'] == 'chordal':
-        return f"lmi-chordal/{r['objective']}/{r['solver']}"
-    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '')
+        return f"lmi-chordal/{r['objective']}/{r['solver']}{tail}"
+    return f"lmi/{r['objective']}/{r['solver']}" + ('/normalized' if r['normalize'] else '') + tail
 
 
-def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structure: str) -> bool:
+def _use_chordal(reform: Reformulation, cliques: Sequence[np.ndarray], structure: str) -> bool:
     if structure == 'dense':
         return False
     if structure == 'chordal':
@@ -554,27 +882,35 @@ def _use_chordal(problem: DistributedProblem, reform: Reformulation, K, structur
     nh = reform.T.shape[0]
     if nh < CHORDAL_MIN_NHAT:
         return False
-    from .chordal import chordal_cliques, lmi_pattern
-    return max(len(c) for c in chordal_cliques(lmi_pattern(problem, reform, K))) <= nh // 2
+    return max(len(c) for c in cliques) <= nh // 2
 
 
 def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequence,
                     RL: Sequence, method: str = 'lmi', objective: str = 'closest',
-                    fallback: bool = True, structure: str = 'auto') -> TerminalDesign:
+                    fallback: bool = True, structure: str = 'auto',
+                    memory_limit: float | None = None) -> TerminalDesign:
     """Gains by LQR eq. (19) ``identity``, then ``P_i`` by ``method`` (``'lmi'`` or ``'dd'``).
 
     With ``fallback`` (the default) a route that fails for numerics is followed by the next
     of :func:`fallback_routes`; every result is certified in numpy (:func:`certify`), and the
     design records the route that produced it (``method``, ``info['route']``) and every
     attempt before it (``info['attempts']``). The design is refused only when the SDP is
-    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate), or,
-    as a plain :class:`DesignError` listing every attempt, when no route succeeded and none
-    could certify infeasibility.
+    certified infeasible (:class:`InfeasibleDesignError`, with the Farkas certificate of
+    :func:`certify_infeasible`, computed once per call), or, as a plain :class:`DesignError`
+    that says ``undecided`` and lists every attempt, the best candidate's residual and the
+    data's conditioning (:func:`lmi_conditioning`), when no route succeeded and none could
+    certify infeasibility.
 
     ``structure``: ``'dense'`` (one LMI), ``'chordal'`` (the decomposed LMI first) or
     ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
     beyond :data:`DD_LP_MAX_NHAT` is skipped (recorded as such in the attempts); a route that
     runs out of memory counts as failed and the next one is tried.
+
+    ``memory_limit`` (bytes; None: :func:`default_memory_limit`, ``min(4 GiB, 50 % of
+    MemAvailable)``): an SDP route (and the final Farkas certificate) whose
+    :func:`sdp_memory_estimate` exceeds it is not started; the attempt records
+    ``outcome='skipped'`` with the estimate and the limit. With ``fallback=False`` such a
+    route is refused (DesignError) instead.
     """
     if method not in ('lmi', 'dd'):
         raise ModelError('method', f"must be 'lmi' or 'dd', got {method!r}")
@@ -582,12 +918,22 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
         raise ModelError('objective', f"must be 'closest' or 'min_trace', got {objective!r}")
     K = terminal_gains(reform, QL, RL)
     nh = reform.T.shape[0]
-    chordal = _use_chordal(problem, reform, K, structure)
+    from .chordal import chordal_cliques, lmi_pattern
+    cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    chordal = _use_chordal(reform, cliques, structure)
+    mem_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     routes = fallback_routes(method, objective, chordal)
     if not fallback:
         routes = routes[:1]
     requested = _route_name(routes[0])
     attempts = []
+    evidence: dict = {}
+
+    def certificate() -> dict:
+        """the Farkas evidence, computed once (it depends on the data, not on the route)"""
+        if not evidence:
+            evidence.update(certify_infeasible(problem, reform, K, memory_limit=mem_limit))
+        return evidence
     for r in routes:
         name = _route_name(r)
         limit = DD_LP_MAX_NHAT if r['kind'] == 'dd' else None
@@ -595,16 +941,32 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
             attempts.append({'route': name, 'outcome': 'skipped',
                              'message': f'nhat = {nh} > {limit} (memory)'})
             continue
+        if r['kind'] != 'dd':
+            est = sdp_memory_estimate(problem, reform, cliques, r['kind'], r['solver'])
+            if est['bytes'] > mem_limit:
+                msg = (f"skipped: estimated memory {_gib(est['bytes'])} > limit "
+                       f"{_gib(mem_limit)} ({est['detail']})")
+                if not fallback:
+                    raise DesignError(f'{name}: {msg}')
+                attempts.append({'route': name, 'outcome': 'skipped', 'message': msg,
+                                 'memory_estimate_bytes': est['bytes'],
+                                 'memory_limit_bytes': mem_limit})
+                continue
         try:
             if r['kind'] == 'dd':
                 d = design_diagonal_dominance(problem, reform, K)
-            elif r['kind'] == 'chordal':
-                from .chordal import design_lmi_chordal
-                d = design_lmi_chordal(problem, reform, K, objective=r['objective'],
-                                       solver=r['solver'])
             else:
-                d = design_lmi(problem, reform, K, objective=r['objective'], solver=r['solver'],
-                               normalize=r['normalize'])
+                if r['kind'] == 'chordal':
+                    from .chordal import design_lmi_chordal as fn
+                    kw = {'objective': r['objective'], 'solver': r['solver']}
+                else:
+                    fn = design_lmi
+                    kw = {'objective': r['objective'], 'solver': r['solver'],
+                          'normalize': r['normalize']}
+                if r.get('scaled'):
+                    d = design_scaled(fn, problem, reform, K, certificate=certificate, **kw)
+                else:
+                    d = fn(problem, reform, K, certificate=certificate, **kw)
         except InfeasibleDesignError as exc:
             attempts.append({'route': name, 'outcome': 'infeasible', 'message': str(exc)})
             exc.attempts = attempts
@@ -613,25 +975,43 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
             # MemoryError: a dense SDP too large for this machine (the next route may fit)
             if not fallback:
                 raise
-            attempts.append({'route': name, 'outcome': 'failed',
-                             'message': str(exc) or type(exc).__name__})
+            attempt = {'route': name, 'outcome': 'failed',
+                       'message': str(exc) or type(exc).__name__}
+            cert = getattr(exc, 'certificate', None) or getattr(exc.__cause__, 'certificate',
+                                                                None)
+            if cert is not None:           # a candidate that failed the numpy certificate
+                attempt['lmi_residual'] = cert.lmi_max_eig / cert.lmi_scale
+                attempt['P_min_eig'] = min(cert.P_min_eig)
+            attempts.append(attempt)
             continue
         info = dict(d.info, route=name, requested=requested, attempts=attempts,
                     fallback=bool(attempts))
         return TerminalDesign(K=d.K, P=d.P, Pbar=d.Pbar, Phat=d.Phat,
                               certificate=d.certificate, method=d.method, info=info)
-    # no route produced a certified design and no SDP reported infeasibility: ask directly
-    evidence = certify_infeasible(problem, reform, K)
+    # no route produced a certified design and no SDP reported a certified infeasibility
+    ev = certificate()
     lines = '; '.join(f"{a['route']}: {a['message'][:160]}" for a in attempts)
-    if evidence['certified']:
+    if ev['certified']:
         exc = InfeasibleDesignError(
             'LMI eq. (24) is infeasible: no structured P_i satisfies it for these weights '
-            f"and gains; Farkas certificate: trace(Pbar) >= {evidence['trace_lower_bound']:.3g} "
-            f"for any solution, <Z, W> = {evidence['Z_dot_W']:.3g}; attempts: {lines}", evidence)
+            f"and gains; Farkas certificate: {_certificate_text(ev)}, "
+            f"<Z, W> = {ev['Z_dot_W']:.3g}; attempts: {lines}", ev)
         exc.attempts = attempts
         raise exc
-    raise DesignError(f'no route produced a certified design, and infeasibility could not be '
-                      f"certified ({evidence['reason']}); attempts: {lines}")
+    cond = ev.get('conditioning') or lmi_conditioning(reform, K)
+    tried = [a for a in attempts if 'lmi_residual' in a]
+    best = (f"best candidate {min(tried, key=lambda a: a['lmi_residual'])['route']}: LMI max "
+            f"eig / scale = {min(a['lmi_residual'] for a in tried):.3g} (needs <= "
+            f"{CERTIFICATE_RTOL:g}); " if tried else 'no candidate P_i; ')
+    exc = DesignError(
+        f'undecided: no route produced a certified design, and infeasibility could not be '
+        f"certified ({ev['reason']}); {best}conditioning: cond(W) = {cond['cond_W']:.3g} "
+        f"({cond['cond_W_scaled']:.3g} scaled), Phat diagonal in "
+        f"[{cond['Phat_diag_span'][0]:.3g}, {cond['Phat_diag_span'][1]:.3g}], "
+        f"max |Abar_K| = {cond['AK_max_abs']:.3g}, max |K| = {cond['K_max_abs']:.3g}; "
+        f'attempts: {lines}')
+    exc.attempts, exc.evidence, exc.conditioning = attempts, ev, cond
+    raise exc
 
 
 def design_from_P(problem: DistributedProblem, reform: Reformulation, K: Sequence[np.ndarray],
