@@ -16,7 +16,8 @@ def check_farkas(p, r, K, ev: dict) -> float:
     ``Z`` (the partial matrix on the LMI pattern's cliques, zero elsewhere: ``G_i`` and
     ``<Z, W>`` only see those entries) has PSD clique blocks (Grone: a PSD completion exists),
     ``<Z, W> > 0``, and with ``G_i = S_i (AK Z AK' - Z) S_i' >= -eps`` times the weights
-    below, every ``P_i`` with ``L(P) <= 0`` has ``<weights, Pbar> >= <Z, W> / eps``: without a scaling the weights
+    below, every ``P_i`` with ``L(P) <= 0`` has ``<weights, Pbar> >= <Z, W> / eps``: without
+    a scaling the weights
     are 1 (``trace(Pbar)``, against ``1e3 trace(Phat)``), with the scaling ``d`` of the
     evidence (``d_a = Phat_aa^-1/2``, checked) they are ``d_a^2`` (``sum_a Pbar_aa /
     Phat_aa``, against ``1e3 nhat``)."""
