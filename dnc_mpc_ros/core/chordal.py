@@ -283,7 +283,7 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
         except cp.error.SolverError as exc:
             reasons.append(f'chordal certificate SDP ({label}) failed: {exc}')
             continue
-        if z.value is None or prob.status not in ('optimal', 'optimal_inaccurate'):
+        if z.value is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             reasons.append(f'chordal certificate SDP ({label}) {prob.status}')
             continue
         ev = check(np.array(z.value, dtype=float))

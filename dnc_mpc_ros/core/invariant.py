@@ -44,6 +44,10 @@ class Polytope:
         return {'H': self.H.tolist(), 'h': self.h.tolist()}
 
 
+#: ``scipy.optimize.linprog``'s ``status`` codes (scipy has no enum for them).
+LP_OPTIMAL, LP_ITERATION_LIMIT, LP_INFEASIBLE, LP_UNBOUNDED, LP_NUMERICAL = 0, 1, 2, 3, 4
+
+
 def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
     """``max c'x s.t. H x <= h`` over all of ``R^n`` (no artificial bounds); ``+inf`` when
     unbounded, decided by the LP's own status (scipy ``linprog``: 3 = unbounded; HiGHS may
@@ -51,13 +55,13 @@ def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
     decides). Raises DesignError when ``{H x <= h}`` is empty or the LP fails.
     """
     res = linprog(-c, A_ub=H, b_ub=h, bounds=(None, None), method='highs')
-    if res.status == 0:
+    if res.status == LP_OPTIMAL:
         return float(-res.fun)
-    if res.status == 3:
+    if res.status == LP_UNBOUNDED:
         return np.inf
-    if res.status in (2, 4):
+    if res.status in (LP_INFEASIBLE, LP_NUMERICAL):
         feas = linprog(np.zeros_like(c), A_ub=H, b_ub=h, bounds=(None, None), method='highs')
-        if feas.status == 0:
+        if feas.status == LP_OPTIMAL:
             return np.inf
         raise DesignError(f'invariant-set LP: the polytope is empty ({feas.message})')
     raise DesignError(f'invariant-set LP failed: {res.message}')

@@ -26,6 +26,7 @@ from scipy.linalg import block_diag, solve_discrete_are, solve_discrete_lyapunov
 from scipy.optimize import linprog
 
 from ..errors import DesignError, ModelError
+from .invariant import LP_OPTIMAL
 from .model import DistributedProblem, _frozen, check_symmetric_psd
 from .transform import Reformulation
 
@@ -235,7 +236,7 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
             prob.solve(solver=getattr(cp, name), **opts)
     except cp.error.SolverError as exc:
         raise NumericalDesignError(f'LMI eq. (24), {route}: solver failed: {exc}') from exc
-    if prob.status in ('infeasible', 'infeasible_inaccurate'):
+    if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         ev = certificate()
         if ev['certified']:
             raise InfeasibleDesignError(
@@ -534,7 +535,7 @@ def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation
         except cp.error.SolverError as exc:
             reasons.append(f'certificate SDP ({name}) failed: {exc}')
             continue
-        if Z.value is not None and prob.status in ('optimal', 'optimal_inaccurate'):
+        if Z.value is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             break
         reasons.append(f'certificate SDP ({name}) {prob.status}')
     else:
@@ -700,7 +701,7 @@ def solve_dominance_lp(lp: DominanceLP):
             eq. (24) ``requirement1`` itself).
     """
     res = linprog(lp.cost, A_ub=lp.A_ub, b_ub=lp.b_ub, bounds=lp.bounds, method='highs')
-    if res.status != 0:
+    if res.status != LP_OPTIMAL:
         raise DesignError(f'Corollary 1 LP: {res.message} (no diagonally dominant design for '
                           'these weights and gains)')
     return res
