@@ -38,7 +38,7 @@ def test_do_mpc_plan_equals_ours(academic_states):
 def standard():
     from dnc_mpc_ros.bench_dompc import standard_vehicle_mpc
     from dnc_mpc_ros.vehicle.controller import load_controller_config
-    from dnc_mpc_ros.vehicle.vehicle_cli import vehicle_linear_model
+    from dnc_mpc_ros.vehicle_cli import vehicle_linear_model
     cfg = load_controller_config()
     mpc = standard_vehicle_mpc(vehicle_linear_model(0.1)[2], cfg)
     rng = np.random.default_rng(0)
