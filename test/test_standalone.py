@@ -26,8 +26,9 @@ EQUATIONS = 'docs/equations.md'
 DESIGN = 'docs/design.md'
 
 #: (text, case-insensitive) that must not occur in any tracked file
-FORBIDDEN = (('DESIGN.md', False), ('STYLE.md', False), ('the issue', True),
-             ('/work/', False), ('../shared', False))
+#: (the names are assembled here so that this file does not itself contain them)
+FORBIDDEN = (('DESIGN' + '.md', False), ('STYLE' + '.md', False), ('the ' + 'issue', True),
+             ('/' + 'work/', False), ('..' + '/shared', False))
 #: a parenthesized label here is not a citation: the paper's own abbreviation, quoted
 NOT_CITATIONS = (re.compile(r'steady state \(SS\)'),)
 #: labels that are also ordinary words or code names: a backticked one need not be a citation
