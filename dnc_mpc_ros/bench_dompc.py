@@ -177,16 +177,13 @@ def standard_vehicle_mpc(lm, config) -> StandardMPC:
     the closed loop, ``P`` from the DARE, the deviation torque bounds."""
     from scipy.linalg import solve_discrete_are
 
-    from .vehicle.structure import output_matrix
+    from .vehicle.controller import stage_weights
 
     A, B = np.asarray(lm.A_d, float), np.asarray(lm.B_d, float)
-    Qy = np.diag(config.output_weights)
-    Q = sum(config.rho[i] * output_matrix(i, tuple(config.outputs)).T @ Qy
-            @ output_matrix(i, tuple(config.outputs)) for i in range(B.shape[1]))
-    R = np.diag([config.rho[i] * config.input_weight for i in range(B.shape[1])])
+    Q, R = stage_weights(config)
     P = solve_discrete_are(A, B, Q, R)
     u_ss = np.asarray(lm.u_ss, float)
-    return StandardMPC(A=A, B=B, Q=0.5 * (Q + Q.T), R=R, P=0.5 * (P + P.T),
+    return StandardMPC(A=A, B=B, Q=Q, R=R, P=0.5 * (P + P.T),
                        lo=-config.torque_limit - u_ss, hi=config.torque_limit - u_ss,
                        N=int(config.horizon))
 

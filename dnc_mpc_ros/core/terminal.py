@@ -247,7 +247,7 @@ def solve_lmi(prob, Pvars: Sequence, solver: str, route: str, certificate,
                 f"min eig G_i = {ev['G_min_eig']:.2g}", ev)
         raise NumericalDesignError(f'LMI eq. (24), {route}: {prob.status}, but the '
                                    f'infeasibility is not certified ({ev["reason"]})')
-    if prob.status not in ('optimal', 'optimal_inaccurate') or Pvars[0].value is None:
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Pvars[0].value is None:
         raise NumericalDesignError(f'LMI eq. (24), {route}: solver status {prob.status}')
 
 
@@ -314,10 +314,12 @@ def design_lmi(problem: DistributedProblem, reform: Reformulation, K: Sequence[n
         raise NumericalDesignError(str(exc)) from exc
 
 
-def diagonal_scaling(reform: Reformulation, K: Sequence[np.ndarray]) -> np.ndarray:
+def diagonal_scaling(reform: Reformulation, K: Sequence[np.ndarray],
+                     Phat: np.ndarray | None = None) -> np.ndarray:
     """``d`` of the state scaling ``xbar = diag(d) z`` that gives ``Phat`` a unit diagonal,
-    ``d_a = Phat_aa^(-1/2)`` (1 where ``Phat_aa`` is not positive and finite)."""
-    ph = np.diag(solve_phat(reform, K)).astype(float)
+    ``d_a = Phat_aa^(-1/2)`` (1 where ``Phat_aa`` is not positive and finite). ``Phat``: the
+    caller's :func:`solve_phat` of ``(reform, K)``, computed here when not given."""
+    ph = np.diag(solve_phat(reform, K) if Phat is None else Phat).astype(float)
     d = np.ones_like(ph)
     ok = np.isfinite(ph) & (ph > 0)
     d[ok] = 1.0 / np.sqrt(ph[ok])
@@ -360,13 +362,13 @@ def design_scaled(design_fn, problem: DistributedProblem, reform: Reformulation,
         InfeasibleDesignError: as the route (``certificate``, default
             :func:`certify_infeasible` in the original coordinates).
     """
-    d = diagonal_scaling(reform, K)
+    Phat = solve_phat(reform, K)
+    d = diagonal_scaling(reform, K, Phat)
     rs, Ks = scaled_coordinates(reform, K, d)
     cert = certificate or (lambda: certify_infeasible(problem, reform, K))
     ds = design_fn(problem, rs, Ks, certificate=cert, **kw)
     idx = _subsystem_Pbar_maps(problem, reform)
     P = tuple(_frozen(0.5 * (p + p.T) / np.outer(d[ix], d[ix])) for p, ix in zip(ds.P, idx))
-    Phat = solve_phat(reform, K)
     Pbar = reform.Pbar(problem, list(P))
     objective = kw.get('objective', 'closest')
     info = dict(ds.info, route=ds.info['route'] + '/scaled',
@@ -409,7 +411,7 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
                                               f"memory {_gib(est['bytes'])} > limit "
                                               f"{_gib(limit)} ({est['detail']})",
                 'memory_estimate_bytes': est['bytes'], 'memory_limit_bytes': limit}
-    scaled = _scaled_certificate(problem, reform, K, margin)
+    scaled = _scaled_certificate(problem, reform, K, margin, cliques)
     if scaled['certified']:
         return scaled
     plain = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
@@ -433,7 +435,7 @@ def lmi_conditioning(reform: Reformulation, K: Sequence[np.ndarray]) -> dict:
     uncontrollable pair, a very non-normal closed loop) and of ``K``."""
     W = lyapunov_weight(reform, K)
     Phat = solve_phat(reform, K)
-    d = diagonal_scaling(reform, K)
+    d = diagonal_scaling(reform, K, Phat)
     Ws = W * d[:, None] * d[None, :]
     AK = block_diag(*closed_loops(reform, K))
     return {'cond_W': float(np.linalg.cond(W)), 'cond_W_scaled': float(np.linalg.cond(Ws)),
@@ -444,7 +446,8 @@ def lmi_conditioning(reform: Reformulation, K: Sequence[np.ndarray]) -> dict:
 
 
 def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
-                        K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+                        K: Sequence[np.ndarray], margin: float = 1e-7,
+                        cliques: Sequence[np.ndarray] | None = None) -> dict:
     """The chordal Farkas SDP in the coordinates of :func:`diagonal_scaling`, checked in numpy
     in the original coordinates.
 
@@ -457,11 +460,13 @@ def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
     always): no solution within that factor of ``Phat`` on its diagonal."""
     from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
 
-    d = diagonal_scaling(reform, K)
+    Phat = solve_phat(reform, K)
+    d = diagonal_scaling(reform, K, Phat)
     rs, Ks = scaled_coordinates(reform, K, d)
     ev = chordal_infeasibility_certificate(problem, rs, Ks, margin=margin)
     nh = reform.T.shape[0]
-    Phat = solve_phat(reform, K)
+    if cliques is None:
+        cliques = chordal_cliques(lmi_pattern(problem, reform, K))
     threshold = INFEASIBLE_TRACE_FACTOR * float(np.sum(d ** 2 * np.diag(Phat)))
     out = {'certified': False, 'coordinates': 'scaled', 'threshold': threshold,
            'scaling': d.tolist()}
@@ -472,7 +477,7 @@ def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
         x, y = map(int, k.split(','))
         Z[x, y] = Z[y, x] = v * d[x] * d[y]
     z_min = min(float(np.linalg.eigvalsh(Z[np.ix_(c, c)]).min())
-                for c in chordal_cliques(lmi_pattern(problem, reform, K)))
+                for c in cliques)
     AK = block_diag(*closed_loops(reform, K))
     G = AK @ Z @ AK.T - Z
     g_min = min(float(np.linalg.eigvalsh(

@@ -23,6 +23,7 @@ Attribution (the ``x_ij`` are virtual, so each node must reconstruct its ``xbar_
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -265,15 +266,26 @@ class VehicleController:
         return stage_cost(self.config, dx, du)
 
 
+@functools.cache
+def stage_weights(config: ControllerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The plant-wide stage weights ``(Q, R)`` of the closed-loop cost: ``Q = sum_i rho_i C_i'
+    Qy C_i`` on the 7 states, ``R = diag(rho_i r)`` on the 4 torques (read-only; computed once
+    per configuration)."""
+    Qy = np.diag(config.output_weights)
+    Q = sum(config.rho[i] * output_matrix(i, tuple(config.outputs)).T @ Qy
+            @ output_matrix(i, tuple(config.outputs)) for i in range(len(config.rho)))
+    Q = 0.5 * (Q + Q.T)
+    R = np.diag([config.rho[i] * config.input_weight for i in range(len(config.rho))])
+    Q.flags.writeable = R.flags.writeable = False
+    return Q, R
+
+
 def stage_cost(config: ControllerConfig, dx: np.ndarray, du: np.ndarray) -> float:
     """``sum_i rho_i (y_i' Qy_i y_i + R_i du_i^2)`` with ``y_i = C_i dx``: the closed-loop
     cost every strategy is scored with (the same for all, computed from measurements)."""
-    Qy = np.diag(config.output_weights)
-    total = 0.0
-    for i in range(len(config.rho)):
-        y = output_matrix(i, tuple(config.outputs)) @ np.asarray(dx, float)
-        total += config.rho[i] * (y @ Qy @ y + config.input_weight * float(du[i]) ** 2)
-    return float(total)
+    Q, R = stage_weights(config)
+    dx, du = np.asarray(dx, float), np.asarray(du, float)
+    return float(dx @ Q @ dx + du @ R @ du)
 
 
 class Estimator:
