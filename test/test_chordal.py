@@ -84,17 +84,21 @@ def test_sparse_infeasible_problem_is_refused_with_a_chordal_farkas_certificate(
     M = 20                                      # nhat = 58: the chordal route
     p = neighbour_plant(M, coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2))
     r = Reformulation.of(p)
-    with pytest.raises(InfeasibleDesignError, match='chordal') as info:
+    with pytest.raises(InfeasibleDesignError, match='spectral radius') as info:
         DnCDesign.build(p, [1.0] * M, [1.0] * M)
-    ev = info.value.evidence
-    assert ev['certified'] and ev['chordal']
-    # numpy: the partial Z's clique blocks are PSD (Grone: a PSD completion exists); the G_i
-    # and <Z, W> need only its entries; the (weighted) bound exceeds 1e3 times Phat's
+    ev = info.value.evidence            # a block A_ij that is not Schur: decided at once
+    assert ev['certified'] and ev['kind'] == 'block_radius'
+    assert [a['route'] for a in info.value.attempts] == ['block-radius']
     K = terminal_gains(r, [1.0] * M, [1.0] * M)
     check_farkas(p, r, K, ev)
-    # the dense certificate agrees on this size, in the original coordinates
+    # the SDP certificates agree: the chordal one (numpy: the partial Z's clique blocks are
+    # PSD, Grone: a PSD completion exists; the G_i and <Z, W> need only its entries; the
+    # bound exceeds 1e3 times Phat's), with either objective, and the dense one
+    for objective in ('weight', 'centre'):
+        cev = chordal_infeasibility_certificate(p, r, K, objective=objective)
+        assert cev['certified'] and cev['chordal'] and cev['rounding_bound'] > 0
+        check_farkas(p, r, K, cev)
     assert infeasibility_certificate(p, r, K)['certified']
-    assert chordal_infeasibility_certificate(p, r, K)['certified']
 
 
 @pytest.mark.slow
@@ -102,17 +106,20 @@ def test_neighbour_plant_with_data_at_1e10_is_decided():
     """M = 64 with strong coupling: nearly uncontrollable pairs in a virtual subsystem (two
     neighbour modes 1.1428 and 1.1429 on one input) give LQR gains ~7e4, W up to 9e9, Phat
     up to 1e11. The Farkas SDP fails in the original coordinates; in the scaled ones it
-    certifies (checked here in numpy, in the original coordinates)."""
-    from dnc_mpc_ros.core.terminal import InfeasibleDesignError, lmi_conditioning
+    certifies (checked here in numpy, in the original coordinates). The design itself is
+    refused before any SDP: a block A_ij of the closed loop has spectral radius ~7e4."""
+    from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, _scaled_certificate,
+                                           lmi_conditioning)
     M = 64
     p = neighbour_plant(M, coupling=0.9, a_neighbour=(1.0, 1.3), b_neighbour=(0.8, 1.2))
     r = Reformulation.of(p)
     K = terminal_gains(r, [1.0] * M, [1.0] * M)
     assert lmi_conditioning(r, K)['W_max_eig'] > 1e9
-    with pytest.raises(InfeasibleDesignError, match='chordal') as info:
+    with pytest.raises(InfeasibleDesignError, match='spectral radius') as info:
         DnCDesign.build(p, [1.0] * M, [1.0] * M)
-    ev = info.value.evidence
-    assert ev['coordinates'] == 'scaled' and ev['chordal']
-    assert check_farkas(p, r, K, ev) >= 10 * ev['threshold']
-    # one certificate for the whole chain (not one per route): the first route decides
     assert [a['outcome'] for a in info.value.attempts] == ['infeasible']
+    assert info.value.evidence['block']['spectral_radius'] > 1e4
+    check_farkas(p, r, K, info.value.evidence)
+    ev = _scaled_certificate(p, r, K)
+    assert ev['certified'] and ev['coordinates'] == 'scaled' and ev['chordal']
+    assert check_farkas(p, r, K, ev) >= 10 * ev['threshold']

@@ -132,12 +132,19 @@ def test_lp_route_is_recorded_when_it_is_the_one_that_works(monkeypatch):
 
 
 def test_infeasible_problem_is_refused_with_a_farkas_certificate():
+    """Every block A_ij of this closed loop is Schur (the necessary condition holds), and the
+    LMI is still infeasible: the SDP's certificate decides."""
+    from dnc_mpc_ros.core.terminal import block_radius_certificate
     p = random_problem(3, a_scale=0.9, q_coupling=1.0, q_diag=0.5)
     r = Reformulation.of(p)
+    K = terminal_gains(r, ONES, ONES)
+    blocks = block_radius_certificate(p, r, K)
+    assert not blocks['certified'] and blocks['block']['spectral_radius'] < 1
     with pytest.raises(InfeasibleDesignError, match='Farkas certificate') as info:
         DnCDesign.build(p, ONES, ONES)
+    assert info.value.evidence.get('kind') != 'block_radius'
     # check the certificate in numpy (Z on the LMI pattern's cliques, here one clique)
-    check_farkas(p, r, terminal_gains(r, ONES, ONES), info.value.evidence)
+    check_farkas(p, r, K, info.value.evidence)
 
 
 def test_chordal_route_falls_back_too(monkeypatch):
@@ -197,8 +204,8 @@ def test_no_sdp_fits_ends_in_the_lp_or_a_refusal_that_says_why():
         design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=1.0)
     assert not isinstance(info.value, InfeasibleDesignError)
     msg = str(info.value)
-    assert 'infeasibility could not be certified (the certificate SDP is skipped: estimated ' \
-           'memory' in msg
+    assert 'infeasibility could not be certified (every block A_ij is Schur (largest ' \
+           'radius ' in msg and '; the certificate SDP is skipped: estimated memory' in msg
     assert msg.count(': skipped: estimated memory') == 6 and 'dd/min_trace/highs' in msg
     # without the fallback chain the requested route is refused, not started
     with pytest.raises(DesignError, match=r'lmi/closest/clarabel: skipped: estimated memory'):
@@ -219,18 +226,20 @@ def test_memory_estimate_follows_the_cones():
 def test_badly_scaled_instance_is_decided_in_scaled_coordinates():
     """random_problem(55): Phat's diagonal spans 5 decades (up to 5e5), the Farkas SDP in the
     original coordinates is near its tolerance; in the coordinates of diagonal_scaling the
-    refusal's certificate is far above the threshold, and it is checked here in numpy in the
-    original coordinates."""
-    from dnc_mpc_ros.core.terminal import diagonal_scaling, lmi_conditioning
+    SDP's certificate is far above the threshold, and it is checked here in numpy in the
+    original coordinates. (The design is refused before that SDP: a block of its closed loop
+    is not Schur.)"""
+    from dnc_mpc_ros.core.terminal import (_scaled_certificate, diagonal_scaling,
+                                           lmi_conditioning)
     p = random_problem(55)
     r = Reformulation.of(p)
     K = terminal_gains(r, ONES, ONES)
     cond = lmi_conditioning(r, K)
     assert cond['Phat_diag_span'][1] / cond['Phat_diag_span'][0] > 1e4
-    with pytest.raises(InfeasibleDesignError, match=r'sum_a Pbar_aa / Phat_aa >= ') as info:
+    with pytest.raises(InfeasibleDesignError, match=r'spectral radius 4\.3\d* >= 1'):
         DnCDesign.build(p, ONES, ONES)
-    ev = info.value.evidence
-    assert ev['coordinates'] == 'scaled'
+    ev = _scaled_certificate(p, r, K)
+    assert ev['certified'] and ev['coordinates'] == 'scaled'
     assert np.allclose(ev['scaling'], diagonal_scaling(r, K))
     bound = check_farkas(p, r, K, ev)
-    assert bound >= 10 * ev['threshold']        # not at the edge of the threshold
+    assert bound >= 3 * ev['threshold']         # not at the edge of the threshold

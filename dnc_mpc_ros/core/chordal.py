@@ -170,17 +170,30 @@ def design_lmi_chordal(problem: DistributedProblem, reform: Reformulation,
 
 
 def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
-                                      K: Sequence[np.ndarray], margin: float = 1e-7) -> dict:
+                                      K: Sequence[np.ndarray], margin: float = 1e-7,
+                                      objective: str = 'weight') -> dict:
     """The Farkas certificate of :func:`~dnc_mpc_ros.core.terminal.infeasibility_certificate`
     on the chordal pattern: ``Z`` only on the entries of the cliques, each clique's block
     ``>= 0`` (so, by Grone's theorem, ``Z`` has a PSD completion; ``L(P)`` and the ``G_i`` only
-    see the pattern's entries, so the completion is never needed). Checked in numpy: the
-    solver's ``Z`` is shifted by ``delta I`` until every clique block is PSD, then ``G_i`` and
-    the bound ``trace(Pbar) >= (<Z, W> + margin trace Z) / eps`` are recomputed from it."""
+    see the pattern's entries, so the completion is never needed), ``trace Z = 1``.
+
+    ``objective``: ``'weight'`` maximizes ``<Z, W>``; ``'centre'`` maximizes ``t`` with every
+    clique block and every ``G_i`` (divided by its map's largest coefficient) ``>= t I``,
+    the alternative of the homogeneous problem (``Abar_K' Pbar Abar_K - Pbar < 0`` has a
+    structured solution iff eq. (24) ``requirement1`` has one: ``W >= 0`` and the LMI is
+    homogeneous in ``P``). ``W`` is left out of that SDP, whose solution stays away from
+    the cones' boundaries when the problem is far from feasible and at their centre
+    (``t ~ 0``) when it is marginal; on ill-conditioned data it certifies where the first
+    objective's ``Z`` (pressed onto a face by ``W``) is not accurate enough.
+
+    Checked in numpy (:func:`_check_farkas`), with the floating-point rounding of the
+    check's own products and eigenvalues bounded and charged against the certificate."""
     import cvxpy as cp
 
     from .terminal import INFEASIBLE_TRACE_FACTOR
 
+    if objective not in ('weight', 'centre'):
+        raise ModelError('objective', f"must be 'weight' or 'centre', got {objective!r}")
     W = lyapunov_weight(reform, K)
     scale = float(max(1.0, np.abs(np.linalg.eigvalsh(W)).max()))
     AK = block_diag(*closed_loops(reform, K))
@@ -198,14 +211,17 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
         return ent[(x, y) if x <= y else (y, x)]
 
     z = cp.Variable(ne)
+    tv = cp.Variable() if objective == 'centre' else None
     cons = []
+    Z_maps = []
     for c in cliques:                      # Z_C as a linear map of z
         nc = len(c)
         rows = [s + t * nc for t in range(nc) for s in range(nc)]
         cols = [key(int(c[s]), int(c[t])) for t in range(nc) for s in range(nc)]
         Mc = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(nc * nc, ne))
+        Z_maps.append((nc, Mc))
         Zc = cp.reshape(Mc @ z, (nc, nc), order='F')
-        cons.append(0.5 * (Zc + Zc.T) >> 0)
+        cons.append(0.5 * (Zc + Zc.T) >> (0 if tv is None else tv * np.eye(nc)))
     AKs = sp.csr_matrix(AK)
     G_maps = []
     for ix in idx:                         # G_i = S_i (AK Z AK' - Z) S_i' as a map of z
@@ -225,51 +241,33 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
                 vals.append(-1.0)
         Mg = sp.csr_matrix((vals, (rows, cols)), shape=(ni * ni, ne))
         G_maps.append((ni, Mg))
-        # the same cone constraint divided by its largest coefficient (c G_i >= 0 iff G_i >= 0
-        # for c > 0): with a nearly uncontrollable pair Abar_K has entries ~7e4, the map ~5e9,
-        # and Clarabel stops at its first iteration on the unscaled form
-        Gi = cp.reshape((Mg / max(abs(Mg).max(), 1e-300)) @ z, (ni, ni), order='F')
-        cons.append(0.5 * (Gi + Gi.T) >> 0)
+        # 'weight': the same cone constraint divided by its largest coefficient (c G_i >= 0
+        # iff G_i >= 0 for c > 0): with a nearly uncontrollable pair Abar_K has entries ~7e4,
+        # the map ~5e9, and Clarabel stops at its first iteration on the unscaled form.
+        # 'centre': G_i itself, so that t measures Z's blocks and the G_i alike (divided,
+        # random_problem(26)'s best Z misses the certificate by 1e-9 instead of 6e-11)
+        gscale = 1.0 if tv is not None else max(abs(Mg).max(), 1e-300)
+        Gi = cp.reshape((Mg / gscale) @ z, (ni, ni), order='F')
+        cons.append(0.5 * (Gi + Gi.T) >> (0 if tv is None else tv * np.eye(ni)))
     diag = np.zeros(ne)
     wv = np.zeros(ne)                       # <Z, W> = sum over entries, off-diagonal twice
     for (x, y), e in ent.items():
         diag[e] = 1.0 if x == y else 0.0
         wv[e] = W[x, y] * (1.0 if x == y else 2.0)
     cons.append(diag @ z == 1.0)
-    prob = cp.Problem(cp.Maximize(wv @ z / scale), cons)
+    prob = cp.Problem(cp.Maximize(wv @ z / scale if tv is None else tv), cons)
     threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(solve_phat(reform, K))))
 
-    def clique_min(v):
-        out = np.inf
-        for c in cliques:
-            Zc = np.array([[v[key(int(a), int(b))] for b in c] for a in c])
-            out = min(out, float(np.linalg.eigvalsh(Zc).min()))
-        return out
-
     def check(zv: np.ndarray) -> dict:
-        """numpy, independent of the solver: shift until every clique block is PSD,
-        recompute G_i and the bound"""
-        delta = max(0.0, -clique_min(zv))
-        if delta > 0:
-            zv = zv + (delta * (1.0 + 1e-6) + 1e-15) * diag
-        zv = zv / float(diag @ zv)
-        g_min = min(float(np.linalg.eigvalsh(
-            0.5 * ((Mg @ zv).reshape(ni, ni, order='F') + (Mg @ zv).reshape(ni, ni, order='F').T)
-        ).min()) for ni, Mg in G_maps)
-        zw = float(wv @ zv)
-        eps = max(0.0, -g_min)
-        bound = (zw + margin * scale) / eps if eps > 0 else float('inf')
-        certified = zw > 0 and bound >= threshold and clique_min(zv) >= 0.0
-        return {'certified': bool(certified),
-                'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
-                'Z_min_eig': clique_min(zv), 'G_min_eig': g_min, 'Z_dot_W': zw,
-                'trace_lower_bound': float(bound), 'threshold': threshold,
-                'cliques': len(cliques), 'nhat': nh, 'chordal': True,
-                'Z_entries': {f'{x},{y}': float(zv[e]) for (x, y), e in ent.items()}}
+        ev = _check_farkas(zv, Z_maps, G_maps, diag, wv, margin * scale, threshold)
+        zc = ev.pop('z')
+        return dict(ev, cliques=len(cliques), nhat=nh, chordal=True, objective=objective,
+                    Z_entries={f'{x},{y}': float(zc[e]) for (x, y), e in ent.items()})
 
     # Clarabel, then SCS with a short budget, then SCS continued (warm) to its full budget;
     # the first answer whose numpy check certifies is returned, else the best one
     reasons, best = [], None
+    tag = 'centred, ' if objective == 'centre' else ''
     for name, budget in (('clarabel', None), ('scs', CERTIFICATE_SCS_SHORT_ITERS), ('scs', None)):
         solver, opts = _SDP_SOLVERS[name]
         opts = dict(opts)
@@ -281,18 +279,70 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
                 warnings.simplefilter('ignore', UserWarning)
                 prob.solve(solver=getattr(cp, solver), warm_start=name == 'scs', **opts)
         except cp.error.SolverError as exc:
-            reasons.append(f'chordal certificate SDP ({label}) failed: {exc}')
+            reasons.append(f'chordal certificate SDP ({tag}{label}) failed: {exc}')
             continue
         if z.value is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            reasons.append(f'chordal certificate SDP ({label}) {prob.status}')
+            reasons.append(f'chordal certificate SDP ({tag}{label}) {prob.status}')
             continue
         ev = check(np.array(z.value, dtype=float))
         ev['solver'] = label
         if ev['certified']:
             return ev
-        reasons.append(f"chordal certificate SDP ({label}): {ev['reason']}")
+        reasons.append(f"chordal certificate SDP ({tag}{label}): {ev['reason']}")
         if best is None or ev['trace_lower_bound'] > best['trace_lower_bound']:
             best = ev
     if best is None:
         return {'certified': False, 'reason': '; '.join(reasons), 'threshold': threshold}
     return dict(best, reason='; '.join(reasons))
+
+
+def _check_farkas(zv: np.ndarray, Z_maps, G_maps, diag: np.ndarray, wv: np.ndarray,
+                  m: float, threshold: float) -> dict:
+    """The numpy check of a Farkas ``z`` (the entries of ``Z`` on the cliques), independent
+    of the solver, with floating-point rounding bounded.
+
+    ``Z`` is shifted by ``delta I`` until every clique block's smallest computed eigenvalue
+    is at least the eigensolver's error bound (``4 n u ||Z_C||_F``, ``u`` the unit
+    roundoff), so the blocks are PSD in exact arithmetic; ``trace Z = 1``. Each ``G_i =
+    M_i z`` is computed in floating point: the error of an entry is at most ``gamma (|M_i|
+    |z|)`` (``gamma = (k + 2) u``, ``k`` the largest number of terms in a row: the products
+    ``Abar_K,xa Abar_K,yb`` of the map and the sum), and of its smallest eigenvalue at most
+    that error matrix's Frobenius norm plus ``4 n u ||G_i||_F``; ``eps`` is the computed
+    ``-min eig G_i`` plus that bound, and ``<Z, W>`` is lowered by its own bound. Then every
+    solution has ``trace(Pbar) >= (<Z, W> + m) / eps`` (``Pbar >= m I``, so ``<Z, m I> =
+    m``), and the certificate counts when that reaches ``threshold``."""
+    u = np.finfo(float).eps / 2
+
+    def clique_blocks(v):
+        return [0.5 * (b + b.T) for b in ((Mc @ v).reshape(nc, nc, order='F')
+                                          for nc, Mc in Z_maps)]
+
+    def clique_min(v):
+        return min(float(np.linalg.eigvalsh(b).min()) - 4 * b.shape[0] * u * np.linalg.norm(b)
+                   for b in clique_blocks(v))
+    zv = np.asarray(zv, dtype=float)
+    zv = zv / float(diag @ zv)
+    delta = max(0.0, -clique_min(zv))
+    if delta > 0:
+        zv = zv + 2.0 * delta * diag
+        zv = zv / float(diag @ zv)
+    z_min = clique_min(zv)
+    g_min, g_err = np.inf, 0.0
+    for ni, Mg in G_maps:
+        Gi = (Mg @ zv).reshape(ni, ni, order='F')
+        Gi = 0.5 * (Gi + Gi.T)
+        k = int(np.diff(Mg.indptr).max()) if Mg.nnz else 0
+        err = (abs(Mg) @ np.abs(zv)).reshape(ni, ni, order='F')
+        bound = (k + 2) * u * float(np.linalg.norm(err)) + 4 * ni * u * float(np.linalg.norm(Gi))
+        lam = float(np.linalg.eigvalsh(Gi).min())
+        if lam - bound < g_min:
+            g_min, g_err = lam - bound, bound
+    zw_err = (len(zv) + 2) * u * float(np.abs(wv) @ np.abs(zv))
+    zw = float(wv @ zv) - zw_err
+    eps = max(0.0, -g_min)
+    bound = (zw + m) / eps if eps > 0 else float('inf')
+    certified = zw > 0 and bound >= threshold and z_min >= 0.0
+    return {'certified': bool(certified),
+            'reason': 'ok' if certified else f'bound {bound:.3g} below {threshold:.3g}',
+            'Z_min_eig': z_min, 'G_min_eig': g_min, 'rounding_bound': g_err, 'Z_dot_W': zw,
+            'trace_lower_bound': float(bound), 'threshold': threshold, 'z': zv}

@@ -382,10 +382,98 @@ def design_scaled(design_fn, problem: DistributedProblem, reform: Reformulation,
         raise NumericalDesignError(f"{info['route']}: {exc}") from exc
 
 
+def local_blocks(problem: DistributedProblem, reform: Reformulation) -> list[tuple]:
+    """``(i, j, rows)`` for every pair with ``n_ij > 0``: ``rows`` are the indices in ``xbar``
+    of ``x_ij``, subsystem ``i``'s states inside virtual subsystem ``j``."""
+    out = []
+    for i, ix in enumerate(_subsystem_Pbar_maps(problem, reform)):
+        for j, sl in enumerate(reform.slices):
+            rows = np.array([a for a in ix if sl.start <= a < sl.stop], dtype=int)
+            if rows.size:
+                out.append((i, j, rows))
+    return out
+
+
+def block_radius_certificate(problem: DistributedProblem, reform: Reformulation,
+                             K: Sequence[np.ndarray],
+                             cliques: Sequence[np.ndarray] | None = None) -> dict:
+    """A necessary condition of eq. (24) ``requirement1``, decided exactly: every block
+    ``A_ij = Abar_K[x_ij, x_ij]`` (virtual subsystem ``j``'s closed loop eq. (19)
+    ``identity`` on subsystem ``i``'s states ``x_ij``) must be Schur.
+
+    Why: on the rows and columns of ``x_ij``, ``(Abar_K' Pbar Abar_K)`` is a sum of PSD terms,
+    one per subsystem of virtual subsystem ``j`` (``Abar_K`` is block diagonal by virtual
+    subsystem, ``Pbar`` by subsystem), one of them ``A_ij' X A_ij`` with ``X = rho_i P_i``'s
+    block on ``x_ij``. So ``L(P) < 0`` needs ``A_ij' X A_ij - X < 0`` with ``X > 0``, a
+    Lyapunov inequality that has no solution when ``A_ij``'s spectral radius is ``>= 1``.
+    The Farkas ``Z`` of it is ``Re(w w^H)`` on ``x_ij`` (``A_ij w = lambda w``, ``|lambda| >=
+    1``): ``G_i = (|lambda|^2 - 1) Z`` there and ``G_k >= 0`` for every other subsystem, all
+    ``>= 0`` exactly; it is checked in numpy (:func:`dense_farkas_check`, rounding charged)
+    like any other.
+
+    The decision is the radius itself, with the eigensolver's error bounded (Bauer-Fike:
+    ``|lambda - lambda~| <= cond(V) 4 n u ||A_ij||_F``, exact for a ``1 x 1`` block): it
+    counts when the radius less that bound is still ``>= 1``. ``trace_lower_bound`` is the
+    Farkas bound of the same ``Z`` in floating point (all rounding charged), for the record:
+    the statement itself holds for every ``P_i``, with no bound on their size.
+
+    Returns the evidence of the block with the largest radius (``certified`` when it counts;
+    ``block``: ``i``, ``j``, the rows, the radius, the error bound), else
+    ``certified=False`` with the largest radius found."""
+    from .chordal import chordal_cliques, lmi_pattern
+
+    u = np.finfo(float).eps / 2
+    AK = block_diag(*closed_loops(reform, K))
+    nh = AK.shape[0]
+    best = None
+    for i, j, rows in local_blocks(problem, reform):
+        A = AK[np.ix_(rows, rows)]
+        lam, V = np.linalg.eig(A)
+        k = int(np.argmax(np.abs(lam)))
+        if len(rows) == 1:
+            err = 0.0
+        else:
+            err = float(np.linalg.cond(V)) * 4 * len(rows) * u * float(np.linalg.norm(A))
+        if best is None or abs(lam[k]) - err > best[0] - best[1]:
+            best = (float(abs(lam[k])), err, i, j, rows, V[:, k])
+    radius, err, i, j, rows, w = best
+    threshold = INFEASIBLE_TRACE_FACTOR * max(1.0, float(np.trace(solve_phat(reform, K))))
+    out = {'certified': False, 'kind': 'block_radius', 'threshold': threshold,
+           'block': {'subsystem': i, 'virtual_subsystem': j, 'rows': rows.tolist(),
+                     'spectral_radius': radius, 'radius_error_bound': err}}
+    if not radius - err >= 1.0:
+        return dict(out, reason=f'every block A_ij is Schur (largest radius {radius:.6g}, '
+                                f'subsystem {i} in virtual subsystem {j})')
+    if cliques is None:
+        cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    Zb = np.real(np.outer(w, np.conj(w)))
+    Z = np.zeros((nh, nh))
+    Z[np.ix_(rows, rows)] = Zb / np.trace(Zb)
+    chk = dense_farkas_check(Z, AK, lyapunov_weight(reform, K),
+                             _subsystem_Pbar_maps(problem, reform), cliques)
+    eps = max(0.0, -chk['G_min_eig'])
+    zw = chk['Z_dot_W']
+    bound = zw / eps if eps > 0 else float('inf')
+    certified = zw > 0 and chk['Z_min_eig'] >= 0.0
+    Z = chk['Z']
+    statement = (f'the closed loop of virtual subsystem {j} on subsystem {i}\'s states (rows '
+                 f'{rows.tolist()} of xbar) has spectral radius {radius:.6g} >= 1, so no '
+                 f'P_i of any size satisfies eq. (24) on those rows (Z from its eigenvector; '
+                 f'its floating-point bound: trace(Pbar) >= {bound:.3g})')
+    return dict(out, certified=bool(certified),
+                reason='ok' if certified else f'<Z, W> = {zw:.3g} is not positive',
+                statement=statement, Z_min_eig=chk['Z_min_eig'], G_min_eig=chk['G_min_eig'],
+                rounding_bound=chk['rounding_bound'], Z_dot_W=zw, trace_lower_bound=bound,
+                nhat=nh, chordal=True,
+                Z_entries={f'{x},{y}': float(Z[x, y]) for x in rows for y in rows if x <= y})
+
+
 def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
                        K: Sequence[np.ndarray], margin: float = 1e-7,
                        memory_limit: float | None = None) -> dict:
-    """The Farkas certificate the design uses: on the chordal pattern
+    """The Farkas certificate the design uses: first the exact one of
+    :func:`block_radius_certificate` (a block ``A_ij`` of the closed loop that is not Schur),
+    then the SDP's on the chordal pattern
     (:func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`: only the cliques'
     entries of ``Z``, sparse maps) when its largest clique has at most
     :data:`DENSE_CERTIFICATE_MAX_NHAT` states and its SDP's memory estimate
@@ -395,33 +483,47 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
     Tried first in the coordinates of :func:`diagonal_scaling` (:func:`_scaled_certificate`:
     the solver's ``Z`` mapped back and checked in numpy in the original coordinates; the
     bound is then on ``sum_a Pbar_aa / Phat_aa``), then in the original ones (the bound on
-    ``trace(Pbar)``). Not certified: the evidence of the stronger attempt, with both reasons
-    and the conditioning of the data (``conditioning``)."""
+    ``trace(Pbar)``), each first with the SDP's objective ``<Z, W>`` and then centred
+    (``objective='centre'`` of
+    :func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`). Not certified:
+    the evidence of the strongest attempt, with every reason and the conditioning of the
+    data (``conditioning``)."""
     from .chordal import chordal_cliques, chordal_infeasibility_certificate, lmi_pattern
 
     cliques = chordal_cliques(lmi_pattern(problem, reform, K))
+    blocks = block_radius_certificate(problem, reform, K, cliques)
+    if blocks['certified']:
+        return blocks
     biggest = max(len(c) for c in cliques)
     if biggest > DENSE_CERTIFICATE_MAX_NHAT:
-        return {'certified': False, 'reason': f'the certificate SDP is skipped: a clique of '
-                                              f'{biggest} > {DENSE_CERTIFICATE_MAX_NHAT} states'}
+        return {'certified': False, 'reason': f"{blocks['reason']}; the certificate SDP is "
+                                              f'skipped: a clique of {biggest} > '
+                                              f'{DENSE_CERTIFICATE_MAX_NHAT} states'}
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     est = sdp_memory_estimate(problem, reform, cliques, 'certificate', 'clarabel')
     if est['bytes'] > limit:
-        return {'certified': False, 'reason': f"the certificate SDP is skipped: estimated "
+        return {'certified': False, 'reason': f"{blocks['reason']}; the certificate SDP is "
+                                              f"skipped: estimated "
                                               f"memory {_gib(est['bytes'])} > limit "
                                               f"{_gib(limit)} ({est['detail']})",
                 'memory_estimate_bytes': est['bytes'], 'memory_limit_bytes': limit}
-    scaled = _scaled_certificate(problem, reform, K, margin, cliques)
-    if scaled['certified']:
-        return scaled
-    plain = chordal_infeasibility_certificate(problem, reform, K, margin=margin)
-    if plain['certified']:
-        return plain
-    ratio = [_bound(ev) / ev['threshold'] if ev.get('threshold') else 0.0
-             for ev in (scaled, plain)]
-    best = scaled if ratio[0] >= ratio[1] else plain
-    return dict(best, reason=f"scaled coordinates: {scaled['reason']}; original coordinates: "
-                             f"{plain['reason']}", conditioning=lmi_conditioning(reform, K))
+    tried = []
+    for objective in ('weight', 'centre'):
+        for coords in ('scaled', 'original'):
+            if coords == 'scaled':
+                ev = _scaled_certificate(problem, reform, K, margin, cliques, objective)
+            else:
+                ev = chordal_infeasibility_certificate(problem, reform, K, margin=margin,
+                                                       objective=objective)
+            if ev['certified']:
+                return ev
+            tried.append((f"{coords} coordinates{', centred' if objective == 'centre' else ''}"
+                          , ev))
+    best = max((ev for _, ev in tried),
+               key=lambda ev: _bound(ev) / ev['threshold'] if ev.get('threshold') else 0.0)
+    return dict(best, reason='; '.join([blocks['reason']] + [f"{name}: {ev['reason']}"
+                                                             for name, ev in tried]),
+                conditioning=lmi_conditioning(reform, K))
 
 
 def _bound(ev: dict) -> float:
@@ -447,9 +549,12 @@ def lmi_conditioning(reform: Reformulation, K: Sequence[np.ndarray]) -> dict:
 
 def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
                         K: Sequence[np.ndarray], margin: float = 1e-7,
-                        cliques: Sequence[np.ndarray] | None = None) -> dict:
-    """The chordal Farkas SDP in the coordinates of :func:`diagonal_scaling`, checked in numpy
-    in the original coordinates.
+                        cliques: Sequence[np.ndarray] | None = None,
+                        objective: str = 'weight') -> dict:
+    """The chordal Farkas SDP (``objective`` of
+    :func:`~dnc_mpc_ros.core.chordal.chordal_infeasibility_certificate`) in the coordinates
+    of :func:`diagonal_scaling`, checked in numpy in the original coordinates
+    (:func:`dense_farkas_check`, rounding bounded).
 
     ``Z = D Z_z D`` (only the cliques' entries; each clique block is PSD iff the scaled one
     is); ``G_i = S_i (Abar_K Z Abar_K' - Z) S_i'`` from it, and ``eps = -min_i min eig(D_i^-1
@@ -463,40 +568,88 @@ def _scaled_certificate(problem: DistributedProblem, reform: Reformulation,
     Phat = solve_phat(reform, K)
     d = diagonal_scaling(reform, K, Phat)
     rs, Ks = scaled_coordinates(reform, K, d)
-    ev = chordal_infeasibility_certificate(problem, rs, Ks, margin=margin)
+    ev = chordal_infeasibility_certificate(problem, rs, Ks, margin=margin, objective=objective)
     nh = reform.T.shape[0]
     if cliques is None:
         cliques = chordal_cliques(lmi_pattern(problem, reform, K))
     threshold = INFEASIBLE_TRACE_FACTOR * float(np.sum(d ** 2 * np.diag(Phat)))
     out = {'certified': False, 'coordinates': 'scaled', 'threshold': threshold,
-           'scaling': d.tolist()}
+           'scaling': d.tolist(), 'objective': objective}
     if 'Z_entries' not in ev:
         return dict(out, reason=ev['reason'])
     Z = np.zeros((nh, nh))
     for k, v in ev['Z_entries'].items():
         x, y = map(int, k.split(','))
         Z[x, y] = Z[y, x] = v * d[x] * d[y]
-    z_min = min(float(np.linalg.eigvalsh(Z[np.ix_(c, c)]).min())
-                for c in cliques)
-    AK = block_diag(*closed_loops(reform, K))
-    G = AK @ Z @ AK.T - Z
-    g_min = min(float(np.linalg.eigvalsh(
-        0.5 * (G[np.ix_(ix, ix)] + G[np.ix_(ix, ix)].T) / np.outer(d[ix], d[ix])).min())
-        for ix in _subsystem_Pbar_maps(problem, reform))
-    zw = float(np.sum(lyapunov_weight(reform, K) * Z))
-    eps = max(0.0, -g_min)
+    chk = dense_farkas_check(Z, block_diag(*closed_loops(reform, K)),
+                             lyapunov_weight(reform, K), _subsystem_Pbar_maps(problem, reform),
+                             cliques, d)
+    eps = max(0.0, -chk['G_min_eig'])
+    zw = chk['Z_dot_W']
     bound = zw / eps if eps > 0 else float('inf')
-    certified = zw > 0 and z_min >= 0.0 and bound >= threshold
+    certified = zw > 0 and chk['Z_min_eig'] >= 0.0 and bound >= threshold
     statement = (f'sum_a Pbar_aa / Phat_aa >= {bound:.3g} for any solution ({bound / nh:.3g} '
                  f'times the value {nh} of Phat)')
+    Z = chk['Z']
     return dict(out, certified=bool(certified),
                 reason='ok' if certified else (f'weighted bound {bound:.3g} below '
                                                f'{threshold:.3g}'),
-                Z_min_eig=z_min, G_min_eig=g_min, Z_dot_W=zw, weighted_trace_lower_bound=bound,
-                statement=statement, chordal=True,
+                Z_min_eig=chk['Z_min_eig'], G_min_eig=chk['G_min_eig'],
+                rounding_bound=chk['rounding_bound'], Z_dot_W=zw,
+                weighted_trace_lower_bound=bound, statement=statement, chordal=True,
                 cliques=ev.get('cliques'), nhat=nh, solver=ev.get('solver'),
                 Z_entries={f'{x},{y}': float(Z[x, y]) for x, y in
                            (map(int, k.split(',')) for k in ev['Z_entries'])})
+
+
+def dense_farkas_check(Z: np.ndarray, AK: np.ndarray, W: np.ndarray, idx, cliques,
+                       d: np.ndarray | None = None) -> dict:
+    """Rigorous numpy bounds for a Farkas ``Z`` (given on the ``cliques``' entries; the others
+    are not used), with the floating-point rounding of the check itself charged.
+
+    Each clique block of ``Z`` must have its smallest computed eigenvalue above the
+    eigensolver's error bound (``4 n u ||Z_C||_F``, ``u`` the unit roundoff), else ``Z`` is
+    shifted by ``delta I`` until it has (exactly PSD blocks); ``G = Abar_K Z Abar_K' - Z``
+    is computed with an entrywise error of at most ``(2 nhat + 2) u (|Abar_K| |Z|
+    |Abar_K|' + |Z|)``, and ``G_min_eig`` is a lower bound on ``min_i min eig(D_i^-1 G_i
+    D_i^-1)`` (``D = diag(d)``, ``d = 1`` when not given): the computed eigenvalue less that
+    error's Frobenius norm (scaled alike) and the eigensolver's. ``Z_dot_W`` is a lower
+    bound on ``<Z, W>``. Returns those with ``Z_min_eig``, ``rounding_bound`` (the largest
+    charge on a ``G_i``) and the checked ``Z``."""
+    u = np.finfo(float).eps / 2
+    nh = Z.shape[0]
+    d = np.ones(nh) if d is None else np.asarray(d, dtype=float)
+
+    def clique_min(Zm):
+        out = np.inf
+        for c in cliques:
+            b = Zm[np.ix_(c, c)]
+            out = min(out, float(np.linalg.eigvalsh(b).min())
+                      - 4 * len(c) * u * float(np.linalg.norm(b)))
+        return out
+    delta = max(0.0, -clique_min(Z))
+    if delta > 0:
+        Z = Z + 2.0 * delta * np.eye(nh)
+    z_min = clique_min(Z)
+    mask = np.zeros((nh, nh), dtype=bool)
+    for c in cliques:
+        mask[np.ix_(c, c)] = True
+    Z = np.where(mask, Z, 0.0)
+    G = AK @ Z @ AK.T - Z
+    absA = np.abs(AK)
+    E = (2 * nh + 2) * u * (absA @ np.abs(Z) @ absA.T + np.abs(Z))
+    g_min, g_err = np.inf, 0.0
+    for ix in idx:
+        w = np.outer(d[ix], d[ix])
+        Gi = 0.5 * (G[np.ix_(ix, ix)] + G[np.ix_(ix, ix)].T) / w
+        err = float(np.linalg.norm(E[np.ix_(ix, ix)] / w)) * (1 + 2 * u) \
+            + 4 * len(ix) * u * float(np.linalg.norm(Gi))
+        lam = float(np.linalg.eigvalsh(Gi).min()) - err
+        if lam < g_min:
+            g_min, g_err = lam, err
+    zw = float(np.sum(W * Z)) - (nh * nh + 2) * u * float(np.sum(np.abs(W) * np.abs(Z)))
+    return {'Z_min_eig': z_min, 'G_min_eig': g_min, 'rounding_bound': g_err, 'Z_dot_W': zw,
+            'Z': Z}
 
 
 def infeasibility_certificate(problem: DistributedProblem, reform: Reformulation,
@@ -905,7 +1058,9 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
     :func:`certify_infeasible`, computed once per call), or, as a plain :class:`DesignError`
     that says ``undecided`` and lists every attempt, the best candidate's residual and the
     data's conditioning (:func:`lmi_conditioning`), when no route succeeded and none could
-    certify infeasibility.
+    certify infeasibility. Before any route, :func:`block_radius_certificate` checks a
+    necessary condition exactly (every block ``A_ij`` of the closed loop Schur); a block that
+    is not refuses the design at once, with its Farkas ``Z`` (attempt ``'block-radius'``).
 
     ``structure``: ``'dense'`` (one LMI), ``'chordal'`` (the decomposed LMI first) or
     ``'auto'`` (chordal from :data:`CHORDAL_MIN_NHAT` states when the pattern splits). The LP
@@ -927,6 +1082,15 @@ def design_terminal(problem: DistributedProblem, reform: Reformulation, QL: Sequ
     from .chordal import chordal_cliques, lmi_pattern
     cliques = chordal_cliques(lmi_pattern(problem, reform, K))
     chordal = _use_chordal(reform, cliques, structure)
+    blocks = block_radius_certificate(problem, reform, K, cliques)
+    if blocks['certified']:         # exact, and cheaper than any SDP: no route is tried
+        exc = InfeasibleDesignError(
+            'LMI eq. (24) is infeasible: no structured P_i satisfies it for these weights '
+            f"and gains; Farkas certificate: {blocks['statement']}, <Z, W> = "
+            f"{blocks['Z_dot_W']:.3g}", blocks)
+        exc.attempts = [{'route': 'block-radius', 'outcome': 'infeasible',
+                         'message': blocks['statement']}]
+        raise exc
     mem_limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     routes = fallback_routes(method, objective, chordal)
     if not fallback:
