@@ -9,6 +9,7 @@ from dnc_mpc_ros.core.invariant import (Polytope, check_polytope_invariance,
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal import closed_loops, terminal_gains
 from dnc_mpc_ros.core.transform import Reformulation
+from dnc_mpc_ros.errors import ModelError
 
 
 def _support(poly: Polytope, c: np.ndarray) -> float:
@@ -122,3 +123,48 @@ def test_random_unit_block_instances(M, bad_scaling):
     for j in range(M):
         poly = maximal_invariant_set(AK[j], K[j], p.u_lower[j], p.u_upper[j])
         _assert_proven(poly, AK[j], K[j], p.u_lower[j], p.u_upper[j])
+
+
+def test_nearly_unobservable_loop_gets_a_proven_set_within_a_box():
+    """Full coupling, M = 12 (a_scale 0.3): virtual subsystem 1's (A_K, K) has observability
+    singular values from 0.07 down to 3e-14, so its maximal invariant set is nearly unbounded
+    and its LP proof fails (an unbounded LP in floating point). The design then uses the
+    maximal invariant set within the bounding box of an invariant admissible ellipsoid: it is
+    proven by the same unbounded LPs, contains that ellipsoid, and a sample of its points
+    stays inside and admissible under the closed loop."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    from dnc_mpc_ros.core.invariant import ellipsoid_box, terminal_polytope
+    from dnc_mpc_ros.examples.generated import random_problem
+    p = random_problem(0, M=12, n_max=1, a_scale=0.3)
+    r = Reformulation.of(p)
+    K = terminal_gains(r, [1.0] * p.M, [1.0] * p.M)
+    A, k, lo, hi = closed_loops(r, K)[1], K[1], p.u_lower[1], p.u_upper[1]
+    plain = maximal_invariant_set(A, k, lo, hi)
+    assert not check_polytope_invariance(plain, A, k, lo, hi).ok
+    poly, rep = terminal_polytope(A, k, lo, hi)
+    assert poly.kind == 'maximal-in-box' and rep.ok
+    assert poly.to_dict()['kind'] == 'maximal-in-box'
+    # the ellipsoid {x'Xx <= c} of ellipsoid_box lies inside: its support in each facet
+    # direction, sqrt(c H_r X^-1 H_r'), is at most h_r
+    X = solve_discrete_lyapunov(A.T, np.eye(A.shape[0]))
+    Xinv = np.linalg.inv(X)
+    box = ellipsoid_box(A, k, lo, hi)
+    c = box[0] ** 2 / Xinv[0, 0]
+    support = np.sqrt(c * np.einsum('ij,jk,ik->i', poly.H, Xinv, poly.H))
+    assert np.all(support <= poly.h * (1 + 1e-9))
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (4000, A.shape[0])) * box
+    inside = pts[np.all(pts @ poly.H.T <= poly.h, axis=1)]
+    assert len(inside) > 100
+    nxt = inside @ A.T
+    assert np.all(nxt @ poly.H.T <= poly.h + 1e-9)
+    assert np.all(np.abs(inside @ k.T) <= 1 + 1e-9)
+
+
+def test_state_box_is_validated():
+    A, K = np.array([[0.5]]), np.array([[1.0]])
+    for box in ([0.0], [np.inf], [-1.0], [1.0, 2.0]):
+        with pytest.raises(ModelError, match='box'):
+            maximal_invariant_set(A, K, [-1.0], [1.0], box=box)
+    assert maximal_invariant_set(A, K, [-1.0], [1.0], box=[0.5]).kind == 'maximal-in-box'

@@ -16,7 +16,7 @@ from .invariant import (
     Polytope,
     check_ball_invariance,
     check_polytope_invariance,
-    maximal_invariant_set,
+    terminal_polytope,
 )
 from .model import DistributedProblem, check_index
 from .prediction import Prediction, stacked_weight
@@ -82,11 +82,19 @@ class DnCDesign:
             raise ModelError('sets', f'needs one polytope per virtual subsystem '
                                      f'({problem.M}), got {len(sets)}')
         if sets is None:
-            sets = [maximal_invariant_set(AK[j], terminal.K[j], problem.u_lower[j],
-                                          problem.u_upper[j]) for j in range(problem.M)]
-        reports = tuple(check_polytope_invariance(sets[j], AK[j], terminal.K[j],
-                                                  problem.u_lower[j], problem.u_upper[j])
-                        for j in range(problem.M))
+            made = []
+            for j in range(problem.M):
+                try:
+                    made.append(terminal_polytope(AK[j], terminal.K[j], problem.u_lower[j],
+                                                  problem.u_upper[j]))
+                except DesignError as exc:
+                    raise DesignError(f'terminal set of virtual subsystem {j}: {exc}') from exc
+            sets = [poly for poly, _ in made]
+            reports = tuple(rep for _, rep in made)
+        else:
+            reports = tuple(check_polytope_invariance(sets[j], AK[j], terminal.K[j],
+                                                      problem.u_lower[j], problem.u_upper[j])
+                            for j in range(problem.M))
         for j, rep in enumerate(reports):
             if not rep.ok:
                 raise DesignError(f'terminal set of virtual subsystem {j} is not positively '

@@ -139,7 +139,7 @@ def load_stored(problem: DistributedProblem, reform: Reformulation,
                                  [np.asarray(p) for p in data['P']],
                                  method=data['method'] + ' (cached, re-certified)',
                                  info=dict(data.get('info', {}), cached=True))
-        sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']))
+        sets = [Polytope(H=_frozen(s['H']), h=_frozen(s['h']), kind=s.get('kind', 'maximal'))
                 for s in data['terminal_sets']]
         return DnCDesign.from_terminal(problem, reform, terminal, sets)
     except (DesignError, KeyError, ValueError, TypeError):

@@ -24,10 +24,13 @@ CHECK_TOL = 1e-7
 
 @dataclass(frozen=True)
 class Polytope:
-    """``{x : H x <= h}``."""
+    """``{x : H x <= h}``; ``kind`` says how it was made (``'maximal'``: the maximal
+    positively invariant set; ``'maximal-in-box'``: the same within a state box, see
+    :func:`terminal_polytope`)."""
 
     H: np.ndarray
     h: np.ndarray
+    kind: str = 'maximal'
 
     @property
     def dim(self) -> int:
@@ -41,7 +44,7 @@ class Polytope:
         return bool(np.all(self.H @ check_vector(x, 'x', self.dim) <= self.h + tol))
 
     def to_dict(self) -> dict:
-        return {'H': self.H.tolist(), 'h': self.h.tolist()}
+        return {'H': self.H.tolist(), 'h': self.h.tolist(), 'kind': self.kind}
 
 
 #: ``scipy.optimize.linprog``'s ``status`` codes (scipy has no enum for them).
@@ -164,8 +167,11 @@ def _check_gain_and_bounds(func: str, A_K, K, u_lower, u_upper):
 
 
 def maximal_invariant_set(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
-                          u_upper: np.ndarray, max_steps: int = 500) -> Polytope:
-    """The maximal positively invariant set of ``x+ = A_K x`` with ``u_lower <= K x <= u_upper``.
+                          u_upper: np.ndarray, max_steps: int = 500,
+                          box: np.ndarray | None = None) -> Polytope:
+    """The maximal positively invariant set of ``x+ = A_K x`` with ``u_lower <= K x <= u_upper``
+    (and ``|x_i| <= box_i`` when ``box`` is given: then the set is bounded whatever the
+    observability of ``(A_K, K)``).
 
     Gilbert-Tan: ``O_k = {x : G A_K^t x <= g, t = 0..k}``; stop at the first ``k`` where every
     row of ``G A_K^(k+1)`` is redundant for ``O_k`` (an LP per row), then remove redundant
@@ -185,6 +191,15 @@ def maximal_invariant_set(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
         raise DesignError('maximal_invariant_set: A_K is not Schur stable')
     G, g = _admissible_rows(K, lo, hi)
     n = A_K.shape[0]
+    kind = 'maximal'
+    if box is not None:
+        box = _as_vector(box, 'maximal_invariant_set: box', n)
+        if not np.all(np.isfinite(box) & (box > 0)):
+            raise ModelError('maximal_invariant_set: box', f'must be positive and finite, '
+                                                           f'got {box}')
+        G = np.vstack([G, np.eye(n), -np.eye(n)])
+        g = np.concatenate([g, box, box])
+        kind = 'maximal-in-box'
     obs, Ak = [], np.eye(n)
     for _ in range(max(n, 1)):
         obs.append(G @ Ak)
@@ -202,7 +217,7 @@ def maximal_invariant_set(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
                 break
         if redundant:
             Hr, hr = remove_redundant(H, h, scale=lp.d)
-            return Polytope(H=_frozen(Hr), h=_frozen(hr))
+            return Polytope(H=_frozen(Hr), h=_frozen(hr), kind=kind)
         H = np.vstack([H, new_H])
         h = np.concatenate([h, g])
     raise DesignError(f'maximal_invariant_set: not finitely determined within {max_steps} steps')
@@ -316,3 +331,46 @@ def check_polytope_invariance(poly: Polytope, A_K: np.ndarray, K: np.ndarray,
                             admissible=bool(adm_margin <= CHECK_TOL),
                             invariance_margin=float(inv_margin),
                             admissibility_margin=float(adm_margin))
+
+
+def ellipsoid_box(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray, u_upper: np.ndarray
+                  ) -> np.ndarray:
+    """The bounding box of an invariant, admissible ellipsoid ``{x' X x <= c}``: ``X`` solves
+    ``A_K' X A_K - X = -I`` (so the ellipsoid is invariant), ``c`` is the largest level with
+    ``|k_r x| <= min(u_upper_r, -u_lower_r)`` on it (``c = min_r b_r^2 / (k_r X^-1 k_r')``);
+    ``box_i = sqrt(c (X^-1)_ii)``. The maximal invariant set within that box contains the
+    ellipsoid, so it is never smaller than that level set."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    A_K, K, lo, hi = _check_gain_and_bounds('ellipsoid_box', A_K, K, u_lower, u_upper)
+    X = solve_discrete_lyapunov(A_K.T, np.eye(A_K.shape[0]))
+    Xinv = np.linalg.inv(0.5 * (X + X.T))
+    b = np.minimum(hi, -lo)
+    reach = np.einsum('ij,jk,ik->i', K, Xinv, K)
+    c = float(np.min(b ** 2 / np.where(reach > 0, reach, np.inf)))
+    if not np.isfinite(c):                     # K = 0: no input bound binds; the unit level
+        c = 1.0
+    return np.sqrt(c * np.diag(Xinv))
+
+
+def terminal_polytope(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray,
+                      u_upper: np.ndarray) -> tuple[Polytope, InvarianceReport]:
+    """A terminal set with its LP proof (:func:`check_polytope_invariance`): the maximal
+    positively invariant set when it is proven invariant and admissible; else (a nearly
+    unobservable ``(A_K, K)``: the maximal set is nearly unbounded, its LPs unbounded in
+    floating point) the maximal invariant set within the box of :func:`ellipsoid_box`
+    (``kind='maximal-in-box'``). Raises DesignError when neither is proven."""
+    reasons = []
+    for box in (None, 'ellipsoid'):
+        try:
+            poly = maximal_invariant_set(
+                A_K, K, u_lower, u_upper,
+                box=None if box is None else ellipsoid_box(A_K, K, u_lower, u_upper))
+        except DesignError as exc:
+            reasons.append(f'{"box" if box else "maximal"}: {exc}')
+            continue
+        rep = check_polytope_invariance(poly, A_K, K, u_lower, u_upper)
+        if rep.ok:
+            return poly, rep
+        reasons.append(f'{poly.kind}: not proven invariant and admissible: {rep.to_dict()}')
+    raise DesignError('no terminal set proven invariant and admissible: ' + '; '.join(reasons))

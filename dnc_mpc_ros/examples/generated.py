@@ -18,10 +18,12 @@ def random_problem(seed: int, M: int = 4, n_max: int = 2, a_scale: float = 0.6,
     Clarabel stops with a numerical error on the default objective ('closest') for a few
     seeds, which ones depending on the machine's floating point (14 on one machine, 4 on
     another); the fallback chain then certifies another route. ``random_problem(55)`` (``Phat``'s
-    diagonal over 5 decades) is certified infeasible in the scaled coordinates of
-    :func:`~dnc_mpc_ros.core.terminal.diagonal_scaling`; ``random_problem(26)`` is undecided.
-    With ``a_scale=0.9, q_coupling=1.0, q_diag=0.5`` most seeds (e.g. 3) are certified
-    infeasible.
+    diagonal over 5 decades) and ``random_problem(26)`` are infeasible: a block of their
+    closed loop is not Schur (:func:`~dnc_mpc_ros.core.terminal.block_radius_certificate`);
+    the SDP's certificate also decides 55, in the scaled coordinates of
+    :func:`~dnc_mpc_ros.core.terminal.diagonal_scaling`. With ``a_scale=0.9,
+    q_coupling=1.0, q_diag=0.5`` most seeds (e.g. 3, whose blocks are all Schur) are
+    certified infeasible by the SDP.
     """
     rng = np.random.default_rng(seed)
     n = rng.integers(1, n_max + 1, size=(M, M))
