@@ -178,7 +178,7 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
     see the pattern's entries, so the completion is never needed), ``trace Z = 1``.
 
     ``objective``: ``'weight'`` maximizes ``<Z, W>``; ``'centre'`` maximizes ``t`` with every
-    clique block and every ``G_i`` (divided by its map's largest coefficient) ``>= t I``,
+    clique block and every ``G_i`` (not rescaled) ``>= t I``,
     the alternative of the homogeneous problem (``Abar_K' Pbar Abar_K - Pbar < 0`` has a
     structured solution iff eq. (24) ``requirement1`` has one: ``W >= 0`` and the LMI is
     homogeneous in ``P``). ``W`` is left out of that SDP, whose solution stays away from
@@ -245,7 +245,8 @@ def chordal_infeasibility_certificate(problem: DistributedProblem, reform: Refor
         # iff G_i >= 0 for c > 0): with a nearly uncontrollable pair Abar_K has entries ~7e4,
         # the map ~5e9, and Clarabel stops at its first iteration on the unscaled form.
         # 'centre': G_i itself, so that t measures Z's blocks and the G_i alike (divided,
-        # random_problem(26)'s best Z misses the certificate by 1e-9 instead of 6e-11)
+        # the centred Z of random_problem(26) had G_i >= -1e-9 instead of -6e-11, measured
+        # before the block condition of terminal.block_radius_certificate decided it)
         gscale = 1.0 if tv is not None else max(abs(Mg).max(), 1e-300)
         Gi = cp.reshape((Mg / gscale) @ z, (ni, ni), order='F')
         cons.append(0.5 * (Gi + Gi.T) >> (0 if tv is None else tv * np.eye(ni)))

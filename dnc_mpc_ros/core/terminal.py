@@ -517,8 +517,8 @@ def certify_infeasible(problem: DistributedProblem, reform: Reformulation,
                                                        objective=objective)
             if ev['certified']:
                 return ev
-            tried.append((f"{coords} coordinates{', centred' if objective == 'centre' else ''}"
-                          , ev))
+            centred = ', centred' if objective == 'centre' else ''
+            tried.append((f'{coords} coordinates{centred}', ev))
     best = max((ev for _, ev in tried),
                key=lambda ev: _bound(ev) / ev['threshold'] if ev.get('threshold') else 0.0)
     return dict(best, reason='; '.join([blocks['reason']] + [f"{name}: {ev['reason']}"
