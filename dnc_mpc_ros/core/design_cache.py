@@ -1,10 +1,11 @@
 """A file cache of terminal designs: the SDP of eq. (24) ``requirement1`` is the slow part of a
 design (seconds for the vehicle), and every node of a run designs the same thing.
 
-The key is a SHA-256 of the problem (every matrix, rounded to 12 significant digits), the
-LQR weights and the requested method and objective; the entry records the route of the
-fallback chain that actually produced the design (``method``, ``info['route']``), so a
-design requested as ``lmi/closest`` may be stored as ``lmi/min_trace``, and says so.
+The key is a SHA-256 of the problem (every matrix, the outputs ``C`` included, printed to 12
+digits), the LQR weights and the requested method, objective and fallback; the entry records
+the route of the fallback chain that actually produced the design (``method``,
+``info['route']``), so a design requested as ``lmi/closest`` may be stored as
+``lmi/min_trace``, and says so.
 A cached design is never trusted: its ``P_i`` are re-certified in numpy
 (:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-checked by LP
 (:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
@@ -52,6 +53,10 @@ def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: 
     for row in problem.B:
         for b in row:
             add(b)
+    h.update(b'C' if problem.C is not None else b'-')
+    for row in problem.C or ():
+        for c in row:
+            add(c)
     for seq in (problem.Q, problem.R, problem.u_lower, problem.u_upper, QL, RL):
         for a in seq:
             add(a)
