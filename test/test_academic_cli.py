@@ -31,6 +31,9 @@ def test_academic_cli_writes_json_and_pngs(tmp_path, capsys):
     assert rows['no iters']['cc'] > rows['centralized']['cc']
     # (iii) and (v)
     assert res['random']['count'] == 40 and res['random']['worst_gc_loss'] < 0.02
+    # the centralized plan is optimal: D&C loses, never gains (a suboptimal centralized QP
+    # would give negative losses)
+    assert res['random']['median_gc_loss'] > 0
     assert set(res['closed_loops']) >= {'centralized', 'no iters', '1 iter', '5 iters'}
     assert all(v['fallbacks'] == 0 for v in res['closed_loops'].values())
     assert 'Table 2' in capsys.readouterr().out

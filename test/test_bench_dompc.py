@@ -49,15 +49,24 @@ def standard():
 
 def test_standard_mpc_is_the_closed_loop_cost_with_the_torque_bounds(standard):
     from dnc_mpc_ros.vehicle.controller import stage_cost
+    from dnc_mpc_ros.vehicle_cli import vehicle_linear_model
     cfg, mpc, states = standard
     assert mpc.A.shape == (7, 7) and mpc.B.shape == (7, 4) and mpc.N == cfg.horizon == 8
     rng = np.random.default_rng(1)
+    w, r = cfg.output_weights, cfg.input_weight
     for _ in range(5):
         dx, du = rng.standard_normal(7), 100 * rng.standard_normal(4)
-        assert dx @ mpc.Q @ dx + du @ mpc.R @ du == pytest.approx(stage_cost(cfg, dx, du),
-                                                                  rel=1e-12)
+        # sum_i rho_i (y_i' diag(w) y_i + r du_i^2), y_i = [V, beta, yaw_rate, w_i]: by hand
+        by_hand = sum(cfg.rho[i] * (w[0] * dx[0] ** 2 + w[1] * dx[1] ** 2 + w[2] * dx[2] ** 2
+                                    + w[3] * dx[3 + i] ** 2 + r * du[i] ** 2)
+                      for i in range(4))
+        assert stage_cost(cfg, dx, du) == pytest.approx(by_hand, rel=1e-12)
+        assert dx @ mpc.Q @ dx + du @ mpc.R @ du == pytest.approx(by_hand, rel=1e-12)
     # the deviation bounds are the +-400 N m torque bounds around the steady state
-    assert np.allclose(mpc.hi - mpc.lo, 2 * cfg.torque_limit) and cfg.torque_limit == 400.0
+    u_ss = vehicle_linear_model(0.1)[2].u_ss
+    assert cfg.torque_limit == 400.0
+    np.testing.assert_allclose(mpc.lo, -cfg.torque_limit - np.asarray(u_ss))
+    np.testing.assert_allclose(mpc.hi, cfg.torque_limit - np.asarray(u_ss))
 
 
 def test_standard_mpc_rows_without_do_mpc(monkeypatch, standard):

@@ -8,10 +8,11 @@ import pytest
 
 from dnc_mpc_ros.core.chordal import chordal_cliques, design_lmi_chordal, lmi_pattern
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.core.terminal import certify, design_lmi, lmi_matrix, terminal_gains
+from dnc_mpc_ros.core.terminal import design_lmi, lmi_matrix, terminal_gains
 from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.examples.generated import neighbour_plant
 from farkas_check import check_farkas
+from definitions import Definitions
 
 
 def test_neighbour_plant_has_the_framework_sparsity():
@@ -49,7 +50,7 @@ def test_chordal_route_certifies_and_matches_the_dense_optimum():
     for obj in ('min_trace', 'closest'):
         ch = design_lmi_chordal(p, r, K, objective=obj)
         de = design_lmi(p, r, K, objective=obj)
-        assert ch.certificate.ok and certify(p, r, ch.K, ch.P).ok
+        assert ch.certificate.ok and Definitions(p).certified(ch.K, ch.P)
         assert ch.info['route'] == f'lmi-chordal/{obj}/clarabel'
         # the same problem: the same optimum (to solver tolerance)
         assert abs(ch.info['objective_value'] - de.info['objective_value']) <= (

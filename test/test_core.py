@@ -12,13 +12,14 @@ from dnc_mpc_ros.errors import DesignError, ModelError
 from dnc_mpc_ros.core.invariant import (Polytope, check_ball_invariance,
                                         check_polytope_invariance, maximal_invariant_set)
 from dnc_mpc_ros.core.model import DistributedProblem
-from dnc_mpc_ros.core.solvers import (UNCONSTRAINED, CentralizedMPC, CentralizedQP,
+from dnc_mpc_ros.core.solvers import (CentralizedMPC, CentralizedQP,
                                       CooperativeMPC, DnCMPC, make_strategy)
 from dnc_mpc_ros.core.terminal import (certify, design_diagonal_dominance, design_from_P,
                                        design_lmi, design_terminal, dominance_lp, lmi_matrix,
                                        solve_dominance_lp, solve_phat, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation, permutation_matrix
 from dnc_mpc_ros.examples.academic import load_academic
+from definitions import Definitions
 
 
 @pytest.fixture(scope='module')
@@ -100,9 +101,8 @@ def test_lmi_certificate_holds_and_is_independent(academic):
     AK = block_diag(*d.terminal.closed_loop(d.reform))
     D = d.terminal.Pbar - d.terminal.Phat
     assert np.linalg.eigvalsh(AK.T @ D @ AK - D).max() <= 1e-8
-    # Pbar really has the structure T' diag(rho_i P_i) T
-    assert np.allclose(d.terminal.Pbar, d.reform.T.T @ ex.problem.plant_P(d.terminal.P)
-                       @ d.reform.T)
+    # Pbar really has the structure T' diag(rho_i P_i) T (built by index bookkeeping here)
+    assert np.allclose(d.terminal.Pbar, Definitions(ex.problem).Pbar(d.terminal.P))
     # the ARE solution Phat is not structured, so Pbar differs from it
     assert np.linalg.norm(d.terminal.Pbar - d.terminal.Phat) > 1e-3
 
@@ -117,7 +117,7 @@ def test_min_trace_and_corollary1_routes():
     cl = design_terminal(p, r, [1.0] * 3, [1.0] * 3, objective='closest')
     assert cl.method == 'lmi/closest' and cl.info['route'].startswith('lmi/closest/clarabel')
     assert tr.certificate.ok and cl.certificate.ok
-    assert np.trace(tr.Pbar) <= np.trace(cl.Pbar) + 1e-6
+    assert np.trace(tr.Pbar) < 0.99 * np.trace(cl.Pbar)   # 'min_trace' is not 'closest'
     try:
         dd = design_diagonal_dominance(p, r, K)
     except DesignError as exc:           # Corollary 1 is only sufficient: report, not hide
@@ -173,7 +173,14 @@ def test_failed_certificate_is_refused(academic):
     with pytest.raises(DesignError, match='certificate failed'):
         design_from_P(ex.problem, d.reform, d.terminal.K, small)
     assert lmi_matrix(d.reform, d.terminal.K, d.terminal.Pbar).shape == (18, 18)
-    Phat = solve_phat(d.reform, d.terminal.K)
+    # Phat solves eq. (22) `ARECen`, with every matrix of it built in the test
+    defs = Definitions(ex.problem)
+    K = d.terminal.K
+    AK = block_diag(*(defs.Abar[j] + defs.Btilde[j] @ K[j] for j in range(3)))
+    W = defs.Qbar + block_diag(*K).T @ block_diag(*defs.R) @ block_diag(*K)
+    Phat = solve_phat(d.reform, K)
+    residual = AK.T @ Phat @ AK + W - Phat
+    assert np.abs(residual).max() <= 1e-9 * np.abs(Phat).max()
     assert np.allclose(Phat, d.terminal.Phat)
 
 
@@ -194,8 +201,8 @@ def test_terminal_polytopes_are_invariant_and_unit_ball_is_not(academic):
         assert np.all(np.abs(inside @ d.terminal.K[j].T) <= 4 + 1e-9)
     balls = d.ball_reports()
     assert not any(b.invariant for b in balls)     # ||A_Kj||_2 ~ 1.035, 1.045, 1.28
-    assert [round(1 + b.invariance_margin, 2) for b in balls] == [1.04, 1.04, 1.28] or \
-        all(b.invariance_margin > 0.03 for b in balls)
+    for b, A in zip(balls, AK):      # the unit ball leaves by exactly ||A_Kj||_2 - 1
+        assert 1 + b.invariance_margin == pytest.approx(np.linalg.norm(A, 2), rel=1e-6)
 
 
 def test_invariance_check_detects_non_invariant_polytope():
@@ -254,8 +261,17 @@ def test_centralized_osqp_equals_independent_formulation(academic, scale):
         assert np.max(np.abs(step.U[j] - ref[j])) < 1e-6
     gc = cost_breakdown(d, d.reform.to_xbar(x0), step.U).gc
     assert gc == pytest.approx(ref_cost, rel=1e-7)
-    if scale == 1.0:      # large state: constraints active, OSQP (not the shortcut) answered
-        assert step.status[0] != UNCONSTRAINED
+    # large state: an input bound is active and the plan is not the unconstrained optimum;
+    # small state: it is
+    qp = CentralizedQP(d)
+    U = np.concatenate([np.ravel(u) for u in step.U])
+    q = np.concatenate([2.0 * sum(qp.F[j][l] @ d.reform.split(d.reform.to_xbar(x0))[l]
+                                  for l in range(3)) for j in range(3)])
+    free = -0.5 * np.linalg.solve(qp.H, q)
+    if scale == 1.0:
+        assert np.isclose(np.abs(U).max(), 4.0) and np.abs(U - free).max() > 0.1
+    else:
+        assert np.abs(U).max() < 4.0 - 1e-3 and np.allclose(U, free, atol=1e-7)
 
 
 def test_dnc_plan_solves_modcent(academic):
@@ -266,7 +282,7 @@ def test_dnc_plan_solves_modcent(academic):
     mod = CentralizedQP(d, modified=True).solve(d.reform.split(xbar0))
     assert mod.ok
     Umod = CentralizedQP(d, modified=True).split(mod.U)
-    ref, _ = _cvxpy_centralized(ex.problem, d, x0, modified=True)
+    ref, ref_local = _cvxpy_centralized(ex.problem, d, x0, modified=True)
     for j in range(ex.problem.M):
         # eq. (30) `modcent` == the stacked eq. (25) `local` plans
         assert np.max(np.abs(dnc.U[j] - Umod[j])) < 1e-6
@@ -274,8 +290,9 @@ def test_dnc_plan_solves_modcent(academic):
     # and it is NOT the centralized plan (coupling dropped)
     cen = CentralizedMPC(d).step(xbar0)
     assert max(np.max(np.abs(dnc.U[j] - cen.U[j])) for j in range(3)) > 1e-3
+    # the D&C plan's local part Vbar^a is the optimal value of eq. (30) `modcent`
     b = cost_breakdown(d, xbar0, dnc.U)
-    assert b.gc == pytest.approx(b.local + b.cc)
+    assert b.local == pytest.approx(ref_local, rel=1e-7)
 
 
 def test_dnc_node_needs_only_its_own_virtual_state(academic):
@@ -338,8 +355,16 @@ def test_infeasible_sample_falls_back_to_feasible_plan(academic):
     step = dnc.step(huge)
     assert all(step.fallback)
     assert all('fallback: shifted plan' in s for s in step.status)
+    defs = Definitions(ex.problem)
+    parts = d.reform.split(xbar0)
     for j in range(3):
         assert np.all(np.isfinite(step.U[j])) and np.all(np.abs(step.U[j]) <= 4.0)
+        # exactly the previous plan shifted, with K_j xbar_j(N) appended (no clip needed)
+        X = defs.trajectory(j, parts[j], first.U[j])
+        tail = d.terminal.K[j] @ X[-1]
+        assert np.all(np.abs(tail) <= 4.0)
+        np.testing.assert_allclose(step.U[j], np.vstack([first.U[j][1:], tail[None, :]]),
+                                   rtol=0, atol=1e-12)
     cold = DnCMPC(d).step(huge)                            # no previous plan
     assert all('terminal controller' in s for s in cold.status)
     assert all(np.all(np.abs(u) <= 4.0) for u in cold.U)

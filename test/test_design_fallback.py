@@ -15,10 +15,11 @@ from dnc_mpc_ros.core.design_cache import build_cached, cache_path
 from dnc_mpc_ros.errors import DesignError
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal import (InfeasibleDesignError, NumericalDesignError,
-                                       _route_name, certify, design_terminal, fallback_routes,
+                                       _route_name, design_terminal, fallback_routes,
                                        sdp_memory_estimate, terminal_gains)
 from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.examples.generated import random_problem
+from definitions import Definitions
 from farkas_check import check_farkas
 
 ONES = [1.0] * 4
@@ -64,8 +65,7 @@ def test_real_instance_where_closest_fails_numerically_falls_back():
     assert t.info['route'] == names[len(t.info['attempts'])]
     assert [a['route'] for a in t.info['attempts']] == names[:len(t.info['attempts'])]
     # certified independently of the solver
-    cert = certify(p, r, t.K, t.P)
-    assert cert.ok and t.certificate.ok
+    assert Definitions(p).certified(t.K, t.P) and t.certificate.ok
     card = d.to_dict()
     assert card['route'] == t.info['route'] and card['requested'] == 'lmi/closest/clarabel'
     json.dumps(card)

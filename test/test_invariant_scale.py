@@ -48,7 +48,13 @@ def _assert_proven(poly: Polytope, A_K, K, lo, hi):
         res = linprog(-HAw[r], A_ub=Hw, b_ub=hw, bounds=(None, None), method='highs')
         assert res.status == 0, res.message
         assert -res.fun <= hw[r] + 1e-6, (r, -res.fun - hw[r])
-        assert np.all(Kw @ w <= hi * (1 + 1e-7)) and np.all(Kw @ w >= lo * (1 + 1e-7))
+    # admissible: max and min of each K_k x over the whole set (LPs), within [lo_k, hi_k]
+    for k in range(Kw.shape[0]):
+        top = linprog(-Kw[k], A_ub=Hw, b_ub=hw, bounds=(None, None), method='highs')
+        bottom = linprog(Kw[k], A_ub=Hw, b_ub=hw, bounds=(None, None), method='highs')
+        assert top.status == 0 and bottom.status == 0, (top.message, bottom.message)
+        assert -top.fun <= hi[k] * (1 + 1e-7) + 1e-12, (k, -top.fun, hi[k])
+        assert bottom.fun >= lo[k] * (1 + 1e-7) - 1e-12, (k, bottom.fun, lo[k])
 
 
 def test_issue_repro_large_set_is_exact():

@@ -19,17 +19,19 @@ def test_minimal_realizations_reproduce_every_output(setup):
     ctrl, *_ = setup
     st, lm = ctrl.structure, ctrl.lm
     assert all(v.shape == (7, 4) for v in st.V)           # wheel-spin modes are dead-beat
+    p = ctrl.problem           # the blocks the MPC uses, eq. (1) `sub`
     rng = np.random.default_rng(0)
     dx = np.zeros(7)
-    a = [np.zeros(v.shape[1]) for v in st.V]
+    x = [[np.zeros(p.A[i][j].shape[0]) for j in range(4)] for i in range(4)]
     for _ in range(12):
         du = rng.uniform(-50, 50, size=4)
-        dx = lm.A_d @ dx + lm.B_d @ du
-        a = [st.V[j].T @ lm.A_d @ st.V[j] @ a[j] + st.V[j].T @ lm.B_d[:, j] * du[j]
-             for j in range(4)]
-        for i in range(4):   # y_i = sum_j C_ij x_ij with x_ij = W_ij' a_j  eq. (1) `sub`
-            y = sum(st.blocks_C[i][j] @ (st.W[i][j].T @ a[j]) for j in range(4))
+        dx = lm.A_d @ dx + lm.B_d @ du                    # the simulator's linear model
+        x = [[p.A[i][j] @ x[i][j] + p.B[i][j] @ du[j:j + 1] for j in range(4)]
+             for i in range(4)]
+        for i in range(4):   # y_i = sum_j C_ij x_ij, against y_i = C_i dx of the full model
+            y = sum(p.C[i][j] @ x[i][j] for j in range(4))
             assert np.allclose(y, st.C[i] @ dx, atol=1e-10)
+            assert np.allclose(st.C[i] @ dx, dx[[0, 1, 2, 3 + i]])   # V, beta, r, w_i
 
 
 @pytest.mark.parametrize('kind', ['equal', 'value_optimal'])
@@ -97,9 +99,50 @@ def test_local_values_decrease_with_value_optimal_attribution(setup):
 
 
 def test_kalman_attribution_runs_and_tracks(setup):
+    """The filters' virtual states reproduce every subsystem's measured outputs (``sum_j
+    C_ij x_ij = C_i dx``, eq. (1) `sub`) along the run, and the run costs about what the
+    value-optimal split does (a wrong gain, e.g. an untransposed ARE, drifts away)."""
     ctrl, plant, scenario, p_of_t = setup
     rec = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc', attribution='kalman')
     assert rec.fallbacks == 0 and np.all(np.isfinite(rec.u))
+    st, n = ctrl.structure, ctrl.problem.n_blocks
+    est = ctrl.make_estimator('kalman')
+    du, errors = None, []
+    for x, u in zip(rec.x, rec.u):               # the run's measurements and applied torques
+        dx = np.asarray(x) - ctrl.lm.x_ss
+        xbar = est.update(dx, du)
+        du = np.asarray(u) - ctrl.lm.u_ss
+        for i in range(4):
+            y = sum(st.blocks_C[i][j] @ xbar[j][int(n[:i, j].sum()):int(n[:i + 1, j].sum())]
+                    for j in range(4))
+            errors.append(np.abs(y - st.C[i] @ dx).max() / np.abs(st.C[i] @ dx).max())
+    assert max(errors) < 2e-2 and np.median(errors) < 1e-3
+    vo = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc', attribution='value_optimal')
+    assert rec.cost == pytest.approx(vo.cost, rel=0.1)
+
+
+def test_local_value_matrix_is_the_unconstrained_optimum_of_the_local_cost(setup):
+    """``xbar_j' S_j xbar_j = min_U Vbar_j^a(xbar_j, U)`` without constraints (eq. (25)
+    ``local``): the cost is rebuilt in the test, its quadratic form found by polarization."""
+    from definitions import Definitions
+    ctrl, *_ = setup
+    d = ctrl.design
+    defs = Definitions(d.problem)
+    rng = np.random.default_rng(2)
+    for j in range(4):
+        nU = defs.N * defs.m[j]
+        x = rng.standard_normal(d.predictions[j].n)
+        def V(U, j=j, x=x):
+            return defs.local_cost(j, x, U, d.terminal.P)
+        c = V(np.zeros(nU))
+        E = np.eye(nU)
+        H = np.empty((nU, nU))
+        for a in range(nU):
+            for b in range(nU):
+                H[a, b] = 0.5 * (V(E[a] + E[b]) - V(E[a]) - V(E[b]) + c)
+        g = np.array([0.25 * (V(E[a]) - V(-E[a])) for a in range(nU)])   # V = U'HU + 2g'U + c
+        best = c - g @ np.linalg.solve(H, g)
+        assert x @ ctrl.S[j] @ x == pytest.approx(best, rel=1e-8)
 
 
 def test_bad_configuration_and_model_are_named():
