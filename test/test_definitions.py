@@ -380,3 +380,53 @@ def test_steady_state_residual_is_the_model_residual_and_its_guard_raises():
     assert ss.residual_norm == pytest.approx(np.linalg.norm(f), abs=1e-12)
     with pytest.raises(SteadyStateError, match=r'residual \S+ above 1\.0e-30 at V=11 m/s'):
         solve_steady_state(model, tol=1e-30)
+
+
+# ----------------------------------------------------------------------- the node's API
+def test_constraint_residual_is_the_largest_violation(academic):
+    """``LocalQP.constraint_residual`` (it decides whether an inaccurate OSQP answer is taken):
+    the largest of ``U - ub``, ``lb - U`` and ``H_f xbar_j(N) - h_f``, the terminal state
+    simulated here, and 0 for a feasible plan."""
+    ex, d, defs = academic
+    parts = _parts(defs, ex.initial_state('initial_state_2'))
+    rng = np.random.default_rng(5)
+    for j in range(defs.M):
+        qp = LocalQP(d, j)
+        feasible = DnCMPC(d).step(np.concatenate(parts)).U[j]
+        assert qp.constraint_residual(parts[j], feasible) <= 1e-9
+        for scale in (0.5, 2.0, 8.0):
+            U = rng.uniform(-scale, scale, size=(defs.N, defs.m[j]))
+            xN = defs.trajectory(j, parts[j], U)[-1]
+            expected = max(0.0, np.max(U - defs.u_upper[j]), np.max(defs.u_lower[j] - U),
+                           np.max(d.sets[j].H @ xN - d.sets[j].h))
+            assert qp.constraint_residual(parts[j], U) == pytest.approx(expected, abs=1e-9)
+            shifted_x0 = 3.0 * parts[j]                  # the residual depends on xbar_j0
+            xN = defs.trajectory(j, shifted_x0, U)[-1]
+            expected = max(0.0, np.max(U - defs.u_upper[j]), np.max(defs.u_lower[j] - U),
+                           np.max(d.sets[j].H @ xN - d.sets[j].h))
+            assert qp.constraint_residual(shifted_x0, U) == pytest.approx(expected, abs=1e-9)
+
+
+def test_a_node_iterates_as_the_in_process_strategy(academic):
+    """The ROS wheel nodes call ``CooperativeNode.iterate`` (with and without the sample's
+    state term); it must give the step of the in-process strategy, checked against the
+    convex combination of the independent best response."""
+    ex, d, defs = academic
+    parts = _parts(defs, ex.initial_state('initial_state_2'))
+    w = [0.2, 0.5, 0.3]
+    coop = CooperativeMPC(d, 1, init='dnc', weights=w)
+    U0 = DnCMPC(d).step(np.concatenate(parts)).U
+    for j, node in enumerate(coop.nodes):
+        fixed = {l: np.asarray(U0[l]) for l in range(defs.M) if l != j}
+        best = defs.solve(parts, d.terminal.P, d.sets, free=[j], fixed=fixed)[j]
+        expected = w[j] * best + (1.0 - w[j]) * np.asarray(U0[j])
+        plain = node.iterate(parts, U0)
+        with_term = node.iterate(parts, U0, state_term=node.state_term(parts))
+        np.testing.assert_allclose(plain.U, expected, atol=1e-6)
+        np.testing.assert_allclose(with_term.U, plain.U, atol=1e-12)
+        # the node's D&C plan is its eq. (25) `local` optimum
+        others = {l: np.zeros((defs.N, defs.m[l])) for l in range(defs.M) if l != j}
+        loc = defs.solve(parts, d.terminal.P, d.sets, free=[j], fixed=others,
+                         diagonal_only=True)[j]
+        np.testing.assert_allclose(node.dnc_plan(parts[j]).U, loc, atol=1e-6)
+        np.testing.assert_allclose(DnCMPC(d).solve_node(j, parts[j]).U, loc, atol=1e-6)

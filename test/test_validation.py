@@ -110,6 +110,17 @@ def test_cooperative_iterate_checks_plans(design):
     _raises('U0[1]', coop.iterate, np.zeros(design.problem.n_total), bad, 1)
     _raises('U[1]', coop.nodes[0].iterate, parts, bad)
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, -1)
+    # the node's own entry point (the ROS wheel nodes call it): every argument named
+    node = coop.nodes[0]
+    _raises('parts', node.iterate, parts[:-1], U)
+    badp = [p.copy() for p in parts]
+    badp[2][0] = np.nan
+    _raises('parts[2]', node.iterate, badp, U)
+    _raises('U', node.iterate, parts, U[:-1])
+    _raises('state_term', node.iterate, parts, U, state_term=np.zeros(design.N + 1))
+    _raises('state_term', node.iterate, parts, U, state_term=np.full(design.N, np.inf))
+    _raises('xbar_j0', node.dnc_plan, np.zeros(parts[0].size + 1))
+    _raises('xbar_j0', DnCMPC(design).solve_node, 1, np.full(parts[1].size, np.nan))
 
 
 # ------------------------------------------------------------------ indices and options

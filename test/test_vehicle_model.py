@@ -305,6 +305,11 @@ def test_linear_model_round_trips_through_json(lm):
         np.testing.assert_array_equal(getattr(back, name), getattr(lm, name))
     assert back.Ts == lm.Ts and back.state_names == lm.state_names
     assert back.input_names == lm.input_names
+    assert back.eig_c.dtype == complex and back.eig_d.dtype == complex
+    # a file written before p_ss was recorded still loads, with an empty p_ss
+    old = lm.to_dict()
+    del old['p_ss']
+    assert LinearModel.from_dict(old).p_ss.shape == (0,)
 
 
 # ---------------------------------------------------------------------------- plant
