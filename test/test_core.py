@@ -354,7 +354,7 @@ def test_infeasible_sample_falls_back_to_feasible_plan(academic):
     huge = 1e3 * np.ones_like(xbar0)                      # terminal set unreachable
     step = dnc.step(huge)
     assert all(step.fallback)
-    assert all('fallback: shifted plan' in s for s in step.status)
+    assert all(s.startswith('fallback: shifted plan (') for s in step.status)
     defs = Definitions(ex.problem)
     parts = d.reform.split(xbar0)
     for j in range(3):
@@ -478,3 +478,19 @@ def test_design_lock_waits_for_the_holder_and_gives_up_after_its_wait(tmp_path):
     holder.close()
     th.join(10.0)
     assert entered and entered[0] >= released  # got it once the holder let go
+
+
+def test_relative_loss_is_the_papers_loss():
+    """``(value - reference) / |reference|``, also for a negative reference."""
+    assert relative_loss(3.0, 2.0) == 0.5
+    assert relative_loss(1.0, 4.0) == -0.75
+    assert relative_loss(-1.0, -2.0) == 0.5
+
+
+def test_polytope_contains_its_boundary_within_the_tolerance():
+    box = Polytope(H=np.vstack([np.eye(2), -np.eye(2)]), h=np.array([1.0, 2.0, 1.0, 2.0]))
+    assert box.contains(np.array([1.0, 2.0]))                  # on two facets
+    assert box.contains(np.array([1.0 + 5e-10, 0.0]))          # outside by less than tol
+    assert not box.contains(np.array([1.0 + 2e-9, 0.0]))
+    assert box.contains(np.array([1.0 + 1e-6, 0.0]), tol=1e-5)
+    assert not box.contains(np.array([0.0, -2.1]))

@@ -131,6 +131,7 @@ def test_bad_node_index_names_j(design):
         _raises('j', CooperativeNode, design, j, 0.5)
     _raises('j', DnCMPC(design).solve_node, design.M, np.zeros(6))
     _raises('l', design.stacked_Q, 0, design.M)
+    _raises('j', design.reform.Bbar, design.M)
     _raises('weight', CooperativeNode, design, 0, 0.0)
 
 

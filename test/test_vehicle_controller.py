@@ -117,6 +117,17 @@ def test_kalman_attribution_runs_and_tracks(setup):
                     for j in range(4))
             errors.append(np.abs(y - st.C[i] @ dx).max() / np.abs(st.C[i] @ dx).max())
     assert max(errors) < 2e-2 and np.median(errors) < 1e-3
+    # the filters really run: after the first sample the estimate is not the split of the
+    # measurement (which the first sample starts from, with or without applied torques)
+    split = ctrl.make_estimator('value_optimal')
+    dx0 = np.asarray(rec.x[0]) - ctrl.lm.x_ss
+    fresh = ctrl.make_estimator('kalman')
+    for a, b in zip(fresh.update(dx0, np.zeros(4)), split.update(dx0)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    dx1 = np.asarray(rec.x[1]) - ctrl.lm.x_ss
+    du0 = np.asarray(rec.u[0]) - ctrl.lm.u_ss
+    filtered = np.concatenate(fresh.update(dx1, du0))
+    assert np.abs(filtered - np.concatenate(split.update(dx1))).max() > 1e-6
     vo = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc', attribution='value_optimal')
     assert rec.cost == pytest.approx(vo.cost, rel=0.1)
 
