@@ -430,3 +430,103 @@ def test_a_node_iterates_as_the_in_process_strategy(academic):
                          diagonal_only=True)[j]
         np.testing.assert_allclose(node.dnc_plan(parts[j]).U, loc, atol=1e-6)
         np.testing.assert_allclose(DnCMPC(d).solve_node(j, parts[j]).U, loc, atol=1e-6)
+
+
+# ----------------------------------------------------------------------- design numbers
+def _lyapunov(A: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``X`` with ``A' X A - X = -W``, by the Kronecker product (not scipy's solver)."""
+    n = A.shape[0]
+    vec = np.linalg.solve(np.eye(n * n) - np.kron(A.T, A.T), W.reshape(-1))
+    return vec.reshape(n, n)
+
+
+def _phat(defs: Definitions, K) -> np.ndarray:
+    """``Phat`` of eq. (22) ``ARECen`` from its equation."""
+    AK = _block(*(defs.Abar[j] + defs.Btilde[j] @ K[j] for j in range(defs.M)))
+    Kd, Rd = _block(*K), _block(*defs.R)
+    return _lyapunov(AK, defs.Qbar + Kd.T @ Rd @ Kd)
+
+
+def _block(*mats):
+    from scipy.linalg import block_diag
+    return block_diag(*mats)
+
+
+def test_ellipsoid_box_is_the_bounding_box_of_an_invariant_admissible_ellipsoid():
+    """``{x' X x <= c}`` with ``A_K' X A_K - X = -I``, ``c`` the largest level on which every
+    ``|k_r x| <= min(hi_r, -lo_r)``; the box is ``sqrt(c (X^-1)_ii)``. Checked from these
+    facts: the support of the ellipsoid along ``k_r`` is ``sqrt(c k_r X^-1 k_r')``, along
+    ``e_i`` it is ``sqrt(c (X^-1)_ii)``."""
+    from dnc_mpc_ros.core.invariant import ellipsoid_box
+    A = np.array([[0.9, 0.3], [-0.2, 0.6]])
+    K = np.array([[0.4, -1.1], [0.2, 0.3]])
+    lo, hi = np.array([-0.5, -3.0]), np.array([2.0, 1.0])
+    X = _lyapunov(A, np.eye(2))
+    Xi = np.linalg.inv(X)
+    b = np.array([0.5, 1.0])                       # min(hi, -lo) per row
+    c = min(b[r] ** 2 / (K[r] @ Xi @ K[r]) for r in range(2))
+    box = ellipsoid_box(A, K, lo, hi)
+    np.testing.assert_allclose(box, np.sqrt(c * np.diag(Xi)), rtol=1e-10)
+    support = [np.sqrt(c * K[r] @ Xi @ K[r]) for r in range(2)]
+    assert max(s / b_ for s, b_ in zip(support, b)) == pytest.approx(1.0)  # one row binds
+    assert all(s <= b_ * (1 + 1e-12) for s, b_ in zip(support, b))
+    assert np.linalg.eigvalsh(A.T @ X @ A - X).max() < 0              # invariant level sets
+    # K = 0: no input bound binds, the unit level set
+    np.testing.assert_allclose(ellipsoid_box(A, np.zeros((1, 2)), [-1.0], [1.0]),
+                               np.sqrt(np.diag(Xi)), rtol=1e-10)
+
+
+def test_lmi_conditioning_reports_its_numbers(academic):
+    """The numbers an undecided design prints, each computed here from its definition."""
+    from dnc_mpc_ros.core.terminal import lmi_conditioning
+    ex, d, defs = academic
+    K = d.terminal.K
+    Kd, Rd = _block(*K), _block(*defs.R)
+    W = defs.Qbar + Kd.T @ Rd @ Kd
+    Phat = _phat(defs, K)
+    scale = 1.0 / np.sqrt(np.diag(Phat))
+    got = lmi_conditioning(d.reform, K)
+    assert got['cond_W'] == pytest.approx(np.linalg.cond(W), rel=1e-6)
+    assert got['cond_W_scaled'] == pytest.approx(
+        np.linalg.cond(np.diag(scale) @ W @ np.diag(scale)), rel=1e-6)
+    assert got['cond_W_scaled'] != pytest.approx(got['cond_W'], rel=1e-3)
+    assert got['W_max_eig'] == pytest.approx(np.linalg.eigvalsh(W).max(), rel=1e-9)
+    assert got['Phat_diag_span'] == pytest.approx([np.diag(Phat).min(), np.diag(Phat).max()],
+                                                  rel=1e-8)
+    AK = _block(*(defs.Abar[j] + defs.Btilde[j] @ K[j] for j in range(defs.M)))
+    assert got['AK_max_abs'] == pytest.approx(np.abs(AK).max())
+    assert got['K_max_abs'] == pytest.approx(max(np.abs(k).max() for k in K))
+
+
+# ----------------------------------------------------------------------- two-input nodes
+def test_costs_and_plans_of_a_node_with_two_inputs():
+    """The academic nodes have one input each; here node 1 has two (``m_j = 2``), so a plan
+    reshaped with the wrong width, or a trajectory of the wrong length, shows."""
+    from dnc_mpc_ros.core.design import DnCDesign
+    from test_core import random_problem       # M = 3, inputs (1, 2, 1), unequal blocks
+    p = random_problem(seed=3)
+    assert [np.asarray(r).shape[0] for r in p.R] == [1, 2, 1]
+    d = DnCDesign.build(p, [1.0] * p.M, [1.0] * p.M)
+    defs = Definitions(p)
+    rng = np.random.default_rng(11)
+    # small: the third terminal set is thin (this instance's h_min is 3e-3)
+    parts = [1e-3 * rng.standard_normal(s.stop - s.start) for s in defs.slices]
+    U = [rng.uniform(-0.5, 0.5, size=(defs.N, defs.m[j])) for j in range(defs.M)]
+    ref = defs.costs(parts, U, d.terminal.P)
+    got = cost_breakdown(d, np.concatenate(parts), U)
+    assert (got.gc, got.cc, got.local) == pytest.approx((ref['gc'], ref['cc'], ref['local']),
+                                                        rel=1e-10)
+    for j in range(defs.M):
+        np.testing.assert_allclose(d.predictions[j].trajectory(parts[j], U[j]).reshape(
+            defs.N + 1, -1), defs.trajectory(j, parts[j], U[j]), atol=1e-12)
+        # a previous plan outside the box is clipped into it by the shift
+        wild = 10.0 * np.ones((defs.N, defs.m[j]))
+        shifted = LocalQP(d, j).shifted_plan(parts[j], wild)
+        assert np.all(shifted <= defs.u_upper[j]) and np.all(shifted >= defs.u_lower[j])
+        np.testing.assert_allclose(shifted[:-1], np.clip(wild[1:], defs.u_lower[j],
+                                                         defs.u_upper[j]))
+    cen = CentralizedMPC_plan(d, parts)
+    ref_plan = defs.solve(parts, d.terminal.P, d.sets, free=range(defs.M))
+    for j in range(defs.M):
+        assert np.abs(ref_plan[j]).max() > 1e-5
+        np.testing.assert_allclose(cen[j], ref_plan[j], rtol=1e-4, atol=1e-9)

@@ -243,3 +243,26 @@ def test_badly_scaled_instance_is_decided_in_scaled_coordinates():
     assert np.allclose(ev['scaling'], diagonal_scaling(r, K))
     bound = check_farkas(p, r, K, ev)
     assert bound >= 3 * ev['threshold']         # not at the edge of the threshold
+
+
+def test_a_feasible_lmi_is_never_certified_infeasible_and_every_attempt_is_named():
+    """The academic LMI has a solution (checked here by direct eigenvalues), so no Farkas
+    certificate may exist: every one of the four SDP attempts (scaled and original
+    coordinates, each with the objective <Z, W> and then centred) must run and fail, in that
+    order, and the evidence returned is the strongest attempt's (largest bound / threshold)."""
+    from dnc_mpc_ros.core.terminal import certify_infeasible
+    from dnc_mpc_ros.examples.academic import load_academic
+    ex = load_academic()
+    d = ex.design()
+    assert Definitions(ex.problem).certified(d.terminal.K, d.terminal.P)
+    ev = certify_infeasible(ex.problem, d.reform, d.terminal.K)
+    assert ev['certified'] is False
+    reason = ev['reason']
+    assert reason.startswith('every block A_ij is Schur')
+    names = ['scaled coordinates:', 'original coordinates:', 'scaled coordinates, centred:',
+             'original coordinates, centred:']
+    where = [reason.find('; ' + n) for n in names]
+    assert all(w > 0 for w in where) and where == sorted(where), reason
+    assert 'conditioning' in ev
+    bound = ev.get('weighted_trace_lower_bound', ev.get('trace_lower_bound'))
+    assert bound is not None and 0 < bound < ev['threshold']

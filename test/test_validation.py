@@ -110,6 +110,13 @@ def test_cooperative_iterate_checks_plans(design):
     _raises('U0[1]', coop.iterate, np.zeros(design.problem.n_total), bad, 1)
     _raises('U[1]', coop.nodes[0].iterate, parts, bad)
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, -1)
+    _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, True)
+    _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, 1.0)
+    _raises('xbar0', coop.iterate, np.zeros(design.problem.n_total + 1), U, 1)
+    zero = coop.iterate(np.zeros(design.problem.n_total), U, 0)     # p = 0: U0 unchanged
+    assert all(np.array_equal(a, b) for a, b in zip(zero.U, U))
+    _raises('xbar0', coop.warm_start, np.full(design.problem.n_total, np.nan), U)
+    _raises('U', coop.warm_start, np.zeros(design.problem.n_total), U[:-1])
     # the node's own entry point (the ROS wheel nodes call it): every argument named
     node = coop.nodes[0]
     _raises('parts', node.iterate, parts[:-1], U)

@@ -347,9 +347,9 @@ def ellipsoid_box(A_K: np.ndarray, K: np.ndarray, u_lower: np.ndarray, u_upper: 
     Xinv = np.linalg.inv(0.5 * (X + X.T))
     b = np.minimum(hi, -lo)
     reach = np.einsum('ij,jk,ik->i', K, Xinv, K)
-    c = float(np.min(b ** 2 / np.where(reach > 0, reach, np.inf)))
-    if not np.isfinite(c):                     # K = 0: no input bound binds; the unit level
-        c = 1.0
+    binds = reach > 0                          # a zero row of K binds no level
+    # K = 0: no input bound binds; the unit level
+    c = float(np.min(b[binds] ** 2 / reach[binds])) if np.any(binds) else 1.0
     return np.sqrt(c * np.diag(Xinv))
 
 
