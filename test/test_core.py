@@ -161,6 +161,11 @@ def test_corollary1_lp_certifies_a_diagonally_dominant_design():
     assert sum(s.stop - s.start for s in lp.columns.values()) == lp.A_ub.shape[1]
     assert sum(s.stop - s.start for s in lp.rows.values()) == lp.A_ub.shape[0]
     res = solve_dominance_lp(lp)
+    # its objective is trace(Pbar) = sum_i rho_i trace(P_i): rho_i on the diagonal entries
+    cost_p = lp.cost[lp.columns['p']]
+    assert np.array_equal(cost_p, [p.rho[i] if r_ == c_ else 0.0 for i, r_, c_ in lp.entries])
+    assert res.fun == pytest.approx(sum(p.rho[i] * np.trace(P) for i, P in enumerate(dd.P)),
+                                    rel=1e-9)
     iu = np.triu_indices(Mdd.shape[0], 1)
     assert np.all(res.x[lp.columns['t']] >= np.abs(Mdd[iu]) - 1e-7)
 

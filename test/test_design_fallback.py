@@ -181,6 +181,10 @@ def test_sdp_route_over_the_memory_limit_is_skipped_and_logged():
     for a in skipped:
         assert a['memory_estimate_bytes'] == est['clarabel'] and a['memory_limit_bytes'] == limit
         assert 'estimated memory' in a['message'] and '> limit' in a['message']
+        # sizes in GiB from 1 GiB on, else MiB, three significant digits
+        for b in (a['memory_estimate_bytes'], limit):
+            size = f'{b / 2 ** 30:.3g} GiB' if b >= 2 ** 30 else f'{b / 2 ** 20:.3g} MiB'
+            assert size in a['message'], (size, a['message'])
     d = DnCDesign.build(p, ONES, ONES, memory_limit=limit)
     assert d.terminal.info['attempts'][0]['outcome'] == 'skipped'
     json.dumps(d.to_dict())
@@ -207,6 +211,7 @@ def test_no_sdp_fits_ends_in_the_lp_or_a_refusal_that_says_why():
     assert 'infeasibility could not be certified (every block A_ij is Schur (largest ' \
            'radius ' in msg and '; the certificate SDP is skipped: estimated memory' in msg
     assert msg.count(': skipped: estimated memory') == 6 and 'dd/min_trace/highs' in msg
+    assert msg.count('> limit 9.54e-07 MiB') == 7                 # 1 byte, in MiB
     # without the fallback chain the requested route is refused, not started
     with pytest.raises(DesignError, match=r'lmi/closest/clarabel: skipped: estimated memory'):
         design_terminal(p, Reformulation.of(p), ONES, ONES, memory_limit=1.0, fallback=False)
