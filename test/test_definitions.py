@@ -525,6 +525,12 @@ def test_costs_and_plans_of_a_node_with_two_inputs():
         assert np.all(shifted <= defs.u_upper[j]) and np.all(shifted >= defs.u_lower[j])
         np.testing.assert_allclose(shifted[:-1], np.clip(wild[1:], defs.u_lower[j],
                                                          defs.u_upper[j]))
+    # plans of N x m_j entries are accepted by the cooperative step, one entry less is not
+    step = CooperativeMPC(d, 1).iterate(np.concatenate(parts), U, 1)
+    assert [u.shape for u in step.U] == [(defs.N, m) for m in defs.m]
+    short = [U[0], U[1].ravel()[:-1], U[2]]
+    with pytest.raises(ValueError, match=r'U0\[1\]'):
+        CooperativeMPC(d, 1).iterate(np.concatenate(parts), short, 1)
     cen = CentralizedMPC_plan(d, parts)
     ref_plan = defs.solve(parts, d.terminal.P, d.sets, free=range(defs.M))
     for j in range(defs.M):

@@ -113,6 +113,11 @@ def test_cooperative_iterate_checks_plans(design):
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, True)
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, 1.0)
     _raises('xbar0', coop.iterate, np.zeros(design.problem.n_total + 1), U, 1)
+    x0 = np.zeros(design.problem.n_total)
+    assert 'expected 3 plans, got 2' in str(_raises('U0', coop.iterate, x0, U[:-1], 1))
+    assert 'must be a sequence of 3 plans' in str(_raises('U0', coop.iterate, x0, 5, 1))
+    odd = [U[0], [['a']] * design.N, U[2]]
+    assert 'not a numeric plan' in str(_raises('U0[1]', coop.iterate, x0, odd, 1))
     zero = coop.iterate(np.zeros(design.problem.n_total), U, 0)     # p = 0: U0 unchanged
     assert all(np.array_equal(a, b) for a, b in zip(zero.U, U))
     _raises('xbar0', coop.warm_start, np.full(design.problem.n_total, np.nan), U)
