@@ -248,6 +248,16 @@ def test_badly_scaled_instance_is_decided_in_scaled_coordinates():
     assert np.allclose(ev['scaling'], diagonal_scaling(r, K))
     bound = check_farkas(p, r, K, ev)
     assert bound >= 3 * ev['threshold']         # not at the edge of the threshold
+    # the evidence says what was proven: the bound the independent check finds, per state
+    nh = r.T.shape[0]
+    assert ev['weighted_trace_lower_bound'] == pytest.approx(bound, rel=1e-6)
+    assert ev['threshold'] == pytest.approx(1e3 * nh)
+    assert ev['reason'] == 'ok' and ev['objective'] == 'weight' and ev['chordal'] is True
+    assert ev['nhat'] == nh and ev['solver'] == 'clarabel' and ev['cliques'] >= 1
+    assert ev['Z_dot_W'] > 0 and ev['Z_min_eig'] >= 0 and ev['G_min_eig'] < 0
+    assert 0 < ev['rounding_bound'] < 1e-6 * abs(ev['G_min_eig'])
+    assert ev['statement'] == (f'sum_a Pbar_aa / Phat_aa >= {bound:.3g} for any solution '
+                               f'({bound / nh:.3g} times the value {nh} of Phat)')
 
 
 def test_a_feasible_lmi_is_never_certified_infeasible_and_every_attempt_is_named():
@@ -271,3 +281,4 @@ def test_a_feasible_lmi_is_never_certified_infeasible_and_every_attempt_is_named
     assert 'conditioning' in ev
     bound = ev.get('weighted_trace_lower_bound', ev.get('trace_lower_bound'))
     assert bound is not None and 0 < bound < ev['threshold']
+    assert f"weighted bound {bound:.3g} below {ev['threshold']:.3g}" in reason
