@@ -324,6 +324,13 @@ def test_every_vehicle_qp_box_is_the_limit_shifted_by_the_steady_state(vehicle):
     cen = CentralizedQP(ctrl.design)
     np.testing.assert_array_equal(cen.lb, np.repeat(-limit - u_ss, N))
     np.testing.assert_array_equal(cen.ub, np.repeat(limit - u_ss, N))
+    # the QPs the wheel nodes solve (the ROS nodes' core, without rclpy)
+    from dnc_mpc_ros.nodes.controller_core import WheelControllerCore
+    for j, wheel in enumerate(('front_left', 'front_right', 'rear_left', 'rear_right')):
+        core = WheelControllerCore(ctrl, wheel, 'dnc_iter', 2)
+        assert core.j == j and core.u_ss_j == u_ss[j] and core.limit == limit
+        np.testing.assert_array_equal(core.node.qp.lb, np.full(N, -limit - u_ss[j]))
+        np.testing.assert_array_equal(core.node.qp.ub, np.full(N, limit - u_ss[j]))
 
 
 @pytest.mark.parametrize('scale', [1.0, -3.0])
