@@ -166,6 +166,9 @@ def test_corollary1_lp_certifies_a_diagonally_dominant_design():
     assert np.array_equal(cost_p, [p.rho[i] if r_ == c_ else 0.0 for i, r_, c_ in lp.entries])
     assert res.fun == pytest.approx(sum(p.rho[i] * np.trace(P) for i, P in enumerate(dd.P)),
                                     rel=1e-9)
+    assert dd.info['route'] == 'dd/min_trace/highs'
+    assert dd.info['objective_value'] == pytest.approx(res.fun, rel=1e-9)
+    assert 'successfully' in dd.info['solver_status'].lower()
     iu = np.triu_indices(Mdd.shape[0], 1)
     assert np.all(res.x[lp.columns['t']] >= np.abs(Mdd[iu]) - 1e-7)
 
