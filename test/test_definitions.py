@@ -543,3 +543,75 @@ def test_costs_and_plans_of_a_node_with_two_inputs():
     for j in range(defs.M):
         assert np.abs(ref_plan[j]).max() > 1e-5
         np.testing.assert_allclose(cen[j], ref_plan[j], rtol=1e-4, atol=1e-9)
+
+
+# ----------------------------------------------------------------------- warm starts, coasting
+@pytest.mark.parametrize('strategy', ['dnc', 'centralized'])
+def test_warm_start_and_coast_follow_the_shift(academic, strategy):
+    """``warm_start(xbar0, U)`` makes ``U`` the previous plans: a failed solve then applies
+    their shift, and coasting (no usable measurement) applies the shift and remembers it with
+    the predicted state, so a second coast shifts once more."""
+    ex, d, defs = academic
+    K = d.terminal.K
+    parts = _parts(defs, ex.initial_state('initial_state_2'))
+    U = make_strategy(d, 'centralized').step(np.concatenate(parts)).U
+
+    def shift(j, x0, Uj):
+        X = defs.trajectory(j, x0, Uj)
+        return np.vstack([np.asarray(Uj)[1:], (K[j] @ X[-1])[None, :]]), X[1]
+
+    s = make_strategy(d, strategy)
+    s.warm_start(np.concatenate(parts), U)
+    failed = s.step(np.full(defs.slices[-1].stop, 1e3))       # terminal sets unreachable
+    assert all(failed.fallback)
+    for j in range(defs.M):
+        np.testing.assert_allclose(failed.U[j], shift(j, parts[j], U[j])[0], atol=1e-12)
+    s = make_strategy(d, strategy)
+    s.warm_start(np.concatenate(parts), U)
+    first = s.coast() if strategy == 'centralized' else [n.coast() for n in s.nodes]
+    second = s.coast() if strategy == 'centralized' else [n.coast() for n in s.nodes]
+    for j in range(defs.M):
+        once, x1 = shift(j, parts[j], U[j])
+        twice, _ = shift(j, x1, once)
+        np.testing.assert_allclose(first[j], once, atol=1e-12)
+        np.testing.assert_allclose(second[j], twice, atol=1e-12)
+    fresh = make_strategy(d, strategy)
+    assert (fresh.coast() if strategy == 'centralized' else fresh.nodes[0].coast()) is None
+    s.reset()
+    assert (s.coast() if strategy == 'centralized' else s.nodes[0].coast()) is None
+
+
+def test_centralized_constraint_residual_is_the_largest_violation(academic):
+    ex, d, defs = academic
+    parts = _parts(defs, ex.initial_state('initial_state_2'))
+    qp = CentralizedQP(d)
+    rng = np.random.default_rng(9)
+    for scale in (0.5, 3.0, 8.0):
+        U = [rng.uniform(-scale, scale, size=(defs.N, defs.m[j])) for j in range(defs.M)]
+        worst = 0.0
+        for j in range(defs.M):
+            xN = defs.trajectory(j, parts[j], U[j])[-1]
+            worst = max(worst, np.max(U[j] - defs.u_upper[j]), np.max(defs.u_lower[j] - U[j]),
+                        np.max(d.sets[j].H @ xN - d.sets[j].h))
+        flat = np.concatenate([u.ravel() for u in U])
+        assert qp.constraint_residual(parts, flat) == pytest.approx(worst, abs=1e-9)
+    ok = qp.solve(parts)
+    assert qp.constraint_residual(parts, ok.U) <= 1e-9
+
+
+def test_plant_matrices_and_shares_from_the_definitions():
+    """eq. (5) ``originalcost``'s ``R = diag(rho_i R_i)``, ``C = diag([C_i1 .. C_iM])``, the
+    stacked bounds, and each node's share ``nbar_j / nhat`` of the state."""
+    from scipy.linalg import block_diag
+    p = _BASE
+    defs = Definitions(p)
+    np.testing.assert_array_equal(p.plant_R(), block_diag(*defs.R))
+    np.testing.assert_array_equal(p.plant_C(), block_diag(*(np.hstack(row) for row in p.C)))
+    lo, hi = p.input_bounds()
+    np.testing.assert_array_equal(lo, [-1.0, -2.0])
+    np.testing.assert_array_equal(hi, [1.5, 2.0])
+    assert dataclasses.replace(p, C=None).plant_C() is None
+    from dnc_mpc_ros.core.design import DnCDesign
+    d = DnCDesign.build(p, [1.0, 1.0], [1.0, 1.0])
+    nh = sum(s.stop - s.start for s in defs.slices)
+    assert d.info_share() == pytest.approx([(s.stop - s.start) / nh for s in defs.slices])

@@ -171,3 +171,68 @@ def test_bad_configuration_and_model_are_named():
                           u_ss=np.array([0, 0, np.nan, 0]), Ts=0.1)
     with pytest.raises(ValueError, match='u_ss'):
         nan.validate()
+
+
+def test_implausible_linear_models_are_refused_naming_the_topic(setup):
+    """Each physical range of ``controller.yaml`` (``plausible_*``) refuses a model outside
+    it, with the topic in the message; the genuine model passes."""
+    import dataclasses
+    ctrl, *_ = setup
+    cfg, lm = ctrl.config, ctrl.lm
+    lm.check_plausible(cfg)
+
+    def refused(match, **change):
+        with pytest.raises(ValueError, match=match):
+            dataclasses.replace(lm, **change).check_plausible(cfg)
+    big = np.array(lm.A_d)
+    big[0, 1] = 1.01 * cfg.plausible_model_entry
+    refused(r'vehicle/linear_model/a_d: entry of magnitude', A_d=big)
+    bigb = np.array(lm.B_d)
+    bigb[3, 0] = -1.01 * cfg.plausible_model_entry
+    refused(r'vehicle/linear_model/b_d: entry of magnitude', B_d=bigb)
+    refused(r'vehicle/linear_model/a_d: spectral radius',
+            A_d=1.01 * cfg.plausible_spectral_radius * np.eye(7))
+    refused(r'vehicle/linear_model/sample_time', Ts=1.01 * cfg.plausible_sample_time[1])
+    refused(r'vehicle/linear_model/sample_time', Ts=0.99 * cfg.plausible_sample_time[0])
+    for i, (what, rng) in enumerate((('V', cfg.plausible_speed),
+                                     ('beta', cfg.plausible_sideslip),
+                                     ('yaw_rate', cfg.plausible_yaw_rate))):
+        for edge in (rng[0] - 1e-3, rng[1] + 1e-3):
+            x = np.array(lm.x_ss)
+            x[i] = edge
+            refused(rf'vehicle/linear_model/x_ss: {what} = ', x_ss=x)
+        x = np.array(lm.x_ss)
+        x[i] = rng[1]                       # the range's edge is inside
+        dataclasses.replace(lm, x_ss=x).check_plausible(cfg)
+    for edge in (cfg.plausible_wheel_speed[0] - 1, cfg.plausible_wheel_speed[1] + 1):
+        x = np.array(lm.x_ss)
+        x[5] = edge
+        refused(r'vehicle/linear_model/x_ss: wheel speeds', x_ss=x)
+    u = np.array(lm.u_ss)
+    u[2] = cfg.torque_limit
+    refused(r'vehicle/linear_model/u_ss: .* not strictly inside', u_ss=u)
+    u[2] = -cfg.torque_limit - 1
+    refused(r'vehicle/linear_model/u_ss', u_ss=u)
+
+
+def test_closed_loop_record_and_kalman_reset(setup):
+    """The record's JSON holds every series of the run; a reset filter starts again from the
+    split of the measurement."""
+    import json
+    ctrl, plant, scenario, p_of_t = setup
+    rec = run_closed_loop(ctrl, plant, scenario, p_of_t, 'dnc_iter', 2)
+    doc = json.loads(json.dumps(rec.to_dict()))
+    assert doc['mode'] == 'dnc_iter' and doc['iterations'] == 2 and rec.label == 'dnc_iter2'
+    assert doc['attribution'] == ctrl.config.attribution
+    for key in ('t', 'x', 'u', 'node_times', 'local_values'):
+        assert doc[key] == getattr(rec, key) and len(doc[key]) == len(rec.t) > 10
+    assert doc['fallbacks'] == rec.fallbacks == 0
+    assert doc['cost'] == rec.cost > 0 and doc['wall_time'] == rec.wall_time > 0
+    est = ctrl.make_estimator('kalman')
+    dx0, dx1 = (np.asarray(rec.x[k]) - ctrl.lm.x_ss for k in (0, 1))
+    est.update(dx0, None)
+    est.update(dx1, np.asarray(rec.u[0]) - ctrl.lm.u_ss)
+    est.reset()
+    again = est.update(dx1, np.asarray(rec.u[0]) - ctrl.lm.u_ss)
+    for a, b in zip(again, ctrl.make_estimator('value_optimal').update(dx1)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

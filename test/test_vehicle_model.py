@@ -332,3 +332,18 @@ def test_idas_and_cvodes_agree(model, plant, ss):
     x0 = ss.x_ss + np.r_[-1.0, 0.03, -0.08, np.zeros(4)]
     x_idas = Plant(model, Ts=TS, method='idas').step(x0, ss.u_ss, ss.p_ss)
     np.testing.assert_allclose(x_idas, plant.step(x0, ss.u_ss, ss.p_ss), rtol=1e-6, atol=1e-7)
+
+
+def test_linearization_check_tells_a_right_model_from_a_wrong_one(model, ss, lm):
+    """The one-sample error of the ZOH model is O(eps^2) (slope 2) for the true Jacobians and
+    O(eps) (slope 1) for a wrong one: the check must tell them apart."""
+    import dataclasses
+
+    from vehicle_sim.linearize import linearization_check
+    good = linearization_check(model, ss, lm)
+    assert good['epsilons'] == [1e-2, 1e-3, 1e-4] and len(good['errors']) == 3
+    assert 1.8 <= good['slope'] <= 2.2
+    assert good['errors'][0] > good['errors'][1] > good['errors'][2] > 0
+    wrong = dataclasses.replace(lm, B_d=1.05 * np.asarray(lm.B_d))
+    bad = linearization_check(model, ss, wrong)
+    assert 0.8 <= bad['slope'] <= 1.2 and bad['errors'][2] > 10 * good['errors'][2]
