@@ -16,14 +16,22 @@ import argparse
 import datetime
 import json
 import os
+import re
 import subprocess
 import sys
 from collections import Counter, defaultdict
 from importlib.metadata import version
 from pathlib import Path
 
+#: where the equivalent mutants are listed, each with its change and the reason (a table in
+#: the section of that title): a survivor listed there, whose change is still the one listed,
+#: counts as 'equivalent' and leaves the score's denominator
+EQUIVALENTS_DOC = Path('docs') / 'testing.md'
+EQUIVALENTS_SECTION = '## Equivalent mutants'
+_ROW = re.compile(r'^\| `([^`]+__mutmut_\d+)` \| (.+?) \| (.+) \|$')
+
 #: the columns of the table, in this order; any other status mutmut reports is appended
-STATUSES = ('killed', 'survived', 'timeout', 'no tests', 'suspicious', 'segfault',
+STATUSES = ('killed', 'survived', 'equivalent', 'timeout', 'no tests', 'suspicious', 'segfault',
             'caught by type check', 'skipped', 'check was interrupted by user', 'not checked')
 #: verdicts that mean the tests noticed the mutant
 DETECTED = ('killed', 'timeout', 'caught by type check')
@@ -45,7 +53,26 @@ def _one_line(diff: str, start_line: int | None) -> str:
     return f'{where}`{old}` -> `{new}`' + (f' (+{more} lines)' if more > 0 else '')
 
 
-def collect(root: Path) -> dict:
+def equivalents(path: Path) -> dict[str, dict]:
+    """``{mutant id: {'change', 'reason'}}`` from the table of :data:`EQUIVALENTS_DOC`."""
+    if not path.is_file():
+        return {}
+    out, inside = {}, False
+    for line in path.read_text().splitlines():
+        if line.startswith('## '):
+            inside = line.strip() == EQUIVALENTS_SECTION
+        elif inside and (m := _ROW.match(line.strip())):
+            out[m.group(1)] = {'change': m.group(2).strip(), 'reason': m.group(3).strip()}
+    return out
+
+
+def _change(summary: str) -> str:
+    """The summary of a diff without its line number (numbers move with any edit above)."""
+    return re.sub(r'^L\d+: ', '', summary)
+
+
+def collect(root: Path, equivalents_doc: Path | None = None) -> dict:
+    listed = equivalents(equivalents_doc or root / EQUIVALENTS_DOC)
     os.chdir(root)   # mutmut reads setup.cfg and walks source_paths from the working directory
     from mutmut.configuration import config, get_mutants_dir
     from mutmut.mutation.data import SourceFileMutationData
@@ -55,7 +82,7 @@ def collect(root: Path) -> dict:
     from mutmut.utils.format_utils import mangled_name_from_mutant_name
 
     config()
-    modules, survivors, no_tests, attention = {}, [], [], []
+    modules, survivors, no_tests, attention, equivalent, stale = {}, [], [], [], [], []
     for path in sorted(walk_mutatable_files()):
         if not (get_mutants_dir() / (str(path) + '.meta')).exists():
             continue
@@ -67,31 +94,42 @@ def collect(root: Path) -> dict:
         shadowed = m.shadowed_by_key()
         for key, code in m.exit_code_by_key.items():
             status = status_by_exit_code[code]
-            counts[status] += 1
             span = m.source_span_by_key.get(key)
             line = span.start_line if span else None
             if status in ('survived', 'timeout', 'suspicious', 'segfault'):
                 diff = get_diff_for_mutant(key, path=path)
                 row = {'id': key, 'module': str(path), 'line': line, 'status': status,
                        'summary': _one_line(diff, line), 'diff': diff}
-                if status == 'survived':
+                entry = listed.get(key)
+                if status == 'survived' and entry is not None:
+                    if entry['change'] == _change(row['summary']):
+                        status = row['status'] = 'equivalent'
+                        row['reason'] = entry['reason']
+                        equivalent.append(row)
+                    else:   # the code changed since it was listed: look at it again
+                        stale.append(dict(row, listed_change=entry['change']))
+                if status == 'equivalent':
+                    pass
+                elif status == 'survived':
                     row['shadowed_by'] = shadowed.get(key)
                     survivors.append(row)
                 else:
                     attention.append(row)
-            elif status == 'no tests':
+            counts[status] += 1
+            if status == 'no tests':
                 no_tests.append({'id': key, 'module': str(path), 'line': line,
                                  'function': mangled_name_from_mutant_name(key)})
         modules[str(path)] = {'total': sum(counts.values()), **{s: counts[s] for s in counts}}
         modules[str(path)].update(_scores(counts))
     return {'modules': modules, 'survivors': survivors, 'attention': attention,
-            'no_tests': no_tests}
+            'no_tests': no_tests, 'equivalent': equivalent, 'stale_equivalents': stale}
 
 
 def _scores(counts) -> dict:
-    """``score``: detected among the mutants checked; ``score_reached``: the same among those
-    that a test reached (without "no tests")."""
-    checked = sum(counts.values()) - counts['not checked'] - counts['skipped']
+    """``score``: detected among the non-equivalent mutants checked; ``score_reached``: the
+    same among those that a test reached (without "no tests")."""
+    checked = (sum(counts.values()) - counts['not checked'] - counts['skipped']
+               - counts['equivalent'])
     reached = checked - counts['no tests']
     detected = sum(counts[s] for s in DETECTED)
     return {'score': round(detected / checked, 4) if checked else None,
@@ -134,9 +172,10 @@ def table(data: dict) -> str:
 def markdown(data: dict, meta: dict) -> str:
     out = ['# Mutation report', '',
            f"mutmut {meta['mutmut']} on `{meta['commit']}`, report of {meta['written']}. "
-           'score = (killed + timeout) / (total - not checked - skipped); a mutant with '
-           '"no tests" is one that no test of the fast tier reaches: it counts as not detected '
-           'in "score" and is left out of "score reached".',
+           'score = (killed + timeout) / (total - not checked - skipped - equivalent); a '
+           'mutant is "equivalent" when listed in docs/testing.md with its change and the '
+           'reason; one with "no tests" is one that no test of the fast tier reaches: it '
+           'counts as not detected in "score" and is left out of "score reached".',
            '', table(data), '']
     survivors = data['survivors']
     out += [f'## Surviving mutants ({len(survivors)})', '',
@@ -151,6 +190,19 @@ def markdown(data: dict, meta: dict) -> str:
             note = f" (shadowed by `{s['shadowed_by'].rpartition('.')[2]}`)" \
                 if s.get('shadowed_by') else ''
             out.append(f"- `{s['id'].rpartition('.')[2]}` {s['summary']}{note}")
+        out.append('')
+    if data['stale_equivalents']:
+        out += [f"## Listed as equivalent, but the change is not the one listed "
+                f"({len(data['stale_equivalents'])})", '',
+                f'The code changed since the entry in {EQUIVALENTS_DOC} was written: look at '
+                'the mutant again and update or remove the entry.', '']
+        out += [f"- `{r['id']}` now {r['summary']}, listed {r['listed_change']}"
+                for r in data['stale_equivalents']]
+        out.append('')
+    if data['equivalent']:
+        out += [f"## Equivalent ({len(data['equivalent'])}, listed in {EQUIVALENTS_DOC})", '']
+        out += [f"- `{r['id'].rpartition('.')[2]}` {r['summary']}: {r['reason']}"
+                for r in data['equivalent']]
         out.append('')
     if data['attention']:
         out += [f"## Timed out, suspicious or crashed ({len(data['attention'])})", '']
@@ -170,9 +222,12 @@ def main(argv: list[str] | None = None) -> int:
                     help='the repository whose mutants/ to read (default: this one)')
     ap.add_argument('--out', type=Path, default=Path('runs/mutation'),
                     help='where report.md and report.json go (relative to --root)')
+    ap.add_argument('--equivalents', type=Path, default=None,
+                    help=f'the file listing the equivalent mutants (default: {EQUIVALENTS_DOC} '
+                         'of --root)')
     args = ap.parse_args(argv)
     root = args.root.resolve()
-    data = collect(root)
+    data = collect(root, args.equivalents.resolve() if args.equivalents else None)
     if not data['modules']:
         print(f'no mutation results in {root}/mutants: run `make mutate` first', file=sys.stderr)
         return 1
