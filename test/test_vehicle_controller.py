@@ -194,6 +194,13 @@ def test_implausible_linear_models_are_refused_naming_the_topic(setup):
             A_d=1.01 * cfg.plausible_spectral_radius * np.eye(7))
     refused(r'vehicle/linear_model/sample_time', Ts=1.01 * cfg.plausible_sample_time[1])
     refused(r'vehicle/linear_model/sample_time', Ts=0.99 * cfg.plausible_sample_time[0])
+    # each range includes its limits
+    edge = np.zeros((7, 7))
+    edge[0, 1] = cfg.plausible_model_entry                    # nilpotent: radius 0
+    dataclasses.replace(lm, A_d=edge).check_plausible(cfg)
+    dataclasses.replace(lm, A_d=cfg.plausible_spectral_radius * np.eye(7)).check_plausible(cfg)
+    for Ts in cfg.plausible_sample_time:
+        dataclasses.replace(lm, Ts=Ts).check_plausible(cfg)
     for i, (what, rng) in enumerate((('V', cfg.plausible_speed),
                                      ('beta', cfg.plausible_sideslip),
                                      ('yaw_rate', cfg.plausible_yaw_rate))):
