@@ -597,6 +597,24 @@ def test_centralized_constraint_residual_is_the_largest_violation(academic):
         assert qp.constraint_residual(parts, flat) == pytest.approx(worst, abs=1e-9)
     ok = qp.solve(parts)
     assert qp.constraint_residual(parts, ok.U) <= 1e-9
+    # each kind of violation alone: from the origin, one input just past its bound at the
+    # last step (the terminal state moves by B delta only, well inside the sets)
+    zero = [np.zeros(s.stop - s.start) for s in defs.slices]
+    U0 = [np.zeros((defs.N, defs.m[j])) for j in range(defs.M)]
+    flat = np.concatenate([u.ravel() for u in U0])
+    assert qp.constraint_residual(zero, flat) == 0.0
+    for j in range(defs.M):
+        for bound, sign in ((defs.u_upper[j][0], 1.0), (defs.u_lower[j][0], -1.0)):
+            U = [u.copy() for u in U0]
+            U[j][-1, 0] = bound + sign * 1e-3
+            flat = np.concatenate([u.ravel() for u in U])
+            assert qp.constraint_residual(zero, flat) == pytest.approx(1e-3, rel=1e-9)
+    far = [10.0 * p for p in parts]          # the terminal sets alone
+    worst = max(np.max(d.sets[j].H @ defs.trajectory(j, far[j], U0[j])[-1] - d.sets[j].h)
+                for j in range(defs.M))
+    assert worst > 0
+    flat = np.concatenate([u.ravel() for u in U0])
+    assert qp.constraint_residual(far, flat) == pytest.approx(worst, rel=1e-9)
 
 
 def test_plant_matrices_and_shares_from_the_definitions():

@@ -120,8 +120,9 @@ def test_cooperative_iterate_checks_plans(design):
     assert 'not a numeric plan' in str(_raises('U0[1]', coop.iterate, x0, odd, 1))
     zero = coop.iterate(np.zeros(design.problem.n_total), U, 0)     # p = 0: U0 unchanged
     assert all(np.array_equal(a, b) for a, b in zip(zero.U, U))
-    _raises('xbar0', coop.warm_start, np.full(design.problem.n_total, np.nan), U)
-    _raises('U', coop.warm_start, np.zeros(design.problem.n_total), U[:-1])
+    for s in (coop, DnCMPC(design), CentralizedMPC(design)):
+        _raises('xbar0', s.warm_start, np.full(design.problem.n_total, np.nan), U)
+        _raises('U', s.warm_start, np.zeros(design.problem.n_total), U[:-1])
     # the node's own entry point (the ROS wheel nodes call it): every argument named
     node = coop.nodes[0]
     _raises('parts', node.iterate, parts[:-1], U)

@@ -208,13 +208,26 @@ def test_implausible_linear_models_are_refused_naming_the_topic(setup):
             x = np.array(lm.x_ss)
             x[i] = edge
             refused(rf'vehicle/linear_model/x_ss: {what} = ', x_ss=x)
-        x = np.array(lm.x_ss)
-        x[i] = rng[1]                       # the range's edge is inside
-        dataclasses.replace(lm, x_ss=x).check_plausible(cfg)
-    for edge in (cfg.plausible_wheel_speed[0] - 1, cfg.plausible_wheel_speed[1] + 1):
-        x = np.array(lm.x_ss)
-        x[5] = edge
-        refused(r'vehicle/linear_model/x_ss: wheel speeds', x_ss=x)
+        for inside in rng:                  # the range's edges are inside
+            x = np.array(lm.x_ss)
+            x[i] = inside
+            dataclasses.replace(lm, x_ss=x).check_plausible(cfg)
+    x = np.array(lm.x_ss)
+    x[0] = cfg.plausible_speed[1] + 1
+    refused(rf'V = {x[0]:g} outside \[{cfg.plausible_speed[0]:g}, '
+            rf'{cfg.plausible_speed[1]:g}\]', x_ss=x)
+    lo_w, hi_w = cfg.plausible_wheel_speed
+    for wheel in range(4):                  # every wheel, the first one too
+        for edge in (lo_w - 1, hi_w + 1):
+            x = np.array(lm.x_ss)
+            x[3 + wheel] = edge
+            with pytest.raises(ValueError, match='wheel speeds') as info:
+                dataclasses.replace(lm, x_ss=x).check_plausible(cfg)
+            assert str(x[3:]) in str(info.value)
+        for inside in (lo_w, hi_w):
+            x = np.array(lm.x_ss)
+            x[3 + wheel] = inside
+            dataclasses.replace(lm, x_ss=x).check_plausible(cfg)
     u = np.array(lm.u_ss)
     u[2] = cfg.torque_limit
     refused(r'vehicle/linear_model/u_ss: .* not strictly inside', u_ss=u)

@@ -344,6 +344,16 @@ def test_linearization_check_tells_a_right_model_from_a_wrong_one(model, ss, lm)
     assert good['epsilons'] == [1e-2, 1e-3, 1e-4] and len(good['errors']) == 3
     assert 1.8 <= good['slope'] <= 2.2
     assert good['errors'][0] > good['errors'][1] > good['errors'][2] > 0
+    # each error is the documented one-sample prediction error, recomputed here
+    plant = Plant(model, lm.Ts, abstol=1e-14, reltol=1e-12)
+    dx = np.array([1.0, math.radians(1.0), math.radians(5.0), 1.0, 1.0, -1.0, 1.0])
+    du = np.array([10.0, -10.0, 10.0, 5.0])
+    for e, err in zip(good['epsilons'], good['errors']):
+        x1 = plant.step(ss.x_ss + e * dx, ss.u_ss + e * du, ss.p_ss)
+        pred = ss.x_ss + lm.A_d @ (e * dx) + lm.B_d @ (e * du)
+        assert err == pytest.approx(np.linalg.norm(x1 - pred), rel=1e-6)
+    slope = np.polyfit(np.log10(good['epsilons']), np.log10(good['errors']), 1)[0]
+    assert good['slope'] == pytest.approx(slope, rel=1e-12)
     wrong = dataclasses.replace(lm, B_d=1.05 * np.asarray(lm.B_d))
     bad = linearization_check(model, ss, wrong)
     assert 0.8 <= bad['slope'] <= 1.2 and bad['errors'][2] > 10 * good['errors'][2]

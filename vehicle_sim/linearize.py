@@ -140,9 +140,9 @@ def linearization_check(model: TwoTrackModel, steady_state: SteadyState, lm: Lin
     """One-sample prediction error of the ZOH model against the integrated nonlinear model.
 
     Perturbs the steady state by ``eps * (dx, du)`` along a fixed direction (1 m/s, 1 deg,
-    5 deg/s, 1 rad/s per wheel; 10, -10, 10, 5 N m), integrates one sample with tight
-    tolerances, and compares with ``x_ss + A_d eps dx + B_d eps du``. For a correct
-    linearization the error is O(eps^2): the log-log slope is 2.
+    5 deg/s, wheel speeds 1, 1, -1, 1 rad/s; torques 10, -10, 10, 5 N m), integrates one
+    sample with tight tolerances, and compares with ``x_ss + A_d eps dx + B_d eps du``. For a
+    correct linearization the error is O(eps^2): the log-log slope is 2.
     """
     from .plant import Plant
     plant = Plant(model, lm.Ts, abstol=1e-14, reltol=1e-12)
