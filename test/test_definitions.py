@@ -167,7 +167,7 @@ def test_shifted_plan_is_its_definition_and_the_cost_decreases_along_it(academic
     U = coop.step(np.concatenate(parts)).U
     nxt = [defs.Abar[j] @ parts[j] + defs.Btilde[j] @ np.asarray(U[j])[0] for j in range(defs.M)]
     second = coop.step(np.concatenate(nxt))
-    assert second.info['init'] == 'shifted'
+    assert second.info['init'] == 'shifted' and not any(second.fallback)
     for j in range(defs.M):
         X = defs.trajectory(j, parts[j], U[j])
         expected = np.vstack([np.asarray(U[j])[1:], (K[j] @ X[-1])[None, :]])
@@ -431,6 +431,9 @@ def test_a_node_iterates_as_the_in_process_strategy(academic):
         with_term = node.iterate(parts, U0, state_term=node.state_term(parts))
         np.testing.assert_allclose(plain.U, expected, atol=1e-6)
         np.testing.assert_allclose(with_term.U, plain.U, atol=1e-12)
+        # the state term given is the one used (a node computes it once per sample)
+        other = node.iterate(parts, U0, state_term=np.zeros(defs.N * defs.m[j]))
+        assert np.abs(other.U - plain.U).max() > 1e-6
         # the node's D&C plan is its eq. (25) `local` optimum
         others = {l: np.zeros((defs.N, defs.m[l])) for l in range(defs.M) if l != j}
         loc = defs.solve(parts, d.terminal.P, d.sets, free=[j], fixed=others,
@@ -535,6 +538,9 @@ def test_costs_and_plans_of_a_node_with_two_inputs():
     # plans of N x m_j entries are accepted by the cooperative step, one entry less is not
     step = CooperativeMPC(d, 1).iterate(np.concatenate(parts), U, 1)
     assert [u.shape for u in step.U] == [(defs.N, m) for m in defs.m]
+    node = CooperativeMPC(d, 1).nodes[1]                      # the two-input node
+    given = node.iterate(parts, U, state_term=node.state_term(parts))
+    np.testing.assert_allclose(given.U, step.U[1], atol=1e-12)
     short = [U[0], U[1].ravel()[:-1], U[2]]
     with pytest.raises(ValueError, match=r'U0\[1\]'):
         CooperativeMPC(d, 1).iterate(np.concatenate(parts), short, 1)
@@ -633,3 +639,22 @@ def test_plant_matrices_and_shares_from_the_definitions():
     d = DnCDesign.build(p, [1.0, 1.0], [1.0, 1.0])
     nh = sum(s.stop - s.start for s in defs.slices)
     assert d.info_share() == pytest.approx([(s.stop - s.start) / nh for s in defs.slices])
+
+
+def test_make_strategy_builds_what_each_mode_names(academic):
+    """Each mode's strategy, its initialization and the solver settings it was given."""
+    from dnc_mpc_ros.core.solvers import CentralizedMPC, SolverSettings
+    ex, d, defs = academic
+    osqp = SolverSettings(qp_backend='osqp')
+    cen = make_strategy(d, 'centralized', settings=osqp)
+    assert isinstance(cen, CentralizedMPC) and cen.qp.settings.qp_backend == 'osqp'
+    dnc = make_strategy(d, 'dnc', settings=osqp)
+    assert isinstance(dnc, DnCMPC) and all(q.settings.qp_backend == 'osqp' for q in dnc.qps)
+    for mode, init in (('dnc_iter', 'dnc'), ('coop', 'shifted')):
+        s = make_strategy(d, mode, iterations=3, settings=osqp)
+        assert isinstance(s, CooperativeMPC) and s.init == init and s.p == 3
+        assert all(q.settings.qp_backend == 'osqp' for q in s.qps)
+    assert make_strategy(d, 'dnc').qps[0].settings.qp_backend == 'daqp'
+    with pytest.raises(ValueError, match="mode: must be one of centralized, dnc, dnc_iter, coop; "
+                                         "got 'x'"):
+        make_strategy(d, 'x')

@@ -110,7 +110,9 @@ def test_cooperative_iterate_checks_plans(design):
     _raises('U0[1]', coop.iterate, np.zeros(design.problem.n_total), bad, 1)
     _raises('U[1]', coop.nodes[0].iterate, parts, bad)
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, -1)
-    _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, True)
+    assert 'must be an integer >= 0, got True' in str(
+        _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, True))
+    _raises('parts', coop.initial_plan, parts[:-1])
     _raises('p', coop.iterate, np.zeros(design.problem.n_total), U, 1.0)
     _raises('xbar0', coop.iterate, np.zeros(design.problem.n_total + 1), U, 1)
     x0 = np.zeros(design.problem.n_total)
