@@ -658,3 +658,59 @@ def test_make_strategy_builds_what_each_mode_names(academic):
     with pytest.raises(ValueError, match="mode: must be one of centralized, dnc, dnc_iter, coop; "
                                          "got 'x'"):
         make_strategy(d, 'x')
+
+
+def test_strategy_results_say_what_happened(academic):
+    """The step results' statuses, counts and names, and the fallbacks' words: what the
+    nodes, the bench and the diagnostics report."""
+    ex, d, defs = academic
+    x = np.concatenate(_parts(defs, ex.initial_state('initial_state_2')))
+    coop = CooperativeMPC(d, 3, init='dnc')
+    assert coop.name == 'dnc_iter3' and CooperativeMPC(d, 2).name == 'coop2'
+    step = coop.step(x)
+    assert step.iterations == 3 and step.info == {'init': 'dnc'}
+    assert step.status == ['solved'] * defs.M and len(step.node_times[0]) == 1 + 3
+    it = coop.iterate(x, step.U, 2)
+    assert it.status == ['solved'] * defs.M and [len(t) for t in it.node_times] == [2] * defs.M
+    assert coop.iterate(x, step.U, 0).status == ['init'] * defs.M
+    # a node whose solve fails keeps its current iterate, and says so
+    huge = np.full(defs.slices[-1].stop, 1e3)
+    parts = [huge[s] for s in defs.slices]
+    kept = coop.nodes[0].iterate(parts, step.U)
+    np.testing.assert_allclose(kept.U, step.U[0], rtol=0, atol=1e-12)
+    assert kept.status.startswith('kept previous iterate (') and kept.status.endswith(')')
+    # the centralized fallback: each node's shifted plan, remembered, with the solver's word
+    cen = make_strategy(d, 'centralized')
+    first = cen.step(x)
+    assert first.status == ['solved'] * defs.M and len(first.node_times) == 1
+    failed = cen.step(huge)
+    assert all(s.startswith('fallback: shifted plan (') for s in failed.status)
+    assert len(failed.node_times) == 1 and failed.node_times[0][0] >= 0
+    again = cen.step(huge)                     # shifts the remembered fallback once more
+    assert all(again.fallback)
+    for j in range(defs.M):
+        X = defs.trajectory(j, huge[defs.slices[j]], failed.U[j])
+        expected = np.clip(np.vstack([failed.U[j][1:], (d.terminal.K[j] @ X[-1])[None, :]]),
+                           defs.u_lower[j], defs.u_upper[j])
+        np.testing.assert_allclose(again.U[j], expected, atol=1e-12)
+    # modified=True is eq. (30) `modcent`: the D&C plan
+    from dnc_mpc_ros.core.solvers import CentralizedMPC
+    mod = CentralizedMPC(d, modified=True).step(x).U
+    dnc = DnCMPC(d).step(x).U
+    for j in range(defs.M):
+        np.testing.assert_allclose(mod[j], dnc[j], atol=1e-6)
+
+
+def test_cooperative_options_are_refused_with_their_reason(academic):
+    ex, d, defs = academic
+    with pytest.raises(ValueError, match=r"init: must be 'shifted' or 'dnc', got 'x'"):
+        CooperativeMPC(d, 1, init='x')
+    with pytest.raises(ValueError, match=r'iterations: must be an integer >= 0, got 1\.5'):
+        CooperativeMPC(d, 1.5)
+    with pytest.raises(ValueError, match=r'weights: not numeric'):
+        CooperativeMPC(d, 1, weights=['a', 'b', 'c'])
+    with pytest.raises(ValueError, match=r'weights: must be 3 positive numbers summing to 1'):
+        CooperativeMPC(d, 1, weights=[0.0, 0.5, 0.5])
+    with pytest.raises(ValueError, match=r'weights: must be 3 positive numbers summing to 1'):
+        CooperativeMPC(d, 1, weights=[0.5, 0.5, 1e-9])
+    CooperativeMPC(d, 1, weights=[0.5, 0.25, 0.25])          # sums to 1 exactly
