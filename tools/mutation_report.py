@@ -3,7 +3,7 @@ and every surviving mutant with its diff.
 
 Reads mutmut's working directory (``mutants/``: one ``<module>.py.meta`` of exit codes per
 mutated module) with mutmut's own classes, so a status means what it means to ``mutmut
-results``. Writes ``<out>/report.md`` (the table, then the survivors with a one-line summary of
+results``. Writes ``<out>/report.txt`` (the table, then the survivors with a one-line summary of
 each diff) and ``<out>/report.json`` (the same plus the full diffs and the mutants without a
 covering test), and prints the table. Works on a run that is still going or was stopped: the
 mutants not yet tested are counted as ``not checked``.
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--root', type=Path, default=Path(__file__).resolve().parents[1],
                     help='the repository whose mutants/ to read (default: this one)')
     ap.add_argument('--out', type=Path, default=Path('runs/mutation'),
-                    help='where report.md and report.json go (relative to --root)')
+                    help='where report.txt and report.json go (relative to --root)')
     ap.add_argument('--equivalents', type=Path, default=None,
                     help=f'the file listing the equivalent mutants (default: {EQUIVALENTS_DOC} '
                          'of --root)')
@@ -241,10 +241,10 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out if args.out.is_absolute() else root / args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / 'report.json').write_text(json.dumps({'meta': meta, **data}, indent=1))
-    (out / 'report.md').write_text(markdown(data, meta))
+    (out / 'report.txt').write_text(markdown(data, meta))
     print(table(data))
     print(f"\n{len(data['survivors'])} surviving mutants; list and diffs in "
-          f"{out / 'report.md'} and {out / 'report.json'}")
+          f"{out / 'report.txt'} and {out / 'report.json'}")
     return 0
 
 
