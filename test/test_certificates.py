@@ -1,0 +1,208 @@
+"""LP-duality certificates of terminal polytopes (core/invariant.py): a set is proven in numpy
+from its multipliers, and no certificate admits a set the LPs refuse."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dnc_mpc_ros.core.invariant import (Polytope, PolytopeCertificate,
+                                        check_polytope_certificate, check_polytope_invariance,
+                                        maximal_invariant_set, polytope_certificate)
+from dnc_mpc_ros.errors import ModelError
+from dnc_mpc_ros.examples.academic import load_academic
+
+LO, HI = np.array([-1.0]), np.array([2.0])
+
+
+def _cylinder_case():
+    """Like the vehicle's terminal sets: ``(A_K, K)`` observes 2 of 6 states, so the maximal
+    invariant set is a cylinder along the other 4 (unbounded, the rows of rank 2 up to
+    round-off), in coordinates that mix them (and scale them over two decades)."""
+    rng = np.random.default_rng(0)
+    n = 6
+    A0 = np.zeros((n, n))
+    A0[:2, :2] = [[0.9, 0.3], [-0.2, 0.8]]
+    A0[2:, 2:] = 0.5 * np.eye(n - 2) + 0.1 * np.triu(rng.standard_normal((n - 2, n - 2)), 1)
+    A0[2:, :2] = 0.2 * rng.standard_normal((n - 2, 2))
+    K0 = np.zeros((1, n))
+    K0[0, :2] = [0.7, -0.4]
+    T, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    T = T @ np.diag(np.logspace(0, 2, n))
+    A, K = np.linalg.solve(T, A0 @ T), K0 @ T
+    return maximal_invariant_set(A, K, LO, HI), A, K, LO, HI
+
+
+@pytest.fixture(scope='module')
+def academic_cases():
+    ex = load_academic()
+    d = ex.design()
+    AK = d.terminal.closed_loop(d.reform)
+    return [(poly, AK[j], d.terminal.K[j], ex.problem.u_lower[j], ex.problem.u_upper[j])
+            for j, poly in enumerate(d.sets)]
+
+
+@pytest.fixture(scope='module')
+def cases(academic_cases):
+    return [*academic_cases, _cylinder_case()]
+
+
+def _round_trip(cert: PolytopeCertificate) -> PolytopeCertificate:
+    return PolytopeCertificate.from_dict(json.loads(json.dumps(cert.to_dict())))
+
+
+def _replace(cert: PolytopeCertificate, **fields) -> PolytopeCertificate:
+    arrays = {name: np.array(getattr(cert, name)) for name in PolytopeCertificate.FIELDS}
+    arrays.update(fields)
+    return PolytopeCertificate(**arrays)
+
+
+def _assert_agrees(args, cert):
+    lp = check_polytope_invariance(*args)
+    rep = check_polytope_certificate(*args, cert)
+    assert lp.ok and rep.ok, (lp.to_dict(), rep.to_dict())
+    # upper bounds of the LP's maxima: margins never below the LP's
+    assert rep.invariance_margin >= lp.invariance_margin
+    assert rep.admissibility_margin >= lp.admissibility_margin
+    assert rep.invariance_margin <= 1e-9 and rep.admissibility_margin <= 1e-9
+
+
+# ----------------------------------------------------------------------- the numpy check
+def test_the_certificate_check_agrees_with_the_lp_check(cases):
+    for args in cases:
+        cert = _round_trip(polytope_certificate(*args))
+        _assert_agrees(args, cert)
+    # a bounded set is proven as it is (the identity basis); the cylinder on its 2 directions
+    assert polytope_certificate(*cases[0]).basis.shape == (cases[0][0].dim,) * 2
+    cyl = cases[-1]
+    assert polytope_certificate(*cyl).basis.shape == (6, 2)
+    assert not np.all(np.isfinite([_support(cyl[0], e) for e in np.eye(6)]))
+
+
+def _support(poly, c):
+    from scipy.optimize import linprog
+    res = linprog(-c, A_ub=poly.H, b_ub=poly.h, bounds=(None, None), method='highs')
+    return float(-res.fun) if res.status == 0 else np.inf
+
+
+def test_a_set_made_non_invariant_is_refused_by_both_checks(cases):
+    for args in cases:
+        poly = args[0]
+        cert = polytope_certificate(*args)
+        refused = 0
+        for r in range(poly.n_facets):
+            h = np.array(poly.h)
+            h[r] *= 0.5
+            shrunk = Polytope(H=poly.H, h=h)
+            if check_polytope_invariance(shrunk, *args[1:]).invariant:
+                continue
+            refused += 1
+            assert not check_polytope_certificate(shrunk, *args[1:], cert).invariant
+            # nor do the shrunk set's own LP duals prove it
+            own = polytope_certificate(shrunk, *args[1:])
+            assert own is None or not check_polytope_certificate(shrunk, *args[1:], own).ok
+            if refused == 2:
+                break
+        assert refused > 0
+
+
+def test_a_set_growing_beyond_its_input_bound_is_refused(cases):
+    """Admissibility: the same set under a halved input bound."""
+    for poly, A, K, lo, hi in cases:
+        cert = polytope_certificate(poly, A, K, lo, hi)
+        assert not check_polytope_invariance(poly, A, K, lo / 2, hi / 2).admissible
+        assert not check_polytope_certificate(poly, A, K, lo / 2, hi / 2, cert).admissible
+
+
+@pytest.mark.parametrize('field', ['invariance', 'admissibility', 'box'])
+def test_a_negative_multiplier_is_refused_by_name(cases, field):
+    args = cases[0]
+    cert = polytope_certificate(*args)
+    Y = np.array(getattr(cert, field))
+    Y[0, -1] = -1e-12
+    with pytest.raises(ModelError, match=f'certificate.{field}.*negative'):
+        check_polytope_certificate(*args, _replace(cert, **{field: Y}))
+
+
+@pytest.mark.parametrize('field', PolytopeCertificate.FIELDS)
+@pytest.mark.parametrize('bad', [np.nan, np.inf])
+def test_a_non_finite_entry_is_refused_by_name(cases, field, bad):
+    args = cases[-1]
+    cert = polytope_certificate(*args)
+    Y = np.array(getattr(cert, field))
+    Y[0, 0] = bad
+    with pytest.raises(ModelError, match=f'certificate.{field}.*non-finite'):
+        check_polytope_certificate(*args, _replace(cert, **{field: Y}))
+
+
+def test_wrong_shapes_and_types_are_refused_by_name(cases):
+    args = cases[0]
+    cert = polytope_certificate(*args)
+    for field in PolytopeCertificate.FIELDS:
+        Y = np.array(getattr(cert, field))
+        for wrong in (Y[:-1], Y[:, :-1], Y.reshape(-1), np.hstack([Y, np.zeros((len(Y), 1))])):
+            # a basis of one column less is one (k = n - 1): then the box rows do not fit
+            named = 'box' if field == 'basis' and wrong.shape == Y[:, :-1].shape else field
+            with pytest.raises(ModelError, match=f'certificate.{named}'):
+                check_polytope_certificate(*args, _replace(cert, **{field: wrong}))
+    with pytest.raises(ModelError, match='certificate'):
+        check_polytope_certificate(*args, cert.to_dict())
+    with pytest.raises(ModelError, match='certificate.box'):
+        PolytopeCertificate(basis=cert.basis, invariance=cert.invariance,
+                            admissibility=cert.admissibility, box='not numbers')
+
+
+def test_multipliers_of_another_set_prove_nothing(academic_cases):
+    (p0, *rest0), (p1, *rest1) = academic_cases[0], academic_cases[1]
+    c0, c1 = polytope_certificate(p0, *rest0), polytope_certificate(p1, *rest1)
+    assert p0.n_facets != p1.n_facets
+    with pytest.raises(ModelError, match='certificate'):
+        check_polytope_certificate(p1, *rest1, c0)
+    # the same set with its rows in another order: the multipliers no longer fit
+    perm = np.random.default_rng(1).permutation(p0.n_facets)
+    shuffled = Polytope(H=p0.H[perm], h=p0.h[perm])
+    assert check_polytope_invariance(shuffled, *rest0).ok
+    assert not check_polytope_certificate(shuffled, *rest0, c0).ok
+    # another loop (that of set 1, same size) with set 0's multipliers
+    assert not check_polytope_certificate(p0, *rest1, c0).ok
+    assert check_polytope_certificate(p1, *rest1, c1).ok
+
+
+def test_a_certificate_that_proves_nothing_is_not_proven(cases):
+    """Zero box multipliers (``rho = 1``: no bound on the set), a basis that leaves out a
+    direction the set depends on, multipliers scaled down."""
+    for args in cases:
+        cert = polytope_certificate(*args)
+        for bad in (_replace(cert, box=np.zeros_like(cert.box)),
+                    _replace(cert, invariance=0.5 * np.asarray(cert.invariance))):
+            rep = check_polytope_certificate(*args, bad)
+            assert not rep.ok
+        W = np.array(cert.basis)[:, :1]
+        rep = check_polytope_certificate(*args, _replace(cert, basis=W,
+                                                         box=np.array(cert.box)[[0, -1]]))
+        assert not rep.ok and rep.invariance_margin == np.inf
+
+
+def test_an_empty_set_is_never_proven():
+    """``h < 0`` on a row: the origin is outside (every bound would hold on an empty set)."""
+    poly, A, K, lo, hi = _cylinder_case()
+    cert = polytope_certificate(poly, A, K, lo, hi)
+    h = np.array(poly.h)
+    h[0] = -1e-3
+    assert not check_polytope_certificate(Polytope(H=poly.H, h=h), A, K, lo, hi, cert).ok
+
+
+def test_the_stored_form_is_checked_when_read():
+    poly, A, K, lo, hi = _cylinder_case()
+    data = polytope_certificate(poly, A, K, lo, hi).to_dict()
+    for field, change in (('box', {'index': [0, 0], 'value': [1.0, 2.0]}),
+                          ('box', {'index': [10 ** 6], 'value': [1.0]}),
+                          ('invariance', {'shape': [3]}),
+                          ('basis', {'value': 'x'})):
+        bad = json.loads(json.dumps(data))
+        bad[field].update(change)
+        with pytest.raises(ModelError, match=f'certificate.{field}'):
+            PolytopeCertificate.from_dict(bad)
+    with pytest.raises(ModelError, match='certificate.admissibility'):
+        PolytopeCertificate.from_dict({k: v for k, v in data.items() if k != 'admissibility'})
