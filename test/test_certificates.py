@@ -1,5 +1,6 @@
-"""LP-duality certificates of terminal polytopes (core/invariant.py): a set is proven in numpy
-from its multipliers, and no certificate admits a set the LPs refuse."""
+"""LP-duality certificates of terminal polytopes (core/invariant.py) and their use by the design
+cache: a stored set is proven in numpy from its multipliers, the LPs only decide when they
+are missing or prove nothing, and no certificate admits a set the LPs refuse."""
 from __future__ import annotations
 
 import json
@@ -7,11 +8,16 @@ import json
 import numpy as np
 import pytest
 
+import dnc_mpc_ros.core.invariant as invariant
+from dnc_mpc_ros.core.design import DnCDesign
+from dnc_mpc_ros.core.design_cache import build_cached, cache_path, load_stored
 from dnc_mpc_ros.core.invariant import (Polytope, PolytopeCertificate,
                                         check_polytope_certificate, check_polytope_invariance,
                                         maximal_invariant_set, polytope_certificate)
+from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.errors import ModelError
 from dnc_mpc_ros.examples.academic import load_academic
+from dnc_mpc_ros.examples.generated import random_problem
 
 LO, HI = np.array([-1.0]), np.array([2.0])
 
@@ -206,3 +212,125 @@ def test_the_stored_form_is_checked_when_read():
             PolytopeCertificate.from_dict(bad)
     with pytest.raises(ModelError, match='certificate.admissibility'):
         PolytopeCertificate.from_dict({k: v for k, v in data.items() if k != 'admissibility'})
+
+
+# ----------------------------------------------------------------------- the design
+def _count_lps(monkeypatch) -> list:
+    calls = []
+    real = invariant.linprog
+
+    def counting(*args, **kw):
+        calls.append(1)
+        return real(*args, **kw)
+    monkeypatch.setattr(invariant, 'linprog', counting)
+    return calls
+
+
+def _no_lps(monkeypatch):
+    def refuse(*args, **kw):
+        raise AssertionError('an LP where the certificate should have done')
+    monkeypatch.setattr(invariant, 'linprog', refuse)
+
+
+def test_from_terminal_uses_a_certificate_and_falls_back_on_a_bad_one(monkeypatch):
+    ex = load_academic()
+    d = ex.design()
+    AK = d.terminal.closed_loop(d.reform)
+    p = ex.problem
+    certs = [polytope_certificate(s, AK[j], d.terminal.K[j], p.u_lower[j], p.u_upper[j])
+             for j, s in enumerate(d.sets)]
+    with monkeypatch.context() as m:
+        _no_lps(m)
+        fast = DnCDesign.from_terminal(p, d.reform, d.terminal, d.sets, certs)
+    assert all(r.ok for r in fast.set_reports)
+    # missing, malformed, negative: those sets go to the LPs, and still load
+    bad = [None, _replace(certs[1], box=np.array(certs[1].box)[:-1]),
+           _replace(certs[2], invariance=-np.asarray(certs[2].invariance))]
+    calls = _count_lps(monkeypatch)
+    slow = DnCDesign.from_terminal(p, d.reform, d.terminal, d.sets, bad)
+    assert all(r.ok for r in slow.set_reports) and len(calls) > 0
+    with pytest.raises(ModelError, match='certificates'):
+        DnCDesign.from_terminal(p, d.reform, d.terminal, d.sets, certs[:2])
+    with pytest.raises(ModelError, match='certificates'):
+        DnCDesign.from_terminal(p, d.reform, d.terminal, None, certs)
+
+
+# ----------------------------------------------------------------------- the cache
+def _tiny():
+    return random_problem(1, M=2)
+
+
+ONES = [1.0, 1.0]
+
+
+def _stored(tmp_path):
+    p = _tiny()
+    build_cached(p, ONES, ONES, cache_dir=tmp_path)
+    path = cache_path(p, ONES, ONES, cache_dir=tmp_path)
+    return p, path, json.loads(path.read_text())
+
+
+def test_a_stored_design_loads_without_an_lp(monkeypatch, tmp_path):
+    p, path, data = _stored(tmp_path)
+    assert all('certificate' in s for s in data['terminal_sets'])
+    _no_lps(monkeypatch)
+    d = load_stored(p, Reformulation.of(p), path)
+    assert d is not None and 'cached, re-certified' in d.terminal.method
+    assert all(r.ok for r in d.set_reports)
+
+
+def test_an_entry_without_certificates_still_loads_by_lp(monkeypatch, tmp_path):
+    p, path, data = _stored(tmp_path)
+    for s in data['terminal_sets']:
+        del s['certificate']
+    path.write_text(json.dumps(data))
+    calls = _count_lps(monkeypatch)
+    d = load_stored(p, Reformulation.of(p), path)
+    assert d is not None and len(calls) > 0
+
+
+@pytest.mark.parametrize('tamper', ['scale', 'negative', 'garbage', 'shape'])
+def test_a_tampered_certificate_falls_back_to_the_lp(monkeypatch, tmp_path, tamper):
+    p, path, data = _stored(tmp_path)
+    cert = data['terminal_sets'][0]['certificate']
+    if tamper == 'scale':
+        cert['invariance']['value'] = [0.5 * v for v in cert['invariance']['value']]
+    elif tamper == 'negative':
+        cert['box']['value'][0] = -abs(cert['box']['value'][0])
+    elif tamper == 'garbage':
+        cert['box']['index'] = 'none'
+    else:
+        cert['invariance']['shape'][0] += 1
+    path.write_text(json.dumps(data))
+    calls = _count_lps(monkeypatch)
+    d = load_stored(p, Reformulation.of(p), path)
+    assert d is not None and all(r.ok for r in d.set_reports)   # the LPs prove the set
+    assert len(calls) > 0
+
+
+def test_a_tampered_set_is_not_loaded_whatever_its_certificate(tmp_path):
+    """A set shrunk on a row so that it is no longer invariant, with the stored multipliers
+    (or them scaled to fit the new bounds): the LPs refuse it, so the entry is not used."""
+    p, path, data = _stored(tmp_path)
+    r = Reformulation.of(p)
+    design = load_stored(p, r, path)
+    AK = design.terminal.closed_loop(r)
+    entry = data['terminal_sets'][0]
+    poly = design.sets[0]
+    for row in range(poly.n_facets):
+        h = np.array(poly.h)
+        h[row] *= 0.5
+        if not check_polytope_invariance(Polytope(H=poly.H, h=h), AK[0], design.terminal.K[0],
+                                         p.u_lower[0], p.u_upper[0]).ok:
+            break
+    else:
+        pytest.fail('no row whose shrinking breaks invariance')
+    for scale in (1.0, 0.5):
+        tampered = json.loads(json.dumps(data))
+        t = tampered['terminal_sets'][0]
+        t['h'] = h.tolist()
+        for field in ('invariance', 'admissibility', 'box'):
+            t['certificate'][field]['value'] = [scale * v for v in
+                                                entry['certificate'][field]['value']]
+        path.write_text(json.dumps(tampered))
+        assert load_stored(p, r, path) is None

@@ -14,7 +14,9 @@ from dnc_mpc_ros.errors import DesignError, ModelError
 from dnc_mpc_ros.core.invariant import (
     InvarianceReport,
     Polytope,
+    PolytopeCertificate,
     check_ball_invariance,
+    check_polytope_certificate,
     check_polytope_invariance,
     terminal_polytope,
 )
@@ -34,7 +36,8 @@ class DnCDesign:
         reform: the transformation and reformulated weights (Section 3).
         terminal: gains ``K_j`` and weights ``P_i`` with their certificate (Section 4).
         sets: the terminal polytope ``Xbar_T^j`` of each virtual subsystem.
-        set_reports: the LP invariance check of each polytope.
+        set_reports: the invariance check of each polytope (by LP, or for a stored set
+            by its certificate; then the margins are upper bounds of the LP's).
         predictions: ``Prediction`` of each virtual subsystem eq. (12) ``nominal``.
     """
 
@@ -76,12 +79,30 @@ class DnCDesign:
 
     @classmethod
     def from_terminal(cls, problem: DistributedProblem, reform: Reformulation,
-                      terminal: TerminalDesign, sets: Sequence[Polytope] | None = None
+                      terminal: TerminalDesign, sets: Sequence[Polytope] | None = None,
+                      certificates: Sequence[PolytopeCertificate | None] | None = None
                       ) -> 'DnCDesign':
+        """The design of ``terminal``: its terminal sets made
+        (:func:`~dnc_mpc_ros.core.invariant.terminal_polytope`) or, given as ``sets``, proven
+        invariant and admissible; DesignError when one is not.
+
+        ``certificates`` (with ``sets`` only; one per set, None for none): the multipliers
+        of :func:`~dnc_mpc_ros.core.invariant.check_polytope_certificate`, a proof in numpy
+        without LPs. A set whose certificate is missing or does not prove it (wrong,
+        malformed, for another set) is checked by LP
+        (:func:`~dnc_mpc_ros.core.invariant.check_polytope_invariance`) instead, so a
+        certificate can spare the LPs but never admit a set they refuse."""
         AK = terminal.closed_loop(reform)
         if sets is not None and len(sets) != problem.M:
             raise ModelError('sets', f'needs one polytope per virtual subsystem '
                                      f'({problem.M}), got {len(sets)}')
+        if certificates is not None:
+            if sets is None:
+                raise ModelError('certificates', 'prove given sets: pass them as sets')
+            if len(certificates) != problem.M:
+                raise ModelError('certificates', f'needs one entry (or None) per virtual '
+                                                 f'subsystem ({problem.M}), got '
+                                                 f'{len(certificates)}')
         if sets is None:
             made = []
             for j in range(problem.M):
@@ -93,9 +114,19 @@ class DnCDesign:
             sets = [poly for poly, _ in made]
             reports = tuple(rep for _, rep in made)
         else:
-            reports = tuple(check_polytope_invariance(sets[j], AK[j], terminal.K[j],
-                                                      problem.u_lower[j], problem.u_upper[j])
-                            for j in range(problem.M))
+            reports = []
+            for j in range(problem.M):
+                args = (sets[j], AK[j], terminal.K[j], problem.u_lower[j], problem.u_upper[j])
+                rep = None
+                if certificates is not None and certificates[j] is not None:
+                    try:
+                        rep = check_polytope_certificate(*args, certificates[j])
+                    except ModelError:
+                        rep = None   # a malformed certificate proves nothing: the LPs decide
+                if rep is None or not rep.ok:
+                    rep = check_polytope_invariance(*args)
+                reports.append(rep)
+            reports = tuple(reports)
         for j, rep in enumerate(reports):
             if not rep.ok:
                 raise DesignError(f'terminal set of virtual subsystem {j} is not positively '

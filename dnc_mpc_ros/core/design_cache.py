@@ -7,8 +7,12 @@ the route of the fallback chain that actually produced the design (``method``,
 ``info['route']``), so a design requested as ``lmi/closest`` may be stored as
 ``lmi/min_trace``, and says so.
 A cached design is never trusted: its ``P_i`` are re-certified in numpy
-(:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-checked by LP
-(:meth:`DnCDesign.from_terminal`); a cached entry that fails is recomputed.
+(:func:`~dnc_mpc_ros.core.terminal.design_from_P`) and its polytopes re-proven
+(:meth:`DnCDesign.from_terminal`): each set is stored with the LP-duality multipliers that
+prove it invariant and admissible in numpy
+(:func:`~dnc_mpc_ros.core.invariant.check_polytope_certificate`, no LP); a set without them
+(an older entry) or whose multipliers prove nothing is checked by LP; a cached entry that
+fails is recomputed.
 """
 from __future__ import annotations
 
@@ -26,7 +30,8 @@ import numpy as np
 
 from dnc_mpc_ros.errors import DesignError
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.core.invariant import Polytope
+from dnc_mpc_ros.core.invariant import (Polytope, PolytopeCertificate,
+                                        check_polytope_certificate, polytope_certificate)
 from dnc_mpc_ros.core.model import DistributedProblem
 from dnc_mpc_ros.core.terminal.certificate import design_from_P
 from dnc_mpc_ros.core.terminal.fallback import design_terminal
@@ -142,8 +147,9 @@ def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method
 
 def load_stored(problem: DistributedProblem, reform: Reformulation,
                 path: Path) -> DnCDesign | None:
-    """The stored design at ``path``, re-certified (``P_i`` in numpy, the polytopes by LP);
-    None when there is none or it fails (stale or corrupt)."""
+    """The stored design at ``path``, re-certified (``P_i`` in numpy, each polytope by its
+    stored certificate in numpy, else by LP); None when there is none or it fails (stale or
+    corrupt)."""
     if not path.is_file():
         return None
     try:
@@ -155,8 +161,20 @@ def load_stored(problem: DistributedProblem, reform: Reformulation,
         sets = [Polytope(H=frozen_array(s['H']), h=frozen_array(s['h']),
                          kind=s.get('kind', 'maximal'))
                 for s in data['terminal_sets']]
-        return DnCDesign.from_terminal(problem, reform, terminal, sets)
+        certificates = [_stored_certificate(s) for s in data['terminal_sets']]
+        return DnCDesign.from_terminal(problem, reform, terminal, sets, certificates)
     except (DesignError, KeyError, ValueError, TypeError):
+        return None
+
+
+def _stored_certificate(entry: dict) -> PolytopeCertificate | None:
+    """The certificate stored with a terminal set; None when there is none or it is
+    malformed (then the set is checked by LP)."""
+    if 'certificate' not in entry:
+        return None
+    try:
+        return PolytopeCertificate.from_dict(entry['certificate'])
+    except (ValueError, TypeError):
         return None
 
 
@@ -167,6 +185,10 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
     terminal = design_terminal(problem, reform, QL, RL, method=method, objective=objective,
                                fallback=fallback)
     design = DnCDesign.from_terminal(problem, reform, terminal)
+    sets = [s.to_dict() for s in design.sets]
+    for entry, cert in zip(sets, _certificates(design)):
+        if cert is not None:
+            entry['certificate'] = cert.to_dict()
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
         info = {k: terminal.info[k] for k in ('route', 'requested', 'attempts', 'fallback')
@@ -174,7 +196,7 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
         payload = {'method': terminal.method, 'info': info,
                    'K': [k.tolist() for k in terminal.K],
                    'P': [p.tolist() for p in terminal.P],
-                   'terminal_sets': [s.to_dict() for s in design.sets]}
+                   'terminal_sets': sets}
         fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix='.tmp')
         try:
             with os.fdopen(fd, 'w') as fh:
@@ -186,3 +208,25 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
     except OSError:
         pass  # a read-only home is no reason to fail a design
     return design
+
+
+def _certificates(design: DnCDesign) -> list[PolytopeCertificate | None]:
+    """The LP-duality certificate of each terminal set (its LPs' duals, see
+    :func:`~dnc_mpc_ros.core.invariant.polytope_certificate`) when it proves the set in numpy
+    as stored, i.e. after a JSON round trip; else None (that set is checked by LP when
+    loaded)."""
+    p, t = design.problem, design.terminal
+    AK = t.closed_loop(design.reform)
+    out = []
+    for j, poly in enumerate(design.sets):
+        args = (poly, AK[j], t.K[j], p.u_lower[j], p.u_upper[j])
+        try:
+            cert = polytope_certificate(*args)
+            if cert is not None:
+                cert = PolytopeCertificate.from_dict(json.loads(json.dumps(cert.to_dict())))
+                if not check_polytope_certificate(*args, cert).ok:
+                    cert = None
+        except (DesignError, ValueError):
+            cert = None
+        out.append(cert)
+    return out
