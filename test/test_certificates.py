@@ -10,7 +10,7 @@ import pytest
 
 import dnc_mpc_ros.core.invariant as invariant
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.core.design_cache import build_cached, cache_path, load_stored
+from dnc_mpc_ros.core.design_cache import build_cached, cache_path, design_key, load_stored
 from dnc_mpc_ros.core.invariant import (Polytope, PolytopeCertificate,
                                         check_polytope_certificate, check_polytope_invariance,
                                         maximal_invariant_set, polytope_certificate)
@@ -277,6 +277,10 @@ def test_a_stored_design_loads_without_an_lp(monkeypatch, tmp_path):
     d = load_stored(p, Reformulation.of(p), path)
     assert d is not None and 'cached, re-certified' in d.terminal.method
     assert all(r.ok for r in d.set_reports)
+    # build_cached with the path given computes no key
+    monkeypatch.setattr('dnc_mpc_ros.core.design_cache.design_key',
+                        lambda *a, **k: pytest.fail('key computed again'))
+    assert 'cached' in build_cached(p, ONES, ONES, path=path).terminal.method
 
 
 def test_an_entry_without_certificates_still_loads_by_lp(monkeypatch, tmp_path):
@@ -334,3 +338,43 @@ def test_a_tampered_set_is_not_loaded_whatever_its_certificate(tmp_path):
                                                 entry['certificate'][field]['value']]
         path.write_text(json.dumps(tampered))
         assert load_stored(p, r, path) is None
+
+
+def test_the_key_prints_twelve_significant_digits():
+    p = _tiny()
+    base = design_key(p, ONES, ONES, 'lmi', 'closest')
+    for rel, same in ((1e-14, True), (1e-10, False)):
+        moved = [1.0 + rel, 1.0]
+        assert (design_key(p, moved, ONES, 'lmi', 'closest') == base) is same
+    assert design_key(p, [1e-30, 1.0], ONES, 'lmi', 'closest') != \
+        design_key(p, [2e-30, 1.0], ONES, 'lmi', 'closest')
+
+
+# ----------------------------------------------------------------------- the vehicle
+@pytest.mark.slow
+def test_the_vehicle_design_loads_by_certificate_and_computes_its_key_once(monkeypatch,
+                                                                            tmp_path):
+    """The vehicle's terminal sets are cylinders (``(A_K, K)`` observes 3 of 16 virtual
+    states); their certificates prove them on their rows' span, and a warm start runs no
+    LP and computes the cache key once."""
+    import dnc_mpc_ros.core.design_cache as design_cache
+    from dnc_mpc_ros.runner.inprocess import vehicle_linear_model
+    from dnc_mpc_ros.vehicle_control.controller import VehicleController, load_controller_config
+    _, _, lm = vehicle_linear_model(0.1)
+    cfg = load_controller_config()
+    first = VehicleController(lm, cfg, cache_dir=tmp_path)
+    d = first.design
+    AK = d.terminal.closed_loop(d.reform)
+    for j, poly in enumerate(d.sets):
+        args = (poly, AK[j], d.terminal.K[j], d.problem.u_lower[j], d.problem.u_upper[j])
+        cert = _round_trip(polytope_certificate(*args))
+        assert cert.basis.shape[1] < poly.dim
+        _assert_agrees(args, cert)
+    keys = []
+    real_key = design_cache.design_key
+    monkeypatch.setattr(design_cache, 'design_key', lambda *a, **k: keys.append(1)
+                        or real_key(*a, **k))
+    _no_lps(monkeypatch)
+    again = VehicleController(lm, cfg, cache_dir=tmp_path)
+    assert 'cached, re-certified' in again.design.terminal.method and len(keys) == 1
+    assert again.design_path == first.design_path

@@ -48,18 +48,23 @@ def default_cache_dir() -> Path:
 def design_key(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str,
                objective: str, fallback: bool = True) -> str:
     """The cache key of a design request: 32 hex digits of a SHA-256 of the problem's
-    matrices (``A``, ``B``, ``C``, ``Q``, ``R``, the input bounds, ``rho``, printed to 12
-    digits), ``Q_L``, ``R_L``, ``N``, ``method``, ``objective`` and, without ``fallback``,
-    ``strict``. It hashes the inputs only, not the code (no module's source or path): a
-    design stored by another version of the code is used while it passes the
-    re-certification of :func:`load_stored`."""
+    matrices (``A``, ``B``, ``C``, ``Q``, ``R``, the input bounds, ``rho``: each array's
+    shape, then every entry to 12 significant digits, ``'%.11e'``), ``Q_L``, ``R_L``, ``N``,
+    ``method``, ``objective`` and, without ``fallback``, ``strict``. It hashes the inputs
+    only, not the code (no module's source or path): a design stored by another version of
+    the code is used while it passes the re-certification of :func:`load_stored`.
+
+    ``'%.11e'`` is Python's correctly rounded formatting of a double, the same on every
+    platform (``nan``, ``inf`` and ``-0`` included), and some 100 times faster than
+    ``np.array2string``; keys from before it (which printed with ``array2string``) differ,
+    so those stored designs are no longer found (and designed again)."""
     h = hashlib.sha256()
 
     def add(a) -> None:
         arr = np.asarray(a, dtype=float)
-        h.update(str(arr.shape).encode())
-        h.update(np.array2string(arr.ravel(), precision=12, floatmode='maxprec',
-                                 threshold=10 ** 9).encode())
+        h.update(f'{arr.shape}['.encode())
+        h.update(','.join(['%.11e' % v for v in arr.ravel().tolist()]).encode())
+        h.update(b']')
     for row in problem.A:
         for a in row:
             add(a)
@@ -128,13 +133,17 @@ def design_lock(path: Path, wait_s: float = LOCK_WAIT_S):
 
 def build_cached(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: str = 'lmi',
                  objective: str = 'closest', cache_dir: Path | None = None,
-                 fallback: bool = True) -> DnCDesign:
+                 fallback: bool = True, path: Path | None = None) -> DnCDesign:
     """:meth:`DnCDesign.build`, reusing a verified stored design when there is one.
 
     Processes designing the same problem at once take turns (a file lock): the first solves
-    and stores, the others load and re-certify what it stored.
+    and stores, the others load and re-certify what it stored. ``path``: the entry's file
+    when the caller has it already (:func:`cache_path` of the same arguments; it is not
+    recomputed, so it must be that one), else computed here.
     """
-    path = cache_path(problem, QL, RL, method, objective, cache_dir, fallback)
+    if path is None:
+        path = cache_path(problem, QL, RL, method, objective, cache_dir, fallback)
+    path = Path(path)
     reform = Reformulation.of(problem)
     design = load_stored(problem, reform, path)     # the common case: no lock needed
     if design is not None:

@@ -228,7 +228,8 @@ class VehicleController:
                                       cache_dir=cache_dir, fallback=cfg.design_fallback)
         if use_cache:   # the SDP takes seconds; every node of a run designs the same thing
             self.design = build_cached(self.problem, QL, RL, method=cfg.terminal_design,
-                                       cache_dir=cache_dir, fallback=cfg.design_fallback)
+                                       cache_dir=cache_dir, fallback=cfg.design_fallback,
+                                       path=self.design_path)   # the key once, not twice
         else:
             self.design = DnCDesign.build(self.problem, QL, RL, method=cfg.terminal_design,
                                           fallback=cfg.design_fallback)
