@@ -226,3 +226,36 @@ def plot_fmvss_family(rows: dict[str, dict[float, dict]], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+#: marker, colour and legend of each envelope status
+ENVELOPE_STYLE = {'certified': ('o', 'tab:green', 'certified'),
+                  'refused': ('X', 'tab:red', 'design refused'),
+                  'no_steady_state': ('s', '0.7', 'no steady state below the limit')}
+
+
+def plot_envelope(points: Sequence[dict], path: Path, title: str = '',
+                  tracks: Sequence[tuple[str, Sequence[float], Sequence[float]]] = ()) -> Path:
+    """The envelope grid over the (V, delta) plane, one marker per point by status
+    (``points``: dicts with ``V``, ``delta_deg``, ``status``); ``tracks``: ``(label, V,
+    delta_deg)`` of manoeuvres drawn over it."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    for status, (marker, colour, label) in ENVELOPE_STYLE.items():
+        pts = [p for p in points if p['status'] == status]
+        ax.scatter([p['V'] for p in pts], [p['delta_deg'] for p in pts], marker=marker,
+                   s=70, color=colour, label=f'{label} ({len(pts)})', zorder=3)
+    for (label, V, d), style in zip(tracks, STYLES[1:]):
+        ax.plot(V, d, color=style['color'], lw=1.2, label=label, zorder=2)
+    ax.set_xlabel('speed V, m/s')
+    ax.set_ylabel('front road-wheel angle delta, deg')
+    ax.grid(True, color='0.9')
+    ax.legend(loc='upper right', fontsize=8)
+    ax.set_title(title or 'operating envelope: the D&C design of each grid point')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

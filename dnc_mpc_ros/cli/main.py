@@ -21,6 +21,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
             'plot'),
     'design': ('dnc_mpc_ros.cli.design',
                "compute the vehicle controller's design once and store it for the nodes"),
+    'envelope': ('dnc_mpc_ros.cli.envelope',
+                 'the stored operating envelope (dnc-mpc design --envelope): a table of its grid '
+                 'points and a PNG over the (V, delta) plane'),
     'soak': ('dnc_mpc_ros.cli.soak',
              'a long lock-step run with periodic disturbances: lost messages per topic, RSS '
              'growth per process, wall time per sample'),

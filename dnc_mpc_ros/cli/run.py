@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from dnc_mpc_ros.errors import BadInput
-from dnc_mpc_ros.modes import Mode, StrategySpec
+from dnc_mpc_ros.modes import MPC_MODES, Mode, StrategySpec
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +38,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--config', default=None,
                         help='controller params file: the design, the nodes and the score '
                              'all use it (default: config/controller.yaml)')
+    parser.add_argument('--schedule', choices=('auto', 'point', 'envelope'), default='auto',
+                        help="the MPC controllers' design: 'point' (one design, at the "
+                             "simulator's linearization point), 'envelope' (scheduled over the "
+                             "envelope's certified designs, stored or designed first: dnc-mpc "
+                             "design --envelope), 'auto' (envelope for a driven scenario, point "
+                             'otherwise)')
+    parser.add_argument('--envelope-grid', default=None,
+                        help='the envelope grid file (default: config/envelope.yaml)')
     parser.add_argument('--hog', action='store_true',
                         help='run a busy-loop process (a CPU hog) beside every run')
     parser.add_argument('--netns', action='store_true',
@@ -109,6 +117,7 @@ def _run(args: argparse.Namespace) -> int:
         print('designing the distributed controller once (stored for the nodes) ...',
               flush=True)
         build(args.scenario, args.config, sample_time=args.sample_time)
+    envelope = _envelope(args)
     members = _members(args, out)
     results = []
     with tqdm(total=len(plan) * len(members), desc='closed-loop runs',
@@ -121,6 +130,7 @@ def _run(args: argparse.Namespace) -> int:
                                netns=args.netns, sample_time=args.sample_time,
                                controller_config=(None if args.config is None
                                                   else Path(args.config)),
+                               envelope=envelope if mode.value in MPC_MODE_VALUES else None,
                                tolerate_timeouts=args.realtime)
                 try:
                     r = run_one(spec, timeout=args.timeout)
@@ -192,6 +202,38 @@ def _print_timing(results: list[dict]) -> None:
 
 def _fmt_s(v) -> str:
     return '-' if v is None else f'{v:.1f}s'
+
+
+MPC_MODE_VALUES = frozenset(m.value for m in MPC_MODES)
+
+
+def _envelope(args) -> Path | None:
+    """The stored envelope the MPC controllers are scheduled over (designed first when
+    there is none), or None for the one-point design (``--schedule``)."""
+    from vehicle_sim.scenario import load_scenario
+    schedule = args.schedule
+    if schedule == 'auto':
+        schedule = 'envelope' if load_scenario(args.scenario).driven else 'point'
+    if schedule == 'point':
+        return None
+    from dnc_mpc_ros.errors import ConfigError
+    from dnc_mpc_ros.vehicle_control.controller import load_controller_config
+    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec, stored_or_designed
+    if args.envelope_grid is not None and not Path(args.envelope_grid).is_file():
+        raise BadInput(f'--envelope-grid: no such file: {args.envelope_grid}')
+    try:
+        spec = load_envelope_spec(args.envelope_grid, sample_time=args.sample_time)
+    except ConfigError as exc:
+        raise BadInput(f'--envelope-grid: {exc}') from exc
+    cfg = load_controller_config(args.config)
+    print(f'the envelope: {len(spec.grid)} grid points (stored, or designed now: a few minutes '
+          'once) ...', flush=True)
+    env = stored_or_designed(spec, cfg, progress=lambda n, total, p: print(
+        f'  {n}/{total} {p.label()}: {p.status}', flush=True))
+    c = env.counts()
+    print(f'envelope {env.path}: {c["certified"]} certified, {c["refused"]} refused, '
+          f'{c["no_steady_state"]} without a steady state', flush=True)
+    return env.path
 
 
 def _members(args, out: Path) -> list[tuple[float | None, str, Path]]:

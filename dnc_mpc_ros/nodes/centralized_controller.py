@@ -18,6 +18,7 @@ from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.modes import Mode
 from dnc_mpc_ros.nodes.controller_base import ControllerNodeBase
 from dnc_mpc_ros.nodes.sample_logic import CentralizedControllerCore, Sample
+from dnc_mpc_ros.nodes.scheduling import ScheduledCentralizedCore, envelope_targets
 from dnc_mpc_ros.ros_common.messages import PUBLISH_QOS, CommandMessage
 from dnc_mpc_ros.ros_common.ros_main import run_node
 from dnc_mpc_ros.vehicle_control.controller import VehicleController
@@ -47,7 +48,14 @@ class CentralizedControllerNode(ControllerNodeBase):
         return f'{self.get_name()}: centralized MPC for {", ".join(ifc.WHEELS)}, {self.timing}'
 
     def _start(self, ctrl: VehicleController) -> None:
-        self.core = CentralizedControllerCore(ctrl, attribution=self.config.attribution)
+        if self.envelope is not None:
+            self.core = ScheduledCentralizedCore(self.envelope.controllers, self.schedule,
+                                                 self.initial_point,
+                                                 attribution=self.config.attribution,
+                                                 targets=envelope_targets(self.envelope),
+                                                 config=self.config)
+        else:
+            self.core = CentralizedControllerCore(ctrl, attribution=self.config.attribution)
         self._pub_cmd = [self.create_lifecycle_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
                                                          PUBLISH_QOS) for w in ifc.WHEELS]
         self._cmd_msgs = [CommandMessage(w) for w in ifc.WHEELS]

@@ -21,6 +21,7 @@ from std_msgs.msg import Float64MultiArray
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.recording.delivery import published_values
 from dnc_mpc_ros.nodes.sample_logic import (
+    DRIVER_TOPICS,
     LINEAR_MODEL_SHAPES,
     CommandResult,
     InputRejected,
@@ -46,6 +47,8 @@ from dnc_mpc_ros.ros_common.messages import (
     LATCHED_QOS,
     SAMPLE_QOS,
     SENSOR_QOS,
+    DRIVER_PARSERS,
+    DRIVER_TYPES,
     STATE_PARSERS,
     STATE_TYPES,
     msg_to_array,
@@ -65,6 +68,9 @@ from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearMode
                                                     VehicleController)
 
 NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
+#: topic -> parser and message type of every input a sample may pair
+INPUT_PARSERS = {**STATE_PARSERS, **DRIVER_PARSERS}
+INPUT_TYPES = {**STATE_TYPES, **DRIVER_TYPES}
 TIMINGS = ('lockstep', 'realtime')
 WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lines
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
@@ -102,6 +108,11 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         "QoS of the state subscriptions: 'reliable' (lock-step: every sample arrives, the run "
         "is deterministic) or 'best_effort' (sensor-data QoS: also matches a best-effort "
         'publisher such as a state estimator; a lost message costs its sample)', STRING)),
+    'envelope': ('', descriptor(
+        'a stored envelope (the manifest dnc-mpc design --envelope writes): the node is '
+        'scheduled over its certified points by the driver inputs vehicle/steering and '
+        'driver/speed_request of each sample; empty: the one design of the published linear '
+        'model', STRING)),
     'plant_node': (ifc.SIMULATOR_NODE, descriptor(
         'the only node whose state and linear-model messages are accepted (a message on a '
         'topic that another node also publishes on is refused)', STRING)),
@@ -162,6 +173,7 @@ class ControllerNodeBase(LifecycleNode):
         self.wait_for_subscribers = node_names(p['wait_for_subscribers'])
         self.autostart = bool(p['autostart'])
         self.plant_node = str(p['plant_node'])
+        self.envelope_file = str(p['envelope'])
         self.state_qos = SAMPLE_QOS if p['state_reliability'] == 'reliable' else SENSOR_QOS
 
     def _init_state(self, controller: VehicleController | None) -> None:
@@ -184,6 +196,11 @@ class ControllerNodeBase(LifecycleNode):
         self.plant_losses = 0
         self._last_state_at: float | None = None
         self._given_controller = controller
+        #: the stored envelope and its rule (None: the one-point design)
+        self.envelope = None
+        self.schedule = None
+        #: the published linear model accepted at configure (a later one is compared to it)
+        self.designed_lm: LinearModelData | None = None
         self._lm: dict[str, np.ndarray] = {}
         self._problem = ''               # the current fault, for diagnostics
 
@@ -294,7 +311,7 @@ class ControllerNodeBase(LifecycleNode):
             value = msg_to_array(msg, topic, LINEAR_MODEL_SHAPES[topic])
         except ValueError:
             value = None
-        current = model_arrays(self.ctrl.lm)[topic]
+        current = model_arrays(self.designed_lm)[topic]
         same = value is not None and np.array_equal(value, current)
         if same and topic in self.model_mismatch:
             self.model_mismatch.discard(topic)
@@ -374,7 +391,9 @@ class ControllerNodeBase(LifecycleNode):
         t0 = time.monotonic()
         try:
             given = self._given_controller
-            if given is not None and same_model(given.lm, lm):
+            if self.envelope_file:
+                ctrl = self._load_envelope(lm)
+            elif given is not None and same_model(given.lm, lm):
                 ctrl = given
             else:
                 if given is not None:
@@ -382,13 +401,14 @@ class ControllerNodeBase(LifecycleNode):
                                               'given controller: designing anew')
                 ctrl = self.build_controller(lm)
             self.Ts_ns = round(lm.Ts * 1e9)
-            self.gate = SampleGate(sample_time_ns=self.Ts_ns,
+            self.gate = SampleGate(topics=self.input_topics, sample_time_ns=self.Ts_ns,
                                    plausibility=Plausibility(self.config))
             self._start(ctrl)
         except Exception as exc:  # noqa: BLE001 - a bad model or design must not crash spin
             self._fail(f'cannot build the controller from vehicle/linear_model/*: {exc}')
             return TransitionCallbackReturn.FAILURE
         self.ctrl = ctrl
+        self.designed_lm = lm
         self._wait_timer.cancel()
         self.get_logger().info(f'configured in {time.monotonic() - t0:.1f} s '
                                f'({self.design_summary(ctrl)})')
@@ -401,8 +421,24 @@ class ControllerNodeBase(LifecycleNode):
                                '(or designing it, about 15 s, once per model)')
         return VehicleController(lm, self.config)
 
+    def _load_envelope(self, lm: LinearModelData) -> VehicleController:
+        """Load the stored envelope (re-certified: EnvelopeError names what is wrong) and its
+        rule; the controller of the point in command before the first sample."""
+        from dnc_mpc_ros.nodes.scheduling import initial_point
+        from dnc_mpc_ros.vehicle_control.envelope import load_envelope
+        from dnc_mpc_ros.vehicle_control.schedule import Schedule
+        self.get_logger().info(f'loading the envelope {self.envelope_file}')
+        env = load_envelope(self.envelope_file, self.config, lm.Ts)
+        self.envelope, self.schedule = env, Schedule.of(env)
+        self.initial_point = initial_point(self.schedule, float(lm.x_ss[0]))
+        return env.controllers[self.initial_point]
+
     def design_summary(self, ctrl) -> str:
         """What the configure log line says of the controller."""
+        if self.envelope is not None:
+            c = self.envelope.counts()
+            return (f'envelope {self.envelope.path.name}: {c["certified"]} certified points '
+                    f'of {len(self.envelope.points)}')
         return f'design: {ctrl.design.terminal.method}'
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -462,11 +498,17 @@ class ControllerNodeBase(LifecycleNode):
         return {}
 
     # ------------------------------------------------------------------ inputs
+    @property
+    def input_topics(self) -> tuple[str, ...]:
+        """The topics of a sample: the states, and the driver's inputs when scheduled."""
+        return ifc.STATE_TOPICS + (DRIVER_TOPICS if self.envelope is not None else ())
+
     def _subscribe_inputs(self) -> None:
+        topics = self.input_topics
         self._input_subs = [self.create_subscription(
-            STATE_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos)
-            for t in ifc.STATE_TOPICS]
-        self._input_sub_of = dict(zip(ifc.STATE_TOPICS, self._input_subs))
+            INPUT_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos)
+            for t in topics]
+        self._input_sub_of = dict(zip(topics, self._input_subs))
         for sub in self._input_subs:
             self.guard.watch(sub, [self.plant_node])
 
@@ -501,7 +543,7 @@ class ControllerNodeBase(LifecycleNode):
         if not self.commanding:
             return
         try:
-            stamp, value = STATE_PARSERS[topic](msg)
+            stamp, value = INPUT_PARSERS[topic](msg)
             reason = None
         except InputRejected as exc:
             stamp, value, reason = stamp_to_ns(msg.header.stamp), None, str(exc)
@@ -555,6 +597,8 @@ class ControllerNodeBase(LifecycleNode):
         self._record(result, arrived)
 
     def _record(self, result: CommandResult, arrived: float) -> None:
+        if self.envelope is not None:
+            self._report_schedule(result)
         self.last_result = result
         self.commands_sent += 1
         self.latency_stats.add(time.monotonic() - arrived)
@@ -566,6 +610,39 @@ class ControllerNodeBase(LifecycleNode):
             self._problem = ''
         if self._status.due(self.level()):
             self.publish_diagnostics()
+
+    def _report_schedule(self, result: CommandResult) -> None:
+        """Say when a sample's point is a substitute for a refused one (WARN, throttled) and
+        when the point changes (INFO)."""
+        pts = self.envelope.points
+        wanted = result.info.get('wanted_point')
+        if wanted is not None:
+            self.get_logger().warning(
+                f'sample {result.stamp_ns * 1e-9:.3f} s: the nearest grid point '
+                f'({pts[wanted].label()}) has no certified design ({pts[wanted].status}: '
+                f'{pts[wanted].reason[:120]}); using the nearest certified one '
+                f'({pts[result.info["point"]].label()})', throttle_duration_sec=WARN_THROTTLE_S)
+        if result.info.get('switched'):
+            target = result.info.get('target', result.info['point'])
+            about = ('' if target == result.info['point'] else
+                     f' about the steady state of {pts[target].label()}')
+            self.get_logger().info(f'sample {result.stamp_ns * 1e-9:.3f} s: operating point '
+                                   f'{pts[result.info["point"]].label()}{about}',
+                                   throttle_duration_sec=WARN_THROTTLE_S)
+
+    def schedule_values(self) -> dict:
+        """The scheduling part of the diagnostics status (scheduled nodes)."""
+        core = getattr(self, 'core', None)
+        if self.envelope is None or core is None:
+            return {}
+        pick = core.last_pick
+        pts = self.envelope.points
+        return {'envelope': self.envelope.path.name,
+                'operating_point': pts[core.point].label(),
+                'target_point': pts[core.target].label(),
+                'point_switches': core.switches,
+                'substituted_samples': core.substituted_samples,
+                'substituted_now': bool(pick is not None and pick.substituted)}
 
     # ------------------------------------------------------------------ diagnostics
     def level(self) -> bytes:
@@ -617,6 +694,7 @@ class ControllerNodeBase(LifecycleNode):
             values.update(self.latency_stats.summary_ms('latency'))
             values.update(self.latency_stats.margin_ms(period))
             values.update(self.status_values())
+            values.update(self.schedule_values())
         if r is not None:
             values['last_sample_stamp'] = r.stamp_ns * 1e-9
         self._status.publish(self.diag_name, self.hardware_id, level, message, values,

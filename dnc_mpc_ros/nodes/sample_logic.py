@@ -43,6 +43,8 @@ from dnc_mpc_ros.interface import (
     TOPIC_LM_U_SS,
     TOPIC_LM_X_SS,
     TOPIC_SIDESLIP,
+    TOPIC_SPEED_REQUEST,
+    TOPIC_STEERING,
     TOPIC_VELOCITY,
     TOPIC_WHEEL_STATES,
     TOPIC_YAW_RATE,
@@ -60,6 +62,9 @@ from dnc_mpc_ros.vehicle_control.controller import (
 
 #: The input topics of a sample, in the order the simulator publishes them.
 INPUT_TOPICS: tuple[str, ...] = STATE_TOPICS
+#: The driver's inputs a scheduled controller pairs with the states (the simulator publishes
+#: them before the states of each sample)
+DRIVER_TOPICS: tuple[str, ...] = (TOPIC_STEERING, TOPIC_SPEED_REQUEST)
 #: a state set this many sample times ahead of the simulation clock is "from the future"
 FUTURE_SAMPLES = 3
 #: pending (incomplete) stamps kept at most; older ones are dropped and counted
@@ -67,8 +72,8 @@ MAX_PENDING = 8
 
 __all__ = ['InputRejected', 'SampleGate', 'Sample', 'Plausibility', 'PlanBuffer',
            'WheelControllerCore', 'CentralizedControllerCore', 'CommandResult',
-           'INPUT_TOPICS', 'LINEAR_MODEL_SHAPES', 'check_peer_plan', 'linear_model_of',
-           'model_arrays', 'same_model']
+           'INPUT_TOPICS', 'DRIVER_TOPICS', 'LINEAR_MODEL_SHAPES', 'check_peer_plan',
+           'linear_model_of', 'model_arrays', 'same_model']
 
 
 # ====================================================================== inputs
@@ -91,6 +96,9 @@ class Sample:
     wheel_speeds: tuple[float, ...] = ()
     efforts: tuple[float, ...] = ()
     rejected: tuple[str, ...] = ()
+    #: the driver's inputs of the stamp (NaN unless the gate pairs :data:`DRIVER_TOPICS`)
+    delta: float = math.nan
+    speed_request: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -119,6 +127,8 @@ class Plausibility:
             TOPIC_VELOCITY: ('twist.linear.x (V, m/s)', cfg.plausible_speed),
             TOPIC_SIDESLIP: ('vector.z (beta, rad)', cfg.plausible_sideslip),
             TOPIC_YAW_RATE: ('twist.angular.z (yaw rate, rad/s)', cfg.plausible_yaw_rate),
+            TOPIC_STEERING: ('position[0] (delta, rad)', (-math.pi / 2, math.pi / 2)),
+            TOPIC_SPEED_REQUEST: ('twist.linear.x (V_ref, m/s)', cfg.plausible_speed),
         }
         self.wheel_speed = tuple(cfg.plausible_wheel_speed)
         # the simulator clamps to the limit; anything beyond it was not applied by a motor
@@ -295,9 +305,12 @@ class SampleGate:
         if rejected:
             return Sample(index=index, stamp_ns=stamp_ns, rejected=rejected)
         speeds, efforts = slots[TOPIC_WHEEL_STATES][0]
+        nan = (math.nan, None)
         return Sample(index=index, stamp_ns=stamp_ns, V=slots[TOPIC_VELOCITY][0],
                       beta=slots[TOPIC_SIDESLIP][0], yaw_rate=slots[TOPIC_YAW_RATE][0],
-                      wheel_speeds=tuple(speeds), efforts=tuple(efforts))
+                      wheel_speeds=tuple(speeds), efforts=tuple(efforts),
+                      delta=slots.get(TOPIC_STEERING, nan)[0],
+                      speed_request=slots.get(TOPIC_SPEED_REQUEST, nan)[0])
 
     def counters(self) -> dict[str, int]:
         return {'samples': self.samples, 'stale': self.stale, 'duplicates': self.duplicates,
@@ -528,8 +541,14 @@ class WheelControllerCore:
     def stamp_ns(self) -> int:
         return self._active.sample.stamp_ns
 
-    def begin_sample(self, sample: Sample) -> np.ndarray:
-        """Attribute the measured deviation and compute the initial plan ``U_j``."""
+    @property
+    def sample(self) -> Sample | None:
+        """The active sample (None when idle)."""
+        return self._active.sample if self._active else None
+
+    def begin_sample(self, sample: Sample, from_dnc: bool = False) -> np.ndarray:
+        """Attribute the measured deviation and compute the initial plan ``U_j`` (in
+        ``'coop'`` the shifted previous plan, unless ``from_dnc``: then the D&C plan)."""
         if not sample.ok:
             raise ValueError(f'begin_sample: rejected sample ({"; ".join(sample.rejected)})')
         dx, du = deviations(self.ctrl, sample)
@@ -543,7 +562,7 @@ class WheelControllerCore:
         a = _Active(sample=sample, parts=parts, U=None, status='', init='',
                     state_term=self.node.state_term(parts) if self.mode is not Mode.DNC else None)
         self._active = a
-        if self.mode is Mode.COOP and self.node.has_previous_plan():
+        if self.mode is Mode.COOP and self.node.has_previous_plan() and not from_dnc:
             a.U, a.status, a.init = self.node.shifted_plan(), 'shifted plan', 'shifted'
         else:
             a.U = self._dnc_plan()

@@ -45,6 +45,7 @@ from trajectory_msgs.msg import JointTrajectory
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.modes import NODE_MODES, Mode
 from dnc_mpc_ros.nodes.controller_base import NODE_PREFIX, ControllerNodeBase
+from dnc_mpc_ros.nodes.scheduling import ScheduledWheelCore, envelope_targets
 from dnc_mpc_ros.nodes.sample_logic import (
     CommandResult,
     InputRejected,
@@ -112,6 +113,9 @@ class WheelControllerNode(ControllerNodeBase):
         #: peer -> when (time.monotonic) its last plan was taken
         self.last_plan_at: dict[int, float] = {}
         self._pending_sample: Sample | None = None
+        #: scheduled: a peer's plan of another envelope point than this node's for its stamp
+        self.point_disagreements = 0
+        self._peer_points: dict[tuple[int, int, int], int | None] = {}
 
     def _declare_config_parameters(self) -> None:
         super()._declare_config_parameters()
@@ -154,8 +158,15 @@ class WheelControllerNode(ControllerNodeBase):
         return f'{self.get_name()}: wheel {self.wheel}, mode {self.mode}{it}, {self.timing}'
 
     def _start(self, ctrl: VehicleController) -> None:
-        self.core = WheelControllerCore(ctrl, self.wheel, self.mode, self.iterations,
-                                        attribution=self.config.attribution)
+        if self.envelope is not None:
+            self.core = ScheduledWheelCore(self.envelope.controllers, self.schedule,
+                                           self.initial_point, self.wheel, self.mode,
+                                           self.iterations, attribution=self.config.attribution,
+                                           targets=envelope_targets(self.envelope),
+                                           config=self.config)
+        else:
+            self.core = WheelControllerCore(ctrl, self.wheel, self.mode, self.iterations,
+                                            attribution=self.config.attribution)
         self.N = ctrl.design.N
         self.limit = float(self.config.torque_limit)
         self._pub_cmd = self.create_lifecycle_publisher(
@@ -250,16 +261,40 @@ class WheelControllerNode(ControllerNodeBase):
             peers = self.buffer.complete(core.stamp_ns, core.rounds_done)
             if peers is None:
                 return   # wait for the peers (or the deadline / peer_timeout)
-            U = core.round([peers.get(l) for l in range(core.M)])
+            if self._points_disagree(core.stamp_ns, core.rounds_done, peers):
+                break
+            u_ss = core.ctrl.lm.u_ss   # the buffer holds absolute torques
+            U = core.round([None if l not in peers else peers[l] - float(u_ss[l])
+                            for l in range(core.M)])
             if core.rounds_left > 0:   # the last iterate is applied, nobody waits for it
                 self._publish_plan(U)
         if core.active:
             self._publish(core.finish())
 
+    def _points_disagree(self, stamp_ns: int, r: int, peers: dict) -> bool:
+        """Scheduled: every peer's plan of this round must name this node's point. A
+        disagreement (another envelope, or another reading of the stamp's inputs) is an
+        ERROR and the sample degrades to this node's D&C plan (feasible on its own)."""
+        if self.envelope is None:
+            return False
+        mine = self.core.choice_id
+        other = {l: self._peer_points.get((stamp_ns, r, l)) for l in peers}
+        bad = {ifc.WHEELS[l]: p for l, p in other.items() if p != mine}
+        if not bad:
+            return False
+        self.point_disagreements += 1
+        why = ('operating point disagreement: ' + ', '.join(
+            f'{w} at {p}' for w, p in sorted(bad.items())) + f', this node at {mine}')
+        self.get_logger().error(f'sample {stamp_ns * 1e-9:.3f} s: {why}: degraded to the D&C '
+                                'plan', throttle_duration_sec=WARN_THROTTLE_S)
+        self.core.degrade(why)
+        return True
+
     def _publish_plan(self, U: np.ndarray) -> None:
         core = self.core
+        point = core.choice_id if self.envelope is not None else None
         self.plan_publisher.publish(self._plan_out.fill(core.stamp_ns, core.rounds_done,
-                                                   core.u_ss_j + U[:, 0]))
+                                                   core.u_ss_j + U[:, 0], point))
         self._count(self.plan_publisher.topic_name)
         if self.timing == 'lockstep':
             self._round_timer.reset()
@@ -270,7 +305,8 @@ class WheelControllerNode(ControllerNodeBase):
         peer = ifc.WHEELS[l]
         topic = self._plan_topics[l]
         try:
-            stamp_ns, r, torques = plan_of_raw(raw, peer, self.N, topic)
+            stamp_ns, r, torques, point = plan_of_raw(raw, peer, self.N, topic,
+                                                      with_point=True)
             check_peer_plan(topic, stamp_ns, r, torques, self.iterations,
                             self.gate.future_horizon(), self.limit)
         except InputRejected as exc:
@@ -279,8 +315,14 @@ class WheelControllerNode(ControllerNodeBase):
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
         self.last_plan_at[l] = time.monotonic()
-        U = (torques - float(self.ctrl.lm.u_ss[l]))[:, None]
-        self.buffer.add(l, stamp_ns, r, U)
+        if self.envelope is not None:
+            if len(self._peer_points) > 64 * len(ifc.WHEELS):
+                self._peer_points = {k: v for k, v in self._peer_points.items()
+                                     if k[0] >= stamp_ns - 4 * self.Ts_ns}
+            self._peer_points[(stamp_ns, r, l)] = point
+        # absolute torques: converted to the deviation coordinates of the point in command
+        # when the round runs (a scheduled node may not have chosen its point yet)
+        self.buffer.add(l, stamp_ns, r, torques[:, None])
         if self.core.active and stamp_ns == self.core.stamp_ns:
             self._advance()
 
@@ -359,6 +401,8 @@ class WheelControllerNode(ControllerNodeBase):
         if r is not None:
             values['last_command'] = float(r.commands[0])
             values['last_iterations'] = r.iterations
+        if self.envelope is not None:
+            values['point_disagreements'] = self.point_disagreements
         if self.iterative:
             values['superseded_samples'] = self.superseded_samples
             values['rejected_plans'] = self.rejected_plans

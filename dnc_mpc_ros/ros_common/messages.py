@@ -155,6 +155,23 @@ def speed_request_of(msg: TwistStamped) -> tuple[int, float]:
     return stamp_to_ns(msg.header.stamp), v
 
 
+def steering_of(msg: JointState) -> tuple[int, float]:
+    """``(stamp_ns, delta)`` of ``vehicle/steering``: the one joint
+    :data:`~dnc_mpc_ros.interface.STEERING_JOINT`, a finite ``position[0]``, rad."""
+    topic = ifc.TOPIC_STEERING
+    if list(msg.name) != [ifc.STEERING_JOINT]:
+        raise InputRejected(f'{topic}: name must be [{ifc.STEERING_JOINT!r}], got '
+                            f'{list(msg.name)}')
+    if len(msg.position) != 1:
+        raise InputRejected(f'{topic}: position needs 1 entry, got {len(msg.position)}')
+    return stamp_to_ns(msg.header.stamp), _finite(topic, 'position[0]', msg.position[0])
+
+
+#: topic -> parser of the driver's topics a scheduled controller reads
+DRIVER_PARSERS = {ifc.TOPIC_STEERING: steering_of, ifc.TOPIC_SPEED_REQUEST: speed_request_of}
+#: topic -> message class of the driver's topics
+DRIVER_TYPES = {ifc.TOPIC_STEERING: JointState, ifc.TOPIC_SPEED_REQUEST: TwistStamped}
+
 #: topic -> parser of the state topics
 STATE_PARSERS = {ifc.TOPIC_VELOCITY: velocity_of, ifc.TOPIC_SIDESLIP: sideslip_of,
                  ifc.TOPIC_YAW_RATE: yaw_rate_of, ifc.TOPIC_WHEEL_STATES: wheel_states_of}
@@ -193,6 +210,14 @@ def command_of(msg: WrenchStamped, topic: str = 'torque_cmd') -> tuple[int, floa
 
 # ====================================================================== plans
 ITERATE_PREFIX = 'iterate:'
+#: a scheduled node's plan names its envelope point after the iterate: ``iterate:<r>;point:<i>``
+POINT_TAG = ';point:'
+
+
+def plan_frame(round_index: int, point: int | None = None) -> str:
+    """The plan's ``header.frame_id``: ``iterate:<r>``, with ``;point:<i>`` when scheduled."""
+    tag = '' if point is None else f'{POINT_TAG}{int(point)}'
+    return f'{ITERATE_PREFIX}{int(round_index)}{tag}'
 
 
 def plan_msg(wheel: str, stamp_ns: int, round_index: int, torques: np.ndarray,
@@ -221,9 +246,10 @@ class PlanMessage:
     def __init__(self, wheel: str, N: int, Ts_ns: int) -> None:
         self.msg = plan_msg(wheel, 0, 0, np.zeros(N), Ts_ns)
 
-    def fill(self, stamp_ns: int, round_index: int, torques: np.ndarray) -> JointTrajectory:
+    def fill(self, stamp_ns: int, round_index: int, torques: np.ndarray,
+             point: int | None = None) -> JointTrajectory:
         self.msg.header.stamp = time_msg(stamp_ns)
-        self.msg.header.frame_id = f'{ITERATE_PREFIX}{int(round_index)}'
+        self.msg.header.frame_id = plan_frame(round_index, point)
         for point, u in zip(self.msg.points, np.asarray(torques, dtype=float).ravel()):
             point.effort[0] = float(u)
         return self.msg
@@ -239,16 +265,40 @@ def plan_of(msg: JointTrajectory, wheel: str, N: int,
                        list(msg.joint_names), efforts, lengths, wheel, N, topic)
 
 
-def plan_of_raw(raw: bytes, wheel: str, N: int,
-                topic: str = 'plan') -> tuple[int, int, np.ndarray]:
+def plan_of_raw(raw: bytes, wheel: str, N: int, topic: str = 'plan',
+                with_point: bool = False):
     """:func:`plan_of` from the serialized bytes (a ``raw=True`` subscription), read by
-    :mod:`~dnc_mpc_ros.ros_common.cdr` without building the message object."""
+    :mod:`~dnc_mpc_ros.ros_common.cdr` without building the message object. With
+    ``with_point``: ``(stamp_ns, round, torques, point)``, ``point`` None when the plan names
+    none."""
     try:
         sec, nanosec, frame, names, efforts, lengths = read_plan(raw)
     except (CdrError, UnicodeDecodeError) as exc:
         raise InputRejected(f'{topic}: malformed message ({exc})') from None
-    return _check_plan(int(sec) * NS_PER_S + int(nanosec), frame, names, efforts, lengths,
-                       wheel, N, topic)
+    out = _check_plan(int(sec) * NS_PER_S + int(nanosec), frame, names, efforts, lengths,
+                      wheel, N, topic)
+    return (*out, _frame_point(frame, topic)) if with_point else out
+
+
+def _frame_parts(frame: str, topic: str) -> tuple[str, str | None]:
+    body = frame[len(ITERATE_PREFIX):]
+    if POINT_TAG in body:
+        r, point = body.split(POINT_TAG, 1)
+        return r, point
+    return body, None
+
+
+def _frame_point(frame: str, topic: str) -> int | None:
+    point = _frame_parts(frame, topic)[1]
+    if point is None:
+        return None
+    try:
+        value = int(point)
+    except ValueError:
+        raise InputRejected(f'{topic}: bad point in header.frame_id {frame!r}') from None
+    if value < 0:
+        raise InputRejected(f'{topic}: negative point in header.frame_id {frame!r}')
+    return value
 
 
 def _check_plan(stamp_ns: int, frame: str, names: list, efforts, lengths: list[int],
@@ -258,7 +308,7 @@ def _check_plan(stamp_ns: int, frame: str, names: list, efforts, lengths: list[i
     if not frame.startswith(ITERATE_PREFIX):
         raise InputRejected(f"{topic}: header.frame_id must be 'iterate:<r>', got {frame!r}")
     try:
-        r = int(frame[len(ITERATE_PREFIX):])
+        r = int(_frame_parts(frame, topic)[0])
     except ValueError:
         raise InputRejected(f'{topic}: bad iterate in header.frame_id {frame!r}') from None
     if r < 0:

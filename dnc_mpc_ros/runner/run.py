@@ -51,6 +51,8 @@ class RunSpec:
     controller_config: Path | None = None
     #: the simulator's params file (None: the shipped config/vehicle_sim.yaml)
     sim_config: Path | None = None
+    #: a stored envelope: the MPC controllers are scheduled over it (None: one design)
+    envelope: Path | None = None
 
     @property
     def controller_params(self) -> Path:
@@ -88,6 +90,7 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     """The child-process command lines of one run (python -m, so no install step needed)."""
     py = sys.executable
     timing = 'realtime' if spec.realtime else 'lockstep'
+    scheduled = {'envelope': str(spec.envelope)} if spec.envelope else {}
     # the recorder subscribes /clock (which the simulator waits for) only once it has matched
     # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
@@ -102,12 +105,12 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
                                           *_ros_args({'timing': timing,
                                                       'use_sim_time': True,
-                                                      **RECORDED},
+                                                      **RECORDED, **scheduled},
                                                      spec.controller_params)]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
         params = {'mode': str(spec.mode), 'timing': timing, 'use_sim_time': True,
-                  **RECORDED}
+                  **RECORDED, **scheduled}
         if Mode(spec.mode).iterative:
             params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:

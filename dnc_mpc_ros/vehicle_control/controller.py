@@ -32,10 +32,11 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.core.design_cache import build_cached, cache_path
+from dnc_mpc_ros.core.design_cache import build_cached, cache_path, load_stored
+from dnc_mpc_ros.core.transform import Reformulation
 from dnc_mpc_ros.core.qp_backends import BACKENDS
 from dnc_mpc_ros.core.solvers import SolverSettings
-from dnc_mpc_ros.errors import ConfigError, ModelError
+from dnc_mpc_ros.errors import ConfigError, DesignError, ModelError
 from dnc_mpc_ros.paths import config_file
 from dnc_mpc_ros.settings import ros_parameters
 from dnc_mpc_ros.vehicle_control.structure import REALIZATION_TOL, VehicleStructure, output_matrix
@@ -206,7 +207,10 @@ class VehicleController:
     """The distributed vehicle controller, designed once from the linear model."""
 
     def __init__(self, lm: LinearModelData, config: ControllerConfig | None = None,
-                 cache_dir: Path | None = None, use_cache: bool = True):
+                 cache_dir: Path | None = None, use_cache: bool = True,
+                 stored_only: bool = False):
+        """``stored_only``: take the design from the store or raise DesignError (a stored
+        envelope's points: never a silent re-design of a tampered entry)."""
         lm.validate()
         self.lm = lm
         self.config = cfg = config or load_controller_config()
@@ -226,7 +230,12 @@ class VehicleController:
         #: where the design of this model is stored (design_cache)
         self.design_path = cache_path(self.problem, QL, RL, method=cfg.terminal_design,
                                       cache_dir=cache_dir, fallback=cfg.design_fallback)
-        if use_cache:   # the SDP takes seconds; every node of a run designs the same thing
+        if stored_only:
+            self.design = load_stored(self.problem, Reformulation.of(self.problem),
+                                      self.design_path)
+            if self.design is None:
+                raise DesignError(f'no stored design that re-certifies at {self.design_path}')
+        elif use_cache:   # the SDP takes seconds; every node of a run designs the same thing
             self.design = build_cached(self.problem, QL, RL, method=cfg.terminal_design,
                                        cache_dir=cache_dir, fallback=cfg.design_fallback,
                                        path=self.design_path)   # the key once, not twice

@@ -1,0 +1,229 @@
+"""The operating envelope: its grid file, the scheduling rule (against a brute-force search),
+the carry of a plan across a switch (against its definition), and a stored envelope refused
+when it was tampered with or does not match what it is loaded for."""
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from dnc_mpc_ros.errors import ConfigError, ModelError
+from dnc_mpc_ros.vehicle_control.envelope import (
+    CERTIFIED,
+    NO_STEADY_STATE,
+    Envelope,
+    EnvelopeError,
+    EnvelopePoint,
+    EnvelopeSpec,
+    config_record,
+    load_envelope,
+    load_envelope_spec,
+    store_envelope,
+)
+from dnc_mpc_ros.vehicle_control.schedule import Schedule, carry_plan
+
+
+# ---------------------------------------------------------------------- the grid file
+def test_the_shipped_grid_covers_5_to_30_m_s_and_the_manoeuvres_steering():
+    spec = load_envelope_spec()
+    assert spec.speeds[0] == 5.0 and spec.speeds[-1] == 30.0
+    # sine with dwell 6.5 A at 80 km/h is 5.3 deg (both signs), the circle ramp up to about 6
+    assert min(spec.steering_deg) <= -5.3 and max(spec.steering_deg) >= 6.0
+    assert 0.0 in spec.steering_deg
+    assert len(spec.grid) == len(spec.speeds) * len(spec.steering_deg)
+
+
+@pytest.mark.parametrize('text, field', [
+    ('speeds: [10, 5]\nsteering_deg: [0]\n', 'speeds'),
+    ('speeds: [0, 5]\nsteering_deg: [0]\n', 'speeds'),
+    ('speeds: [5]\nsteering_deg: [1, 1]\n', 'steering_deg'),
+    ('speeds: [5]\nsteering_deg: [.nan]\n', 'steering_deg'),
+    ('speeds: [5]\n', 'steering_deg'),
+    ('speeds: 5\nsteering_deg: [0]\n', 'speeds'),
+    ('speeds: [5]\nsteering_deg: [0]\nspeed_scale: 0\n', 'speed_scale'),
+    ('speeds: [5]\nsteering_deg: [0]\nsteering_scale_deg: -1\n', 'steering_scale_deg'),
+    ('speeds: [5]\nsteering_deg: [0]\nspeeds_typo: [1]\n', 'speeds_typo'),
+])
+def test_a_bad_grid_file_is_refused_naming_the_field(tmp_path, text, field):
+    path = tmp_path / 'envelope.yaml'
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=field):
+        load_envelope_spec(path)
+
+
+# ---------------------------------------------------------------------- the rule
+def brute_force_pick(V, delta, certified, s_v, s_d, V_ref, d, V_meas):
+    """The rule written out with loops and math.hypot (independent of Schedule)."""
+    speed = V_ref if (math.isfinite(V_ref) and V_ref > 0) else V_meas
+    best, best_d, best_c, best_cd = None, math.inf, None, math.inf
+    for i in range(len(V)):
+        dist = math.hypot((V[i] - speed) / s_v, (delta[i] - d) / s_d)
+        if dist < best_d:
+            best, best_d = i, dist
+        if certified[i] and dist < best_cd:
+            best_c, best_cd = i, dist
+    return best_c, best
+
+
+def test_the_rule_is_the_nearest_certified_point_and_says_when_it_substitutes():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(1, 30))
+        V = rng.uniform(5, 30, n).round(1)
+        delta = np.radians(rng.uniform(-8, 8, n).round(1))
+        certified = rng.random(n) < 0.6
+        certified[rng.integers(n)] = True
+        s_v, s_d = float(rng.uniform(1, 6)), math.radians(float(rng.uniform(0.5, 2)))
+        sched = Schedule(V, delta, certified, s_v, s_d)
+        V_ref = float(rng.choice([rng.uniform(5, 30), math.nan, -1.0, 0.0]))
+        V_meas, d = float(rng.uniform(5, 30)), math.radians(float(rng.uniform(-9, 9)))
+        index, wanted = brute_force_pick(V, delta, certified, s_v, s_d, V_ref, d, V_meas)
+        pick = sched.pick(V_ref, d, V_meas)
+        assert (pick.index, pick.wanted) == (index, wanted)
+        assert certified[pick.index]
+        assert pick.substituted == (not certified[wanted])
+
+
+def test_equal_distances_go_to_the_lower_index_on_every_copy_of_the_rule():
+    # (10, 0) is exactly between (5, 0) and (15, 0)
+    args = ([5.0, 15.0, 10.0], [0.0, 0.0, math.radians(4)], [True, True, True], 5.0,
+            math.radians(1.0))
+    picks = {Schedule(*args).pick(10.0, 0.0).index for _ in range(4)}
+    assert picks == {0}
+
+
+def test_the_speed_request_schedules_and_the_measured_speed_only_without_one():
+    sched = Schedule([10.0, 20.0], [0.0, 0.0], [True, True], 5.0, math.radians(1))
+    assert sched.pick(20.0, 0.0, V_measured=10.0).index == 1
+    assert sched.pick(math.nan, 0.0, V_measured=10.0).index == 0
+    assert sched.pick(0.0, 0.0, V_measured=19.0).index == 1
+
+
+@pytest.mark.parametrize('V_ref, delta, V_meas, field', [
+    (math.nan, 0.0, math.nan, 'V'), (-1.0, 0.0, 0.0, 'V'), (10.0, math.nan, 10.0, 'delta'),
+    (10.0, math.inf, 10.0, 'delta')])
+def test_the_rule_refuses_inputs_it_cannot_place(V_ref, delta, V_meas, field):
+    sched = Schedule([10.0], [0.0], [True], 5.0, 0.1)
+    with pytest.raises(ModelError, match=field):
+        sched.pick(V_ref, delta, V_meas)
+
+
+def test_a_schedule_without_a_certified_point_is_refused():
+    with pytest.raises(ModelError, match='no certified point'):
+        Schedule([10.0, 20.0], [0.0, 0.0], [False, False], 5.0, 0.1)
+
+
+# ---------------------------------------------------------------------- the carry
+def test_a_carried_plan_is_the_absolute_torques_in_the_new_coordinates_within_the_new_box():
+    rng = np.random.default_rng(3)
+    U_abs = rng.uniform(-420, 420, (8, 4))
+    u_ss_new = rng.uniform(-300, 300, 4)
+    limit = 400.0
+    got = carry_plan(U_abs, u_ss_new, -limit - u_ss_new, limit - u_ss_new)
+    for k in range(8):
+        for j in range(4):
+            want = min(max(U_abs[k, j], -limit), limit) - u_ss_new[j]
+            assert got[k, j] == pytest.approx(want, abs=1e-9)
+    # in absolute torques the carried plan is the old one clipped to the limits
+    assert np.all(np.abs(got + u_ss_new) <= limit + 1e-9)
+
+
+def test_carry_refuses_a_plan_of_another_width():
+    with pytest.raises(ModelError, match='U_abs'):
+        carry_plan(np.zeros((8, 3)), np.zeros(4), -np.ones(4), np.ones(4))
+
+
+# ---------------------------------------------------------------------- a stored envelope
+@pytest.fixture(scope='module')
+def stored(ctrl, tmp_path_factory):
+    """A one-point envelope around the suite's controller (its design in the session's
+    store), plus a refused neighbour, written like dnc-mpc design --envelope writes it."""
+    from vehicle_sim.parameters import load_vehicle_parameters
+
+    from dnc_mpc_ros.vehicle_control.envelope import vehicle_record
+    lm = ctrl.lm
+    store = tmp_path_factory.mktemp('envelope_store')
+    shutil.copy(ctrl.design_path, store / ctrl.design_path.name)
+    V, delta = float(lm.x_ss[0]), math.radians(10.0)
+    spec = EnvelopeSpec(speeds=(V,), steering_deg=(10.0, 12.0), torque_margin=0.0,
+                        sample_time=lm.Ts)
+    points = [EnvelopePoint(V=V, delta=delta, status=CERTIFIED, lm=lm,
+                            method=ctrl.design.terminal.method,
+                            design_file=ctrl.design_path.name),
+              EnvelopePoint(V=V, delta=math.radians(12.0), status=NO_STEADY_STATE,
+                            reason='none here')]
+    env = Envelope(spec=spec, points=points, config=config_record(ctrl.config),
+                   vehicle=vehicle_record(load_vehicle_parameters()))
+    path = store / 'envelope_test.json'
+    store_envelope(env, path)
+    return path, ctrl
+
+
+def test_a_stored_envelope_loads_its_certified_points_re_certified(stored):
+    path, ctrl = stored
+    env = load_envelope(path, ctrl.config, ctrl.lm.Ts)
+    assert env.certified == [0]
+    assert set(env.controllers) == {0}
+    assert np.array_equal(env.controllers[0].lm.B_d, ctrl.lm.B_d)
+    assert 're-certified' in env.controllers[0].design.terminal.method
+    assert env.points[1].status == NO_STEADY_STATE and env.points[1].reason == 'none here'
+
+
+def _tampered(path, tmp_path, edit):
+    data = json.loads(path.read_text())
+    edit(data)
+    out = tmp_path / path.name
+    for f in path.parent.iterdir():
+        if f != path:
+            shutil.copy(f, tmp_path / f.name)
+    out.write_text(json.dumps(data))
+    return out
+
+
+def _flip_b(data):
+    B = np.asarray(data['points'][0]['lm']['B_d'])
+    data['points'][0]['lm']['B_d'] = (-B).tolist()
+
+
+@pytest.mark.parametrize('edit, match', [
+    (_flip_b, 'no stored design that re-certifies'),
+    (lambda d: d['points'][0].update(design_file='design_other.json'), 'the manifest names'),
+    (lambda d: d['config'].update(horizon=9), 'horizon'),
+    (lambda d: d['vehicle'].update(mass=d['vehicle']['mass'] + 1.0), 'mass'),
+    (lambda d: d['spec'].update(sample_time=0.05), 'Ts'),
+    (lambda d: d['points'][0].update(V=12.0), 'not the grid'),
+    (lambda d: d['points'][0].update(status='sure'), 'status'),
+    (lambda d: d['points'][0].pop('lm'), 'without its linear model'),
+    (lambda d: d.update(format=0), 'format'),
+])
+def test_a_tampered_or_mismatched_envelope_is_refused_with_the_reason(stored, tmp_path, edit,
+                                                                       match):
+    from vehicle_sim.parameters import load_vehicle_parameters
+
+    from dnc_mpc_ros.vehicle_control.envelope import vehicle_record
+    path, ctrl = stored
+    bad = _tampered(path, tmp_path, edit)
+    with pytest.raises(EnvelopeError, match=match):
+        load_envelope(bad, ctrl.config, ctrl.lm.Ts,
+                      vehicle=vehicle_record(load_vehicle_parameters()))
+
+
+def test_an_envelope_whose_stored_design_was_altered_is_refused(stored, tmp_path):
+    path, ctrl = stored
+    bad = _tampered(path, tmp_path, lambda d: None)
+    design = tmp_path / ctrl.design_path.name
+    data = json.loads(design.read_text())
+    data['P'][0] = (np.asarray(data['P'][0]) * 1e-3).tolist()   # no longer a certificate
+    design.write_text(json.dumps(data))
+    with pytest.raises(EnvelopeError, match='no stored design that re-certifies'):
+        load_envelope(bad, ctrl.config, ctrl.lm.Ts)
+
+
+def test_loading_for_another_controller_configuration_names_the_field(stored):
+    import dataclasses
+    path, ctrl = stored
+    with pytest.raises(EnvelopeError, match='input_weight'):
+        load_envelope(path, dataclasses.replace(ctrl.config, input_weight=2e-4), ctrl.lm.Ts)
+    with pytest.raises(EnvelopeError, match='no such file'):
+        load_envelope(path.with_name('missing.json'), ctrl.config, ctrl.lm.Ts)
