@@ -10,11 +10,11 @@ import pytest
 
 from dnc_mpc_ros.interface import WHEELS
 from dnc_mpc_ros.nodes.sample_logic import Sample, WheelControllerCore
+from dnc_mpc_ros.runner.envelope_design import design_envelope
 from dnc_mpc_ros.vehicle_control.envelope import (
     CERTIFIED,
     REFUSED,
     EnvelopeSpec,
-    design_envelope,
     load_envelope,
 )
 from dnc_mpc_ros.vehicle_control.schedule import Schedule

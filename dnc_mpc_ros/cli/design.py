@@ -73,12 +73,12 @@ def _point(args: argparse.Namespace) -> int:
 def _envelope(args: argparse.Namespace) -> int:
     from dnc_mpc_ros.errors import BadInput
     from dnc_mpc_ros.vehicle_control.controller import load_controller_config
-    from dnc_mpc_ros.vehicle_control.envelope import (
+    from dnc_mpc_ros.runner.envelope_design import (
         POINT_TIME_LIMIT_S,
         design_envelope,
-        load_envelope_spec,
         stored_or_designed,
     )
+    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec
     if args.workers is not None and args.workers < 1:
         raise BadInput(f'--workers must be >= 1, got {args.workers}')
     limit = POINT_TIME_LIMIT_S if args.time_limit is None else args.time_limit

@@ -218,7 +218,8 @@ def _envelope(args) -> Path | None:
         return None
     from dnc_mpc_ros.errors import ConfigError
     from dnc_mpc_ros.vehicle_control.controller import load_controller_config
-    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec, stored_or_designed
+    from dnc_mpc_ros.runner.envelope_design import stored_or_designed
+    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec
     if args.envelope_grid is not None and not Path(args.envelope_grid).is_file():
         raise BadInput(f'--envelope-grid: no such file: {args.envelope_grid}')
     try:

@@ -94,7 +94,8 @@ def _driven(args: argparse.Namespace) -> int:
 
     from dnc_mpc_ros.runner.driven import driven_criteria, make_cores, run_driven
     from dnc_mpc_ros.vehicle_control.controller import load_controller_config
-    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec, stored_or_designed
+    from dnc_mpc_ros.runner.envelope_design import stored_or_designed
+    from dnc_mpc_ros.vehicle_control.envelope import load_envelope_spec
 
     cfg = load_controller_config(args.config)
     overrides = {} if args.qp_backend is None else {'qp_backend': args.qp_backend}

@@ -5,9 +5,8 @@ road-wheel angle ``delta`` with one torque on all four wheels
 (:func:`vehicle_sim.driven_steady_state.equal_torque_steady_state`, the reference of the
 manoeuvre metrics). Each point goes through the chain of the one-point design:
 
-1. the steady state: none, or one beyond the tyres' limit (the car's own linearization has an
-   eigenvalue with a positive real part: the car slides), gives status
-   ``'no_steady_state'`` with the reason (:data:`UNSTABLE_ABOVE`);
+1. the steady state: none, or one beyond the tyres' limit, gives status
+   ``'no_steady_state'`` with the reason;
 2. its ZOH linear model (the simulator's linearization, Ts of the grid) and the plausibility
    checks of the nodes (:meth:`LinearModelData.check_plausible`);
 3. the vehicle controller's structure and certified terminal design
@@ -22,7 +21,8 @@ their linear models) are stored as one JSON manifest next to the designs
 configuration it is loaded for (the controller parameters, the sample time, the grid, the
 vehicle parameters when given: the error names the field) and re-certifies every certified
 point's stored design; a point whose design does not re-certify, or whose design is missing,
-refuses the whole envelope (no silent gaps).
+refuses the whole envelope (no silent gaps). The design itself needs the vehicle model:
+:mod:`dnc_mpc_ros.runner.envelope_design`.
 """
 from __future__ import annotations
 
@@ -32,10 +32,8 @@ import json
 import math
 import os
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import yaml
@@ -50,11 +48,6 @@ ENVELOPE_CONFIG_NAME = 'envelope.yaml'
 #: the point statuses, in the order the table and the figure list them
 CERTIFIED, REFUSED, NO_STEADY_STATE = 'certified', 'refused', 'no_steady_state'
 STATUSES = (CERTIFIED, REFUSED, NO_STEADY_STATE)
-#: a steady state counts as beyond the tyres' limit when an eigenvalue of the car's own
-#: continuous-time linearization has a real part above this, 1/s (the car slides away from
-#: it); straight ahead the speed mode sits at 0 (the model has no driving resistance there),
-#: which is not
-UNSTABLE_ABOVE = 1e-6
 #: the manifest's format (a stored manifest of another format is refused)
 FORMAT = 1
 
@@ -250,7 +243,7 @@ class Envelope:
     """A designed grid: the spec, every point's outcome, what it was designed for.
 
     ``controllers``: the certified points' controllers, by point index (filled by
-    :func:`load_envelope` and :func:`design_envelope`)."""
+    :func:`load_envelope`, and by the design)."""
 
     spec: EnvelopeSpec
     points: list[EnvelopePoint]
@@ -271,179 +264,6 @@ class Envelope:
         return {'format': FORMAT, 'spec': self.spec.to_dict(), 'config': self.config,
                 'vehicle': self.vehicle, 'seconds': self.seconds,
                 'points': [p.to_dict() for p in self.points]}
-
-
-# ---------------------------------------------------------------------- design
-#: a point's design that has not finished after this many wall seconds is stopped and the
-#: point refused (the fallback chain of an ill-conditioned point can run for minutes)
-POINT_TIME_LIMIT_S = 120.0
-
-
-def design_point(model, cfg: ControllerConfig, V: float, delta: float, Ts: float,
-                 cache_dir: Path | None = None, torque_margin: float = 0.0
-                 ) -> tuple[EnvelopePoint, VehicleController | None]:
-    """One grid point through the chain of the module docstring, designed for the torque
-    limit less ``torque_margin`` (never raises for a point that has no steady state or whose
-    design is refused: the point says why)."""
-    from vehicle_sim.driven_steady_state import equal_torque_steady_state
-    from vehicle_sim.linearize import linearize
-    from vehicle_sim.steady_state import SteadyStateError
-
-    from dnc_mpc_ros.vehicle_control.closed_loop import linear_model_from_vehicle
-
-    t0 = time.monotonic()
-
-    def point(status: str, reason: str = '', lm=None, **kw) -> EnvelopePoint:
-        return EnvelopePoint(V=float(V), delta=float(delta), status=status, reason=reason,
-                             lm=lm, seconds=time.monotonic() - t0, **kw)
-    try:
-        ss = equal_torque_steady_state(model, V, delta)
-    except SteadyStateError as exc:
-        return point(NO_STEADY_STATE, str(exc)), None
-    vm = linearize(model, ss, Ts)
-    worst = float(np.max(np.real(vm.eig_c)))
-    if worst > UNSTABLE_ABOVE:
-        return point(NO_STEADY_STATE, "beyond the tyres' limit: the car's own steady state is "
-                     f'unstable (eigenvalue real part {worst:+.3g} 1/s, lateral acceleration '
-                     f'{V * ss.x_ss[2]:.2f} m/s^2)'), None
-    lm = linear_model_from_vehicle(vm)
-    try:
-        lm.check_plausible(cfg)
-        ctrl = VehicleController(lm, dataclasses.replace(
-            cfg, torque_limit=cfg.torque_limit - torque_margin), cache_dir=cache_dir)
-    except (DncMpcError, ValueError, np.linalg.LinAlgError) as exc:
-        return point(REFUSED, f'{type(exc).__name__}: {exc}', lm), None
-    return point(CERTIFIED, lm=lm, method=ctrl.design.terminal.method,
-                 design_file=ctrl.design_path.name), ctrl
-
-
-class _Worker:
-    """One ``envelope_worker`` process (see that module) and the point it works on."""
-
-    def __init__(self, init: dict):
-        import subprocess
-        import sys
-        self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'dnc_mpc_ros.vehicle_control.envelope_worker',
-             json.dumps(init)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-            bufsize=1)
-        self.job: int | None = None
-        self.started = 0.0
-        self.ready = False
-
-    def send(self, i: int, V: float, delta: float, Ts: float) -> None:
-        self.proc.stdin.write(json.dumps({'V': V, 'delta': delta, 'Ts': Ts}) + '\n')
-        self.proc.stdin.flush()
-        self.job, self.started = i, time.monotonic()
-
-    def answer(self) -> dict | None:
-        """The next result line, when one is ready (never blocks); ``{'ready': True}`` once
-        the worker has started."""
-        import select
-        from dnc_mpc_ros.vehicle_control.envelope_worker import RESULT_PREFIX
-        out = self.proc.stdout
-        while select.select([out], [], [], 0)[0]:
-            line = out.readline()
-            if not line:
-                return None     # it ended
-            if line.startswith(RESULT_PREFIX):
-                return json.loads(line[len(RESULT_PREFIX):])
-        return None
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(timeout=10.0)
-        for f in (self.proc.stdin, self.proc.stdout):
-            try:
-                f.close()
-            except OSError:
-                pass
-
-
-def _design_points(init: dict, grid, Ts: float, workers: int, time_limit: float,
-                   progress) -> list[EnvelopePoint]:
-    """Every point by ``workers`` worker processes (fresh interpreters, the model built once
-    in each); a point that takes longer than ``time_limit`` wall seconds is refused and its
-    worker replaced."""
-    results: list[EnvelopePoint | None] = [None] * len(grid)
-    pending = list(range(len(grid)))
-    pool = [_Worker(init) for _ in range(min(workers, len(grid)))]
-    done = 0
-    try:
-        while done < len(grid):
-            for n, w in enumerate(pool):
-                if w.job is None and w.ready and pending:
-                    i = pending.pop(0)
-                    w.send(i, *grid[i], Ts)
-                msg = w.answer()
-                point = None
-                if msg is not None and msg.get('ready'):
-                    w.ready = True
-                    continue
-                if w.job is None:
-                    if w.proc.poll() is not None:
-                        raise DesignError(f'an envelope worker died at start (exit code '
-                                          f'{w.proc.returncode})')
-                    continue
-                V, d = grid[w.job]
-                elapsed = time.monotonic() - w.started
-                if msg is not None:
-                    try:
-                        point = EnvelopePoint.from_dict(msg)
-                    except (KeyError, ValueError) as exc:
-                        point = EnvelopePoint(V=V, delta=d, status=REFUSED, seconds=elapsed,
-                                              reason=f'unreadable design result ({exc})')
-                elif w.proc.poll() is not None or elapsed > time_limit:
-                    died = w.proc.poll() is not None
-                    w.stop()
-                    pool[n] = _Worker(init)
-                    point = EnvelopePoint(
-                        V=V, delta=d, status=REFUSED, seconds=elapsed,
-                        reason=(f'the design process died (exit code {w.proc.returncode})'
-                                if died else f'no certified design within {time_limit:g} s '
-                                '(the fallback chain did not finish)'))
-                if point is not None:
-                    results[w.job] = point
-                    if pool[n] is w:
-                        w.job = None
-                    done += 1
-                    if progress is not None:
-                        progress(done, len(grid), point)
-            time.sleep(0.02)
-    finally:
-        for w in pool:
-            w.stop()
-    return list(results)
-
-
-def design_envelope(spec: EnvelopeSpec, cfg: ControllerConfig, vehicle_path: str | None = None,
-                    cache_dir: Path | None = None, workers: int | None = None,
-                    time_limit: float = POINT_TIME_LIMIT_S,
-                    progress: Callable[[int, int, EnvelopePoint], None] | None = None
-                    ) -> Envelope:
-    """Design every grid point (``workers`` processes at once, default the CPU count; each
-    point stopped and refused after ``time_limit`` s), store the manifest
-    (:func:`envelope_path`) and return the envelope, loaded (its certified controllers
-    re-certified from the store)."""
-    from vehicle_sim.parameters import load_vehicle_parameters
-
-    params = load_vehicle_parameters(vehicle_path)
-    vehicle = vehicle_record(params)
-    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    workers = max(1, int(workers or os.cpu_count() or 1))
-    t0 = time.monotonic()
-    init = {'vehicle_path': None if vehicle_path is None else str(vehicle_path),
-            'config': config_record(cfg), 'cache_dir': str(cache_dir),
-            'torque_margin': spec.torque_margin}
-    points = _design_points(init, spec.grid, spec.sample_time, workers, float(time_limit),
-                            progress)
-    env = Envelope(spec=spec, points=points, config=config_record(cfg),
-                   vehicle=vehicle, seconds=time.monotonic() - t0)
-    env.path = envelope_path(spec, cfg, vehicle, cache_dir)
-    store_envelope(env, env.path)
-    return load_envelope(env.path, cfg, spec.sample_time, vehicle=vehicle, spec=spec,
-                         cache_dir=cache_dir)
 
 
 def store_envelope(env: Envelope, path: Path) -> None:
@@ -554,23 +374,3 @@ def points_table(env: Envelope) -> list[dict]:
     return [{'V': p.V, 'delta_deg': round(p.delta_deg, 9), 'status': p.status,
              'detail': p.method if p.certified else p.reason, 'seconds': p.seconds}
             for p in env.points]
-
-
-def stored_or_designed(spec: EnvelopeSpec, cfg: ControllerConfig,
-                       vehicle_path: str | None = None, cache_dir: Path | None = None,
-                       workers: int | None = None,
-                       progress: Callable[[int, int, EnvelopePoint], None] | None = None,
-                       time_limit: float = POINT_TIME_LIMIT_S) -> Envelope:
-    """The stored envelope of this grid, configuration and vehicle, re-certified; designed
-    (and stored) when there is none or the stored one is refused."""
-    from vehicle_sim.parameters import load_vehicle_parameters
-
-    vehicle = vehicle_record(load_vehicle_parameters(vehicle_path))
-    path = envelope_path(spec, cfg, vehicle, cache_dir)
-    if path.is_file():
-        try:
-            return load_envelope(path, cfg, spec.sample_time, vehicle=vehicle, spec=spec,
-                                 cache_dir=cache_dir)
-        except EnvelopeError:
-            pass    # designed anew below (and stored over it)
-    return design_envelope(spec, cfg, vehicle_path, cache_dir, workers, time_limit, progress)

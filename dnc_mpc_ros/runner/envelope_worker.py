@@ -1,8 +1,8 @@
-"""A worker process of :func:`dnc_mpc_ros.vehicle_control.envelope.design_envelope`: designs
+"""A worker process of :func:`dnc_mpc_ros.runner.envelope_design.design_envelope`: designs
 grid points one after another (the vehicle model built once), stopped by its parent when a
 point takes too long.
 
-Started as ``python -m dnc_mpc_ros.vehicle_control.envelope_worker INIT`` (``INIT``: JSON
+Started as ``python -m dnc_mpc_ros.runner.envelope_worker INIT`` (``INIT``: JSON
 with ``vehicle_path``, ``config``, ``cache_dir``, ``torque_margin``); it reads one JSON line
 ``{"V": .., "delta": .., "Ts": ..}`` per point from stdin and answers each with one line
 ``RESULT_PREFIX + json(point)`` on stdout (anything else a library prints there is not a
@@ -15,7 +15,6 @@ import json
 import sys
 from pathlib import Path
 
-RESULT_PREFIX = 'ENVELOPE_POINT '
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,8 +23,9 @@ def main(argv: list[str] | None = None) -> int:
     from vehicle_sim.model import TwoTrackModel
     from vehicle_sim.parameters import load_vehicle_parameters
 
+    from dnc_mpc_ros.runner.envelope_design import RESULT_PREFIX, design_point
     from dnc_mpc_ros.vehicle_control.controller import ControllerConfig
-    from dnc_mpc_ros.vehicle_control.envelope import REFUSED, design_point
+    from dnc_mpc_ros.vehicle_control.envelope import REFUSED
 
     model = TwoTrackModel(load_vehicle_parameters(init.get('vehicle_path')))
     cfg = ControllerConfig.from_mapping(init['config'], label='envelope: controller')
