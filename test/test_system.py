@@ -253,3 +253,42 @@ def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_p
     assert int(sim['recorder_lag_max']) <= 20
     assert sum(int(sim[f'timeouts.{w}']) for w in ('front_left', 'front_right', 'rear_left',
                                                     'rear_right')) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode, iterations', [('dnc', 0), ('dnc_iter', 2)])
+def test_a_scheduled_run_over_ros_is_the_in_process_one_through_its_switches(tmp_path, mode,
+                                                                             iterations):
+    """Scheduled over a small envelope (20 m/s; 0 deg refused, 1 and 2 deg certified) on a
+    steering ramp from 0.8 to 2.2 deg: the nodes pair the driver's topics with the states,
+    switch point on the same samples as the in-process cores, and command the same torques
+    (lock-step is deterministic); their diagnostics count the switches, and no peer ever
+    disagreed."""
+    from vehicle_sim.scenario import load_scenario
+    from vehicle_sim.simulator import SimulatorCore
+
+    from dnc_mpc_ros.runner.driven import make_cores, run_driven
+    from dnc_mpc_ros.runner.envelope_design import design_envelope
+    from dnc_mpc_ros.vehicle_control.controller import load_controller_config
+    from dnc_mpc_ros.vehicle_control.envelope import EnvelopeSpec
+    cfg = load_controller_config()
+    env = design_envelope(EnvelopeSpec(speeds=(20.0,), steering_deg=(0.0, 1.0, 2.0)), cfg,
+                          workers=2)
+    scenario = tmp_path / 'ramp.yaml'
+    scenario.write_text('name: ramp\nduration: 4.0\nstart: driver\nspeed_request:\n'
+                        '  constant: 20.0\nsteering:\n  points_deg: [[0.0, 0.8], [1.0, 0.8], '
+                        '[3.0, 2.2], [4.0, 2.2]]\n')
+    rec = run_driven(SimulatorCore(scenario=load_scenario(str(scenario)), Ts=0.1),
+                     make_cores(mode, iterations, envelope=env, config=cfg), mode)
+    assert rec.switches >= 1
+    res = run_one(RunSpec(name=mode, mode=mode, iterations=iterations, scenario=str(scenario),
+                          out_dir=tmp_path, envelope=env.path), timeout=300)
+    assert all(code == 0 for code in res['exit_codes'].values()), res['exit_codes']
+    applied = np.asarray(res['torques'])[1:]      # sample k+1's effort: sample k's command
+    assert np.allclose(applied, np.asarray(rec.u)[:len(applied)], atol=1e-6)
+    statuses = [s for name, s in res['diagnostics'].items() if name.startswith('wheel')]
+    assert len(statuses) == 4
+    for s in statuses:
+        assert int(s['point_switches']) == rec.switches
+        assert s['operating_point'] == env.points[rec.points[-1][0]].label()
+        assert int(s.get('point_disagreements', 0)) == 0

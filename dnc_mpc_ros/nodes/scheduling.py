@@ -21,10 +21,16 @@ rejected sample never switches: its inputs are not to be trusted), is bumpless:
   is feasible only for ``a``'s problem);
 - every switch is counted (:attr:`switches`), and every sample whose nearest grid point had
   no certified design (:attr:`substituted_samples`).
+
+The target's speed follows the driver's request: the core regulates ``x - x_ss'``, ``x_ss'``
+the target's steady state with its speed moved to the sample's ``V_ref`` and the wheel
+speeds in proportion (:meth:`_Scheduled.speed_shift`), so the car is not pulled to the grid
+speed between two grid points.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -69,7 +75,8 @@ class _Scheduled:
         self.switches = 0
         self.substituted_samples = 0
         self.last_pick: Pick | None = None
-        self._plan_x: np.ndarray | None = None  # the state the current memory's plan was made at
+        #: the measured state and speed request the current memory's plan was made at
+        self._plan_x: tuple[np.ndarray, float] | None = None
         self._switched_now = False
 
     @property
@@ -140,12 +147,35 @@ class _Scheduled:
         self._switched_now = False
         return res
 
-    def _attribution(self, ctrl: VehicleController, estimator, j: int, x: np.ndarray):
-        """Node ``j``'s ``xbar_j`` of the state ``x`` in ``ctrl``'s coordinates (the split
-        maps; a Kalman attribution starts from its value-optimal split)."""
+    def speed_shift(self, x: np.ndarray, V_ref: float, target: int) -> np.ndarray:
+        """``x`` seen against the target's steady state with its speed moved to ``V_ref``
+        (the wheel speeds in proportion, the torques unchanged): the deviation the core
+        regulates is ``x - x_ss'`` with ``x_ss'`` that moved steady state, so the speed follows
+        the driver's request between the grid's speeds. ``x`` unchanged without a request."""
+        x = np.asarray(x, dtype=float)
+        if not (math.isfinite(V_ref) and V_ref > 0):
+            return x
+        t = np.asarray(self.targets[target].x_ss, dtype=float)
+        out = x.copy()
+        out[0] -= V_ref - t[0]
+        out[3:] -= t[3:] * (V_ref / t[0] - 1.0)
+        return out
+
+    def relative(self, sample: Sample) -> Sample:
+        """The sample as the current core sees it (:meth:`speed_shift`)."""
+        if not sample.ok:
+            return sample
+        x = self.speed_shift(sample.x, sample.speed_request, self.target)
+        return dataclasses.replace(sample, V=float(x[0]), wheel_speeds=tuple(map(float, x[3:])))
+
+    def _attribution(self, ctrl: VehicleController, estimator, j: int, target: int):
+        """Node ``j``'s ``xbar_j``, in ``ctrl``'s coordinates about ``target``, of the state
+        the current plan was made at (the split maps; a Kalman attribution starts from its
+        value-optimal split)."""
         maps = (estimator.maps if isinstance(estimator, SplitAttribution)
                 else ctrl.split_maps['value_optimal'])
-        return maps[j] @ (np.asarray(x, dtype=float) - ctrl.lm.x_ss)
+        x, V_ref = self._plan_x
+        return maps[j] @ (self.speed_shift(x, V_ref, target) - ctrl.lm.x_ss)
 
     def new_run(self) -> None:
         for core in self._cores.values():
@@ -172,6 +202,7 @@ class ScheduledWheelCore(_Scheduled):
                  config: ControllerConfig | None = None):
         self._args = (wheel, mode, iterations, attribution)
         super().__init__(controllers, schedule, initial, targets, config)
+        self._sample: Sample | None = None     # the active sample as it came (not shifted)
         first = self.current
         self.wheel, self.mode, self.j, self.M = first.wheel, first.mode, first.j, first.M
         self.iterations = first.iterations
@@ -188,7 +219,7 @@ class ScheduledWheelCore(_Scheduled):
         if mem.U[j] is not None and self._plan_x is not None:
             U = carry_plan(old.u_ss_j + mem.U[j], [new.u_ss_j], [new.ctrl.du_lower[j]],
                            [new.ctrl.du_upper[j]])
-            new.node.commit(self._attribution(new.ctrl, new.estimator, j, self._plan_x), U)
+            new.node.commit(self._attribution(new.ctrl, new.estimator, j, self.target), U)
 
     # the WheelControllerCore interface -------------------------------------------------
     @property
@@ -242,8 +273,9 @@ class ScheduledWheelCore(_Scheduled):
     def begin_sample(self, sample: Sample) -> np.ndarray:
         if sample.ok:
             self.select(sample)
+        self._sample = sample
         # after a switch coop starts from b's D&C plan: the carried plan is a's
-        return self.current.begin_sample(sample, from_dnc=self._switched_now)
+        return self.current.begin_sample(self.relative(sample), from_dnc=self._switched_now)
 
     def round(self, U_all):
         return self.current.round(U_all)
@@ -255,11 +287,10 @@ class ScheduledWheelCore(_Scheduled):
         return self.current.cut(why)
 
     def finish(self) -> CommandResult:
-        core = self.current
-        x = core.sample.x if core.sample is not None else None
-        res = core.finish()
-        if not res.held and x is not None:
-            self._plan_x = x
+        sample = self._sample if self.current.sample is not None else None
+        res = self.current.finish()
+        if not res.held and sample is not None:
+            self._plan_x = (sample.x, sample.speed_request)
         return self._tag(res)
 
     def step(self, sample: Sample) -> CommandResult:
@@ -303,7 +334,7 @@ class ScheduledCentralizedCore(_Scheduled):
         U_new = carry_plan(U_abs, new.u_ss, new.ctrl.du_lower, new.ctrl.du_upper)
         for j in range(U_new.shape[1]):
             new.mpc.memory.remember(j, self._attribution(new.ctrl, new.estimator, j,
-                                                         self._plan_x), U_new[:, j:j + 1])
+                                                         self.target), U_new[:, j:j + 1])
 
     @property
     def last_commands(self) -> np.ndarray:
@@ -325,8 +356,8 @@ class ScheduledCentralizedCore(_Scheduled):
         if not sample.ok:
             return self.hold(sample, 'rejected input: ' + '; '.join(sample.rejected))
         self.select(sample)
-        res = self.current.step(sample)
-        self._plan_x = None if res.held else sample.x
+        res = self.current.step(self.relative(sample))
+        self._plan_x = None if res.held else (sample.x, sample.speed_request)
         return self._tag(res)
 
     def hold(self, sample: Sample, why: str) -> CommandResult:

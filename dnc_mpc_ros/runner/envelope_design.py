@@ -82,7 +82,9 @@ def design_point(model, cfg: ControllerConfig, V: float, delta: float, Ts: float
         try:
             ay_smaller = abs(V * float(equal_torque_steady_state(model, V, smaller).x_ss[2]))
         except SteadyStateError:
-            ay_smaller = -math.inf
+            return point(NO_STEADY_STATE, "beyond the tyres' limit: no steady state with "
+                         f'{SLOPE_STEP_DEG:g} deg less steering (an isolated equilibrium of '
+                         'a sliding car)'), None
         ay = abs(V * float(ss.x_ss[2]))
         if ay <= ay_smaller:
             return point(NO_STEADY_STATE, "beyond the tyres' limit: the lateral acceleration "
