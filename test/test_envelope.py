@@ -228,20 +228,3 @@ def test_loading_for_another_controller_configuration_names_the_field(stored):
     with pytest.raises(EnvelopeError, match='no such file'):
         load_envelope(path.with_name('missing.json'), ctrl.config, ctrl.lm.Ts)
 
-
-# ---------------------------------------------------------------------- the speed target
-def test_the_target_speed_follows_the_request_with_the_wheel_speeds_in_proportion():
-    from types import SimpleNamespace
-
-    from dnc_mpc_ros.nodes.scheduling import _Scheduled
-    from dnc_mpc_ros.vehicle_control.controller import LinearModelData
-    x_ss = np.array([20.0, -0.01, 0.15, 66.0, 67.0, 65.5, 66.5])
-    lm = LinearModelData(A_d=np.eye(7), B_d=np.zeros((7, 4)), x_ss=x_ss, u_ss=np.zeros(4),
-                         Ts=0.1)
-    fake = SimpleNamespace(targets={3: lm})
-    x = np.array([21.0, 0.02, 0.1, 70.0, 71.0, 69.0, 70.5])
-    moved = np.r_[22.0, x_ss[1:3], x_ss[3:] * 22.0 / 20.0]   # the steady state at V_ref
-    got = _Scheduled.speed_shift(fake, x, 22.0, 3)
-    assert np.allclose(got - x_ss, x - moved, atol=1e-12)
-    for none in (math.nan, 0.0, -3.0):
-        assert np.array_equal(_Scheduled.speed_shift(fake, x, none, 3), x)

@@ -94,9 +94,10 @@ def test_the_plan_carried_across_a_switch_is_its_definition(envelope):
         want = np.clip(p1.u_ss[j] + U_old - p2.u_ss[j], ctrl2.du_lower[j], ctrl2.du_upper[j])
         mem = c.current.node.memory
         assert np.allclose(mem.U[j], want, atol=1e-12)
-        # from point 2's attribution of the state the old plan was made at
+        # point 2's attribution of the state the old plan was made at, against the steady
+        # state it was made about (at 1 deg that is point 1's: the target moves with delta)
         assert np.allclose(mem.xbar0[j], ctrl2.split_maps['value_optimal'][j]
-                           @ (x0 - p2.x_ss), atol=1e-12)
+                           @ (x0 - p1.x_ss), atol=1e-12)
         assert c.current.last_command == float(first[j].commands[0])
 
 
@@ -142,8 +143,32 @@ def test_a_closed_loop_through_the_switches_stays_within_the_limits(envelope, mo
     U = np.asarray(rec.u)
     assert np.all(np.isfinite(U)) and np.all(np.abs(U) <= cfg.torque_limit)
     assert rec.switches >= 1 and rec.points[0][0] == 1 and rec.points[-1][0] == 2
-    # the switch steps are no larger than the largest step between two samples of one point
+    # bumpless: no torque step at a switch beyond twice the largest between two samples of one
+    # point (the target moves with delta; only the design changes at the switch; with the
+    # grid's own steady states as targets the switch steps were 20 to 35 times that)
     steps = np.max(np.abs(np.diff(U, axis=0)), axis=1)
     switched = [k for k in range(1, len(rec.points)) if rec.points[k] != rec.points[k - 1]]
     other = [steps[k - 1] for k in range(1, len(rec.points)) if k not in switched]
-    assert max(steps[k - 1] for k in switched) <= max(max(other), 25.0)
+    assert max(steps[k - 1] for k in switched) <= 2.0 * max(other)
+
+
+def test_the_target_moves_with_delta_between_the_grid_angles_and_with_the_speed_request(
+        envelope):
+    env, cfg = envelope
+    core = _cores(env, cfg)[0]
+    x1, x2 = (np.asarray(env.points[i].lm.x_ss) for i in (1, 2))
+    u1, u2 = (np.asarray(env.points[i].lm.u_ss) for i in (1, 2))
+    for d_deg, V_ref in ((1.3, 20.0), (1.75, 22.0), (1.0, 18.0)):
+        w = (d_deg - 1.0) / (2.0 - 1.0)
+        want = (1 - w) * x1 + w * x2                      # between the grid angles
+        want[3:] *= V_ref / want[0]                       # the wheels roll at the new speed
+        want[0] = V_ref
+        for target in (1, 2):
+            got = core.target_state(V_ref, math.radians(d_deg), target)
+            assert np.allclose(got, want, atol=1e-12)
+            assert np.allclose(core.target_torques(math.radians(d_deg), target),
+                               (1 - w) * u1 + w * u2, atol=1e-12)
+    # beyond the last grid angle with a steady state: the point's own, speed moved only
+    got = core.target_state(20.0, math.radians(3.0), 2)
+    assert np.allclose(got, x2, atol=1e-12)
+    assert np.array_equal(core.target_state(math.nan, math.radians(2.0), 2), x2)

@@ -542,6 +542,12 @@ class WheelControllerCore:
         return self._active.sample.stamp_ns
 
     @property
+    def u_ref(self) -> np.ndarray:
+        """Every wheel's steady-state torque: a peer's absolute plan less it is that plan in
+        this core's deviation coordinates."""
+        return np.asarray(self.ctrl.lm.u_ss, dtype=float)
+
+    @property
     def sample(self) -> Sample | None:
         """The active sample (None when idle)."""
         return self._active.sample if self._active else None

@@ -22,10 +22,11 @@ rejected sample never switches: its inputs are not to be trusted), is bumpless:
 - every switch is counted (:attr:`switches`), and every sample whose nearest grid point had
   no certified design (:attr:`substituted_samples`).
 
-The target's speed follows the driver's request: the core regulates ``x - x_ss'``, ``x_ss'``
-the target's steady state with its speed moved to the sample's ``V_ref`` and the wheel
-speeds in proportion (:meth:`_Scheduled.speed_shift`), so the car is not pulled to the grid
-speed between two grid points.
+The target moves with the driver between the grid points: the core regulates
+``x - x_ss'``, ``x_ss'`` the target's steady state interpolated in ``delta`` between its grid
+neighbours at its speed, with the speed moved to the sample's ``V_ref`` and the wheel speeds
+in proportion (:meth:`_Scheduled.target_state`): the car is not pulled to the grid's speed
+or angle, and a switch changes the design, not the target.
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ import math
 
 import numpy as np
 
+from dnc_mpc_ros.interface import WHEELS
 from dnc_mpc_ros.modes import Mode
 from dnc_mpc_ros.nodes.sample_logic import (
     CentralizedControllerCore,
@@ -75,8 +77,16 @@ class _Scheduled:
         self.switches = 0
         self.substituted_samples = 0
         self.last_pick: Pick | None = None
-        #: the measured state and speed request the current memory's plan was made at
-        self._plan_x: tuple[np.ndarray, float] | None = None
+        #: the measured state, speed request and angle the current memory's plan was made at
+        self._plan_x: tuple[np.ndarray, float, float] | None = None
+        #: the current sample's torque reference less the target point's (interpolated)
+        self.du_ref = np.zeros(len(WHEELS))
+        #: grid speed -> the (angle, index) of its points with a steady state, by angle
+        self._rows: dict[float, list[tuple[float, int]]] = {}
+        for i in sorted(self.targets):
+            self._rows.setdefault(float(schedule.V[i]), []).append((float(schedule.delta[i]), i))
+        for row in self._rows.values():
+            row.sort()
         self._switched_now = False
 
     @property
@@ -147,26 +157,73 @@ class _Scheduled:
         self._switched_now = False
         return res
 
-    def speed_shift(self, x: np.ndarray, V_ref: float, target: int) -> np.ndarray:
-        """``x`` seen against the target's steady state with its speed moved to ``V_ref``
-        (the wheel speeds in proportion, the torques unchanged): the deviation the core
-        regulates is ``x - x_ss'`` with ``x_ss'`` that moved steady state, so the speed follows
-        the driver's request between the grid's speeds. ``x`` unchanged without a request."""
-        x = np.asarray(x, dtype=float)
-        if not (math.isfinite(V_ref) and V_ref > 0):
-            return x
+    def _bracket(self, delta: float, target: int) -> tuple[int, int, float] | None:
+        """``(a, b, w)``: the grid neighbours at the target's speed around ``delta`` (both
+        with a steady state) and the weight of ``b``; None beyond the row."""
+        row = self._rows.get(float(self.schedule.V[target]), ())
+        if math.isfinite(delta):
+            for (da, a), (db, b) in zip(row, row[1:]):
+                if da <= delta <= db:
+                    return a, b, (delta - da) / (db - da)
+        return None
+
+    def target_torques(self, delta: float, target: int) -> np.ndarray:
+        """The steady-state torques of :meth:`target_state`: the target point's,
+        interpolated in ``delta`` like the state (kept within the envelope's torque margin
+        of the target point's, so the plans stay within the motor limit)."""
+        t = np.asarray(self.targets[target].u_ss, dtype=float)
+        br = self._bracket(delta, target)
+        if br is None:
+            return t
+        a, b, w = br
+        u = ((1.0 - w) * np.asarray(self.targets[a].u_ss, dtype=float)
+             + w * np.asarray(self.targets[b].u_ss, dtype=float))
+        m = self.schedule.torque_margin
+        return np.clip(u, t - m, t + m)
+
+    def target_state(self, V_ref: float, delta: float, target: int) -> np.ndarray:
+        """The steady state a sample regulates to: the target point's, interpolated in
+        ``delta`` between the two grid angles around it at the target's speed (both with a
+        steady state; none beyond the last), its speed moved to ``V_ref`` and the wheel
+        speeds in proportion. The torques stay the target point's."""
+        x = np.asarray(self.targets[target].x_ss, dtype=float).copy()
+        br = self._bracket(delta, target)
+        if br is not None:
+            a, b, w = br
+            x = ((1.0 - w) * np.asarray(self.targets[a].x_ss, dtype=float)
+                 + w * np.asarray(self.targets[b].x_ss, dtype=float))
+        if math.isfinite(V_ref) and V_ref > 0:
+            x[3:] *= V_ref / x[0]
+            x[0] = V_ref
+        return x
+
+    def shift(self, x: np.ndarray, V_ref: float, delta: float, target: int) -> np.ndarray:
+        """``x`` as the target's core sees it: ``x - x_ss'`` is its deviation from
+        :meth:`target_state` (``x_ss'``) in the core's coordinates about the target's own
+        steady state."""
         t = np.asarray(self.targets[target].x_ss, dtype=float)
-        out = x.copy()
-        out[0] -= V_ref - t[0]
-        out[3:] -= t[3:] * (V_ref / t[0] - 1.0)
-        return out
+        return np.asarray(x, dtype=float) - (self.target_state(V_ref, delta, target) - t)
 
     def relative(self, sample: Sample) -> Sample:
-        """The sample as the current core sees it (:meth:`speed_shift`)."""
+        """The sample as the current core sees it (:meth:`shift`; the applied torques less
+        the torque reference's offset :attr:`du_ref`, which this sets)."""
         if not sample.ok:
             return sample
-        x = self.speed_shift(sample.x, sample.speed_request, self.target)
-        return dataclasses.replace(sample, V=float(x[0]), wheel_speeds=tuple(map(float, x[3:])))
+        t = self.target
+        self.du_ref = (self.target_torques(sample.delta, t)
+                       - np.asarray(self.targets[t].u_ss, dtype=float))
+        x = self.shift(sample.x, sample.speed_request, sample.delta, t)
+        return dataclasses.replace(sample, V=float(x[0]), beta=float(x[1]),
+                                   yaw_rate=float(x[2]), wheel_speeds=tuple(map(float, x[3:])),
+                                   efforts=tuple(map(float, sample.u_applied - self.du_ref)))
+
+    def _offset(self, res: CommandResult, wheels) -> CommandResult:
+        """The core's command in absolute torques about the interpolated reference."""
+        limit = (self.config.torque_limit if self.config is not None
+                 else self.ctrl.config.torque_limit)
+        res.commands = np.clip(np.asarray(res.commands, dtype=float) + self.du_ref[wheels],
+                               -limit, limit)
+        return res
 
     def _attribution(self, ctrl: VehicleController, estimator, j: int, target: int):
         """Node ``j``'s ``xbar_j``, in ``ctrl``'s coordinates about ``target``, of the state
@@ -174,8 +231,8 @@ class _Scheduled:
         value-optimal split)."""
         maps = (estimator.maps if isinstance(estimator, SplitAttribution)
                 else ctrl.split_maps['value_optimal'])
-        x, V_ref = self._plan_x
-        return maps[j] @ (self.speed_shift(x, V_ref, target) - ctrl.lm.x_ss)
+        x, V_ref, delta = self._plan_x
+        return maps[j] @ (self.shift(x, V_ref, delta, target) - ctrl.lm.x_ss)
 
     def new_run(self) -> None:
         for core in self._cores.values():
@@ -248,7 +305,14 @@ class ScheduledWheelCore(_Scheduled):
 
     @property
     def u_ss_j(self) -> float:
-        return self.current.u_ss_j
+        """This wheel's torque reference of the sample (absolute plans are about it)."""
+        return self.current.u_ss_j + float(self.du_ref[self.j])
+
+    @property
+    def u_ref(self) -> np.ndarray:
+        """Every wheel's torque reference of the sample (a peer's absolute plan less it is
+        that plan in this core's deviation coordinates)."""
+        return np.asarray(self.current.ctrl.lm.u_ss, dtype=float) + self.du_ref
 
     @property
     def last_command(self) -> float:
@@ -290,8 +354,8 @@ class ScheduledWheelCore(_Scheduled):
         sample = self._sample if self.current.sample is not None else None
         res = self.current.finish()
         if not res.held and sample is not None:
-            self._plan_x = (sample.x, sample.speed_request)
-        return self._tag(res)
+            self._plan_x = (sample.x, sample.speed_request, sample.delta)
+        return self._tag(self._offset(res, [self.j]))
 
     def step(self, sample: Sample) -> CommandResult:
         if not sample.ok:
@@ -303,7 +367,7 @@ class ScheduledWheelCore(_Scheduled):
 
     def hold(self, sample: Sample) -> CommandResult:
         self._plan_x = None      # the memory moves on by prediction: no measured state for it
-        return self._tag(self.current.hold(sample))
+        return self._tag(self._offset(self.current.hold(sample), [self.j]))
 
     def abandon(self, why: str) -> CommandResult | None:
         if not self.current.active:
@@ -357,12 +421,12 @@ class ScheduledCentralizedCore(_Scheduled):
             return self.hold(sample, 'rejected input: ' + '; '.join(sample.rejected))
         self.select(sample)
         res = self.current.step(self.relative(sample))
-        self._plan_x = None if res.held else (sample.x, sample.speed_request)
-        return self._tag(res)
+        self._plan_x = None if res.held else (sample.x, sample.speed_request, sample.delta)
+        return self._tag(self._offset(res, slice(None)))
 
     def hold(self, sample: Sample, why: str) -> CommandResult:
         self._plan_x = None
-        return self._tag(self.current.hold(sample, why))
+        return self._tag(self._offset(self.current.hold(sample, why), slice(None)))
 
 
 def initial_point(schedule: Schedule, V: float, delta: float = 0.0) -> int:

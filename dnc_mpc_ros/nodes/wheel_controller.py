@@ -263,7 +263,7 @@ class WheelControllerNode(ControllerNodeBase):
                 return   # wait for the peers (or the deadline / peer_timeout)
             if self._points_disagree(core.stamp_ns, core.rounds_done, peers):
                 break
-            u_ss = core.ctrl.lm.u_ss   # the buffer holds absolute torques
+            u_ss = core.u_ref   # the buffer holds absolute torques
             U = core.round([None if l not in peers else peers[l] - float(u_ss[l])
                             for l in range(core.M)])
             if core.rounds_left > 0:   # the last iterate is applied, nobody waits for it

@@ -96,7 +96,7 @@ def _wheel_sample(cores, sample: Sample, iterative: bool) -> np.ndarray:
     plans = [c.begin_sample(sample) for c in cores]
     while cores[0].rounds_left > 0:
         absolute = [c.u_ss_j + p[:, 0] for c, p in zip(cores, plans)]
-        plans = [c.round([(a - float(c.ctrl.lm.u_ss[l]))[:, None]
+        plans = [c.round([(a - float(c.u_ref[l]))[:, None]
                           for l, a in enumerate(absolute)]) for c in cores]
     return np.array([float(c.finish().commands[0]) for c in cores])
 
