@@ -314,15 +314,17 @@ def print_manoeuvre_table(results: list[dict]) -> None:
     """A driven run's criteria: the yaw-rate error against the car's own steady state at
     the current V and delta (RMS, peak), the peak sideslip, the RMS speed error, the
     closed-loop cost, the peak torque; for a sine with dwell the FMVSS 126 criteria."""
-    print('\nmanoeuvre: yaw-rate error against r(V, delta) of the car without torque '
-          'vectoring, deg/s; speed error against V_ref, m/s')
+    print('\nmanoeuvre: cost: the stage cost about the car\'s own steady state at each '
+          "sample's (V_ref, delta); yaw-rate error against r(V, delta) of the car without "
+          'torque vectoring, deg/s; speed error against V_ref, m/s')
     fmvss = any('fmvss' in r or 'fmvss_error' in r for r in results)
     print(f'{"strategy":<13} {"cost":>11} {"yaw err rms":>11} {"peak":>7} {"|beta| max":>10} '
           f'{"V err rms":>9} {"peak |T|":>8}'
           + (f' {"ratio 1.00s":>11} {"1.75s":>7} {"lat. disp.":>10} {"FMVSS 126":>9}'
              if fmvss else ''))
     for r in results:
-        line = (f'{r["name"]:<13} {r.get("closed_loop_cost", float("nan")):>11.3f} '
+        cost = r.get('tracking_cost', r.get('closed_loop_cost', float('nan')))
+        line = (f'{r["name"]:<13} {cost:>11.3f} '
                 f'{r.get("yaw_rate_error_rms_deg_s", float("nan")):>11.2f} '
                 f'{r.get("yaw_rate_error_peak_deg_s", float("nan")):>7.2f} '
                 f'{r.get("sideslip_peak_deg", float("nan")):>9.2f}  '

@@ -87,6 +87,12 @@ class _Scheduled:
             self._rows.setdefault(float(schedule.V[i]), []).append((float(schedule.delta[i]), i))
         for row in self._rows.values():
             row.sort()
+
+    def prepare(self) -> None:
+        """Make every certified point's own core now (a few ms each), not at its first use in
+        a sample."""
+        for i in self.controllers:
+            self.core_of((i, i))
         self._switched_now = False
 
     @property
@@ -260,6 +266,7 @@ class ScheduledWheelCore(_Scheduled):
         self._args = (wheel, mode, iterations, attribution)
         super().__init__(controllers, schedule, initial, targets, config)
         self._sample: Sample | None = None     # the active sample as it came (not shifted)
+        self.prepare()
         first = self.current
         self.wheel, self.mode, self.j, self.M = first.wheel, first.mode, first.j, first.M
         self.iterations = first.iterations
@@ -384,6 +391,7 @@ class ScheduledCentralizedCore(_Scheduled):
                  config: ControllerConfig | None = None):
         self._attribution_kind = attribution
         super().__init__(controllers, schedule, initial, targets, config)
+        self.prepare()
 
     def _make_core(self, ctrl: VehicleController) -> CentralizedControllerCore:
         return CentralizedControllerCore(ctrl, attribution=self._attribution_kind)

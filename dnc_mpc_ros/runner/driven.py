@@ -139,28 +139,21 @@ def run_driven(sim, cores, mode: Mode | str, label: str = '') -> DrivenRecord:
     return rec
 
 
-def driven_criteria(rec: DrivenRecord, scenario, model, config) -> dict:
-    """The manoeuvre criteria of ``rec`` (:func:`~dnc_mpc_ros.recording.manoeuvre.
-    manoeuvre_metrics`), its tracking cost (the controllers' stage cost about the car's own
-    steady state at each sample's ``(V_ref, delta)``, the same reference for every
-    strategy; samples without one left out and counted) and, for a sine with dwell, the
-    FMVSS 126 verdict."""
-    from vehicle_sim.driven_steady_state import equal_torque_steady_state, yaw_rate_references
-    from vehicle_sim.driver import SineDwell
+def tracking_cost(X, U, V_ref, delta, model, config) -> tuple[float, int]:
+    """``(cost, missing)``: the controllers' stage cost summed over the samples ``k = 0 ..
+    n-2`` of ``X[k] - x_ss_k`` and ``U[k] - u_ss_k`` (``U[k]``: the torques applied over
+    sample ``k``), ``(x_ss_k, u_ss_k)`` the car's own steady state at that sample's
+    ``(V_ref, delta)``: the same reference for every strategy and design. Samples without one
+    (beyond the tyres' limit) are left out and counted (``missing``)."""
+    from vehicle_sim.driven_steady_state import equal_torque_steady_state
     from vehicle_sim.steady_state import SteadyStateError
 
-    from dnc_mpc_ros.recording.fmvss import evaluate_sine_with_dwell, fmvss_verdict
-    from dnc_mpc_ros.recording.manoeuvre import manoeuvre_metrics
     from dnc_mpc_ros.vehicle_control.controller import stage_cost
-
-    X = np.asarray(rec.x, dtype=float)
-    U = np.asarray(rec.u, dtype=float)
     refs: dict[tuple[float, float], object] = {}
-    # the yaw-rate reference of the metrics, as dnc-mpc run's: at the measured speed
-    r_ref = yaw_rate_references(model, X[:, 0], rec.delta)
     cost, missing = 0.0, 0
-    for k, (v, d) in enumerate(zip(rec.V_ref, rec.delta)):
-        key = (round(float(v), 9), round(float(d), 12))
+    X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
+    for k in range(len(X) - 1):
+        key = (round(float(V_ref[k]), 9), round(float(delta[k]), 12))
         if key not in refs:
             try:
                 refs[key] = equal_torque_steady_state(model, key[0], key[1])
@@ -170,8 +163,27 @@ def driven_criteria(rec: DrivenRecord, scenario, model, config) -> dict:
         if ss is None:
             missing += 1
             continue
-        if k + 1 < len(rec.t):
-            cost += stage_cost(config, X[k] - ss.x_ss, U[k] - ss.u_ss)
+        cost += stage_cost(config, X[k] - ss.x_ss, U[k] - ss.u_ss)
+    return cost, missing
+
+
+def driven_criteria(rec: DrivenRecord, scenario, model, config) -> dict:
+    """The manoeuvre criteria of ``rec`` (:func:`~dnc_mpc_ros.recording.manoeuvre.
+    manoeuvre_metrics`), its tracking cost (the controllers' stage cost about the car's own
+    steady state at each sample's ``(V_ref, delta)``, the same reference for every
+    strategy; samples without one left out and counted) and, for a sine with dwell, the
+    FMVSS 126 verdict."""
+    from vehicle_sim.driven_steady_state import yaw_rate_references
+    from vehicle_sim.driver import SineDwell
+
+    from dnc_mpc_ros.recording.fmvss import evaluate_sine_with_dwell, fmvss_verdict
+    from dnc_mpc_ros.recording.manoeuvre import manoeuvre_metrics
+
+    X = np.asarray(rec.x, dtype=float)
+    U = np.asarray(rec.u, dtype=float)
+    # the yaw-rate reference of the metrics, as dnc-mpc run's: at the measured speed
+    r_ref = yaw_rate_references(model, X[:, 0], rec.delta)
+    cost, missing = tracking_cost(X, U, rec.V_ref, rec.delta, model, config)
     out = manoeuvre_metrics(X[:, 0], X[:, 1], X[:, 2], rec.V_ref, r_ref)
     out.update({'tracking_cost': cost, 'tracking_reference_missing': missing,
                 'peak_torque_Nm': float(np.max(np.abs(U))), 'switches': rec.switches,

@@ -150,11 +150,15 @@ def first_disturbance(scenario) -> float:
 Monitor = Callable[[dict[str, Child]], None]
 
 
-def driven_metrics(rec, scenario) -> dict:
+def driven_metrics(rec, scenario, config=None) -> dict:
     """The manoeuvre's criteria of a driven run's recording ``rec``
     (:func:`~dnc_mpc_ros.recording.manoeuvre.manoeuvre_metrics`, the yaw-rate reference from
     the vehicle model), and for a sine with dwell its FMVSS 126 criteria (``'fmvss'``, or
-    ``'fmvss_error'`` saying why they could not be computed)."""
+    ``'fmvss_error'`` saying why they could not be computed), and the tracking cost
+    (:func:`~dnc_mpc_ros.runner.driven.tracking_cost` with the stage cost of ``config``,
+    default the shipped controller parameters)."""
+    from dnc_mpc_ros.vehicle_control.controller import load_controller_config
+    config = load_controller_config() if config is None else config
     from vehicle_sim.driven_steady_state import yaw_rate_references
     from vehicle_sim.driver import SineDwell
     from vehicle_sim.model import TwoTrackModel
@@ -162,10 +166,19 @@ def driven_metrics(rec, scenario) -> dict:
     from dnc_mpc_ros.recording.analysis import sine_with_dwell_of
     from dnc_mpc_ros.recording.fmvss import fmvss_verdict
     from dnc_mpc_ros.recording.manoeuvre import manoeuvre_metrics
+    from dnc_mpc_ros.runner.driven import tracking_cost
     n = len(rec.t)
     delta = np.asarray(rec.delta[:n], dtype=float)
-    r_ref = yaw_rate_references(TwoTrackModel(), rec.V[:n], delta)
+    model = TwoTrackModel()
+    r_ref = yaw_rate_references(model, rec.V[:n], delta)
     out = manoeuvre_metrics(rec.V[:n], rec.beta[:n], rec.yaw_rate[:n], rec.V_ref[:n], r_ref)
+    if len(rec.wheel_speeds) >= n and len(rec.torques) >= n:
+        # the torques applied over sample k are recorded with sample k+1's wheel states
+        X = np.column_stack([rec.V[:n], rec.beta[:n], rec.yaw_rate[:n],
+                             np.asarray(rec.wheel_speeds[:n])])
+        U = np.vstack([np.asarray(rec.torques[1:n]), np.zeros((1, len(WHEELS)))])
+        out['tracking_cost'], out['tracking_reference_missing'] = tracking_cost(
+            X, U, rec.V_ref[:n], delta, model, config)
     out.update({'delta': delta.tolist(), 'V_ref': np.asarray(rec.V_ref[:n]).tolist(),
                 'yaw_rate_ref': r_ref.tolist()})
     if isinstance(scenario.steering, SineDwell):
@@ -231,7 +244,9 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
     metrics = run_metrics(rec, spec.stage_cost(),
                           settle_window=first_disturbance(scenario), source=str(bag_dir))
     if scenario.driven:
-        metrics.update(driven_metrics(rec, scenario))
+        from dnc_mpc_ros.vehicle_control.controller import load_controller_config
+        metrics.update(driven_metrics(rec, scenario,
+                                      load_controller_config(spec.controller_params)))
     expected = expected_samples(spec, scenario)
     if metrics['samples'] < expected:
         # what no publisher's own count can show: a recorder that was frozen until the
