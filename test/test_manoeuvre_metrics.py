@@ -99,10 +99,28 @@ def test_the_lateral_displacement_is_judged_from_5_a_on():
     assert load_scenario('sine_dwell').steering.factor == 6.5
 
 
-def test_the_in_process_loop_refuses_a_driven_scenario_instead_of_ignoring_its_driver(capsys):
+def test_the_in_process_loops_drive_a_driven_scenario_or_refuse_it(tmp_path):
+    """dnc-mpc vehicle drives a manoeuvre through the simulator's core (the step's profile
+    from its definition); the cornering loop, which has no driver, refuses one."""
+    import json
+    import math
+
+    from vehicle_sim.driven_steady_state import steer_for_lateral_acceleration
+    from vehicle_sim.model import TwoTrackModel
+
     from dnc_mpc_ros.cli.main import main
-    assert main(['vehicle', '--scenario', 'step_steer']) == 2
-    assert 'dnc-mpc run --scenario step_steer' in capsys.readouterr().err
+    out = tmp_path / 'runs.json'
+    assert main(['vehicle', '--scenario', 'step_steer', '--schedule', 'point', '--mode', 'dnc',
+                 '--json', str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert (row['strategy'], row['schedule']) == ('dnc', 'point')
+    angle = steer_for_lateral_acceleration(TwoTrackModel(), 22.2222, 4.0).delta
+    assert len(row['delta']) == 61
+    for k, delta in enumerate(row['delta']):   # 0 before 1.0 s, a 0.1 s rise, then the angle
+        t = 0.1 * k
+        want = 0.0 if t <= 1.0 + 1e-9 else angle * min(1.0, (t - 1.0) / 0.1)
+        assert delta == pytest.approx(want, abs=1e-9), t
+    assert math.isfinite(row['tracking_cost']) and row['peak_torque_Nm'] <= 400.0
     from dnc_mpc_ros.vehicle_control.closed_loop import run_closed_loop
     with pytest.raises(ValueError, match='does not drive'):
         run_closed_loop(None, None, load_scenario('sine_dwell'), None, 'dnc')

@@ -190,7 +190,8 @@ def driven_criteria(rec: DrivenRecord, scenario, model, config) -> dict:
                 'substituted_samples': rec.substituted_samples,
                 'max_switch_step_Nm': max(rec.switch_steps, default=0.0),
                 'held_samples': rec.held_samples, 'fallbacks': rec.fallbacks,
-                'wall_time_s': rec.wall_time})
+                'wall_time_s': rec.wall_time, 'delta': list(rec.delta),
+                'V_ref': list(rec.V_ref)})
     if isinstance(scenario.steering, SineDwell):
         try:
             res = evaluate_sine_with_dwell(np.asarray(rec.t), np.asarray(rec.delta), X[:, 2],
