@@ -19,6 +19,16 @@ STYLES = [dict(color='0.55', lw=3.2, ls='-'), dict(color='tab:blue', lw=1.4, ls=
           dict(color='tab:purple', lw=1.1, ls=(0, (1, 1)))]
 
 
+def _save(fig, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (its folder made) and close it."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _ordered(results: Sequence[dict]) -> list[dict]:
     """Centralized first (drawn underneath), then the run order."""
     return sorted(results, key=lambda r: r.get('mode') != Mode.CENTRALIZED)
@@ -106,11 +116,7 @@ def plot_closed_loop(results: Sequence[dict], path: Path,
     state_axes[-1].set_xlabel('time (s)')
     state_axes[-1].xaxis.set_tick_params(labelbottom=True)
     fig.suptitle(title or "Closed loop of the four-wheel vehicle (cf. the paper's Fig. 3)")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_timing(results: Sequence[dict], path: Path) -> Path:
@@ -148,11 +154,7 @@ def plot_timing(results: Sequence[dict], path: Path) -> Path:
         a.grid(True, axis='y', alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle('Solve time and deadline margin per strategy')
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_manoeuvre(results: Sequence[dict], path: Path, torque_limit: float | None = None,
@@ -234,11 +236,9 @@ ENVELOPE_STYLE = {'certified': ('o', 'tab:green', 'certified'),
                   'no_steady_state': ('s', '0.7', 'no steady state below the limit')}
 
 
-def plot_envelope(points: Sequence[dict], path: Path, title: str = '',
-                  tracks: Sequence[tuple[str, Sequence[float], Sequence[float]]] = ()) -> Path:
+def plot_envelope(points: Sequence[dict], path: Path, title: str = '') -> Path:
     """The envelope grid over the (V, delta) plane, one marker per point by status
-    (``points``: dicts with ``V``, ``delta_deg``, ``status``); ``tracks``: ``(label, V,
-    delta_deg)`` of manoeuvres drawn over it."""
+    (``points``: dicts with ``V``, ``delta_deg``, ``status``)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -247,15 +247,9 @@ def plot_envelope(points: Sequence[dict], path: Path, title: str = '',
         pts = [p for p in points if p['status'] == status]
         ax.scatter([p['V'] for p in pts], [p['delta_deg'] for p in pts], marker=marker,
                    s=70, color=colour, label=f'{label} ({len(pts)})', zorder=3)
-    for (label, V, d), style in zip(tracks, STYLES[1:]):
-        ax.plot(V, d, color=style['color'], lw=1.2, label=label, zorder=2)
     ax.set_xlabel('speed V, m/s')
     ax.set_ylabel('front road-wheel angle delta, deg')
     ax.grid(True, color='0.9')
     ax.legend(loc='upper right', fontsize=8)
     ax.set_title(title or 'operating envelope: the D&C design of each grid point')
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -71,7 +71,8 @@ FUTURE_SAMPLES = 3
 MAX_PENDING = 8
 
 __all__ = ['InputRejected', 'SampleGate', 'Sample', 'Plausibility', 'PlanBuffer',
-           'WheelControllerCore', 'CentralizedControllerCore', 'CommandResult',
+           'WheelControllerCore', 'WheelSampleSteps', 'CentralizedControllerCore',
+           'CommandResult',
            'INPUT_TOPICS', 'DRIVER_TOPICS', 'LINEAR_MODEL_SHAPES', 'check_peer_plan',
            'linear_model_of', 'model_arrays', 'same_model']
 
@@ -467,7 +468,30 @@ class _Active:
     dnc: NodePlan | None = None         # the eq. (25) `local` plan of this sample, once computed
 
 
-class WheelControllerCore:
+class WheelSampleSteps:
+    """A whole sample, and an active one ended early, in terms of a wheel core's interface
+    (``begin_sample``, ``rounds_left``, ``degrade``, ``cut``, ``finish``, ``hold``,
+    ``active``): :class:`WheelControllerCore` and the scheduled one share them."""
+
+    def step(self, sample: Sample) -> CommandResult:
+        """A whole sample without peers: eq. (25) ``local`` in ``'dnc'`` mode (or a rejected
+        sample)."""
+        if not sample.ok:
+            return self.hold(sample)
+        self.begin_sample(sample)
+        if self.rounds_left:
+            self.degrade('no peers')
+        return self.finish()
+
+    def abandon(self, why: str) -> CommandResult | None:
+        """Finish an active sample with the best plan it has (e.g. superseded); None if idle."""
+        if not self.active:
+            return None
+        self.cut(why)
+        return self.finish()
+
+
+class WheelControllerCore(WheelSampleSteps):
     """Node ``j``'s per-sample logic (one wheel).
 
     Per sample: :meth:`begin_sample` (attribution and initial plan) -> up to ``iterations``
@@ -644,16 +668,6 @@ class WheelControllerCore:
                              degraded=a.degraded, cut=cut, stamp_ns=sample.stamp_ns,
                              index=sample.index, info={'init': a.init, 'plan': U})
 
-    def step(self, sample: Sample) -> CommandResult:
-        """A whole sample without peers: eq. (25) ``local`` in ``'dnc'`` mode (or a rejected
-        sample)."""
-        if not sample.ok:
-            return self.hold(sample)
-        self.begin_sample(sample)
-        if self.rounds_left:
-            self.degrade('no peers')
-        return self.finish()
-
     def hold(self, sample: Sample) -> CommandResult:
         """A rejected sample: the shifted previous plan (feasible for the nominal model), else
         the last command."""
@@ -665,13 +679,6 @@ class WheelControllerCore:
         self._active = None
         self.node.reset()
         self.estimator.reset()
-
-    def abandon(self, why: str) -> CommandResult | None:
-        """Finish an active sample with the best plan it has (e.g. superseded); None if idle."""
-        if self._active is None:
-            return None
-        self.cut(why)
-        return self.finish()
 
     def _held(self, sample: Sample, why: str) -> CommandResult:
         self.held_samples += 1

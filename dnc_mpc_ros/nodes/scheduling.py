@@ -43,10 +43,23 @@ from dnc_mpc_ros.nodes.sample_logic import (
     CommandResult,
     Sample,
     WheelControllerCore,
+    WheelSampleSteps,
 )
 from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearModelData,
                                                     SplitAttribution, VehicleController)
 from dnc_mpc_ros.vehicle_control.schedule import Pick, Schedule, carry_plan
+
+
+def _of_current(name: str) -> property:
+    """A read-only attribute of the core in command."""
+    return property(lambda self: getattr(self.current, name),
+                    doc=f"the core in command's ``{name}``")
+
+
+def _summed(name: str) -> property:
+    """A counter summed over every core (every point's, every stay)."""
+    return property(lambda self: sum(getattr(c, name) for c in self._cores.values()),
+                    doc=f'``{name}`` summed over the cores')
 
 
 class _Scheduled:
@@ -87,13 +100,14 @@ class _Scheduled:
             self._rows.setdefault(float(schedule.V[i]), []).append((float(schedule.delta[i]), i))
         for row in self._rows.values():
             row.sort()
+        self._switched_now = False
+        self.prepare()
 
     def prepare(self) -> None:
         """Make every certified point's own core now (a few ms each), not at its first use in
         a sample."""
         for i in self.controllers:
             self.core_of((i, i))
-        self._switched_now = False
 
     @property
     def point(self) -> int:
@@ -173,31 +187,30 @@ class _Scheduled:
                     return a, b, (delta - da) / (db - da)
         return None
 
+    def _interpolated(self, field: str, delta: float, target: int) -> np.ndarray:
+        """The target point's ``x_ss`` or ``u_ss`` (``field``), interpolated in ``delta``
+        between its grid neighbours (:meth:`_bracket`; its own beyond the row), a new array."""
+        br = self._bracket(delta, target)
+        if br is None:
+            return np.array(getattr(self.targets[target], field), dtype=float)
+        a, b, w = br
+        return ((1.0 - w) * np.asarray(getattr(self.targets[a], field), dtype=float)
+                + w * np.asarray(getattr(self.targets[b], field), dtype=float))
+
     def target_torques(self, delta: float, target: int) -> np.ndarray:
         """The steady-state torques of :meth:`target_state`: the target point's,
         interpolated in ``delta`` like the state (kept within the envelope's torque margin
         of the target point's, so the plans stay within the motor limit)."""
         t = np.asarray(self.targets[target].u_ss, dtype=float)
-        br = self._bracket(delta, target)
-        if br is None:
-            return t
-        a, b, w = br
-        u = ((1.0 - w) * np.asarray(self.targets[a].u_ss, dtype=float)
-             + w * np.asarray(self.targets[b].u_ss, dtype=float))
         m = self.schedule.torque_margin
-        return np.clip(u, t - m, t + m)
+        return np.clip(self._interpolated('u_ss', delta, target), t - m, t + m)
 
     def target_state(self, V_ref: float, delta: float, target: int) -> np.ndarray:
         """The steady state a sample regulates to: the target point's, interpolated in
         ``delta`` between the two grid angles around it at the target's speed (both with a
         steady state; none beyond the last), its speed moved to ``V_ref`` and the wheel
         speeds in proportion. The torques stay the target point's."""
-        x = np.asarray(self.targets[target].x_ss, dtype=float).copy()
-        br = self._bracket(delta, target)
-        if br is not None:
-            a, b, w = br
-            x = ((1.0 - w) * np.asarray(self.targets[a].x_ss, dtype=float)
-                 + w * np.asarray(self.targets[b].x_ss, dtype=float))
+        x = self._interpolated('x_ss', delta, target)
         if math.isfinite(V_ref) and V_ref > 0:
             x[3:] *= V_ref / x[0]
             x[0] = V_ref
@@ -245,17 +258,11 @@ class _Scheduled:
             core.new_run()
         self._plan_x = None
 
-    def fallback_count(self) -> int:
-        return sum(c.fallbacks for c in self._cores.values())
-
-    def held_count(self) -> int:
-        return sum(c.held_samples for c in self._cores.values())
-
     def _make_core(self, ctrl: VehicleController):
         raise NotImplementedError
 
 
-class ScheduledWheelCore(_Scheduled):
+class ScheduledWheelCore(WheelSampleSteps, _Scheduled):
     """:class:`~dnc_mpc_ros.nodes.sample_logic.WheelControllerCore` over the envelope (the same
     calls; the point is chosen in :meth:`begin_sample` and :meth:`step`)."""
 
@@ -266,7 +273,6 @@ class ScheduledWheelCore(_Scheduled):
         self._args = (wheel, mode, iterations, attribution)
         super().__init__(controllers, schedule, initial, targets, config)
         self._sample: Sample | None = None     # the active sample as it came (not shifted)
-        self.prepare()
         first = self.current
         self.wheel, self.mode, self.j, self.M = first.wheel, first.mode, first.j, first.M
         self.iterations = first.iterations
@@ -286,29 +292,17 @@ class ScheduledWheelCore(_Scheduled):
             new.node.commit(self._attribution(new.ctrl, new.estimator, j, self.target), U)
 
     # the WheelControllerCore interface -------------------------------------------------
-    @property
-    def peers(self):
-        return self.current.peers
-
-    @property
-    def active(self) -> bool:
-        return self.current.active
-
-    @property
-    def rounds_done(self) -> int:
-        return self.current.rounds_done
-
-    @property
-    def rounds_left(self) -> int:
-        return self.current.rounds_left
-
-    @property
-    def plan(self):
-        return self.current.plan
-
-    @property
-    def stamp_ns(self) -> int:
-        return self.current.stamp_ns
+    peers = _of_current('peers')
+    active = _of_current('active')
+    rounds_done = _of_current('rounds_done')
+    rounds_left = _of_current('rounds_left')
+    plan = _of_current('plan')
+    stamp_ns = _of_current('stamp_ns')
+    last_command = _of_current('last_command')
+    fallbacks = _summed('fallbacks')
+    held_samples = _summed('held_samples')
+    degraded_samples = _summed('degraded_samples')
+    cut_samples = _summed('cut_samples')
 
     @property
     def u_ss_j(self) -> float:
@@ -320,26 +314,6 @@ class ScheduledWheelCore(_Scheduled):
         """Every wheel's torque reference of the sample (a peer's absolute plan less it is
         that plan in this core's deviation coordinates)."""
         return np.asarray(self.current.ctrl.lm.u_ss, dtype=float) + self.du_ref
-
-    @property
-    def last_command(self) -> float:
-        return self.current.last_command
-
-    @property
-    def fallbacks(self) -> int:
-        return self.fallback_count()
-
-    @property
-    def held_samples(self) -> int:
-        return self.held_count()
-
-    @property
-    def degraded_samples(self) -> int:
-        return sum(c.degraded_samples for c in self._cores.values())
-
-    @property
-    def cut_samples(self) -> int:
-        return sum(c.cut_samples for c in self._cores.values())
 
     def begin_sample(self, sample: Sample) -> np.ndarray:
         if sample.ok:
@@ -364,23 +338,9 @@ class ScheduledWheelCore(_Scheduled):
             self._plan_x = (sample.x, sample.speed_request, sample.delta)
         return self._tag(self._offset(res, [self.j]))
 
-    def step(self, sample: Sample) -> CommandResult:
-        if not sample.ok:
-            return self.hold(sample)
-        self.begin_sample(sample)
-        if self.rounds_left:
-            self.degrade('no peers')
-        return self.finish()
-
     def hold(self, sample: Sample) -> CommandResult:
         self._plan_x = None      # the memory moves on by prediction: no measured state for it
         return self._tag(self._offset(self.current.hold(sample), [self.j]))
-
-    def abandon(self, why: str) -> CommandResult | None:
-        if not self.current.active:
-            return None
-        self.cut(why)
-        return self.finish()
 
 
 class ScheduledCentralizedCore(_Scheduled):
@@ -391,7 +351,6 @@ class ScheduledCentralizedCore(_Scheduled):
                  config: ControllerConfig | None = None):
         self._attribution_kind = attribution
         super().__init__(controllers, schedule, initial, targets, config)
-        self.prepare()
 
     def _make_core(self, ctrl: VehicleController) -> CentralizedControllerCore:
         return CentralizedControllerCore(ctrl, attribution=self._attribution_kind)
@@ -408,21 +367,10 @@ class ScheduledCentralizedCore(_Scheduled):
             new.mpc.memory.remember(j, self._attribution(new.ctrl, new.estimator, j,
                                                          self.target), U_new[:, j:j + 1])
 
-    @property
-    def last_commands(self) -> np.ndarray:
-        return self.current.last_commands
-
-    @property
-    def u_ss(self) -> np.ndarray:
-        return self.current.u_ss
-
-    @property
-    def fallbacks(self) -> int:
-        return self.fallback_count()
-
-    @property
-    def held_samples(self) -> int:
-        return self.held_count()
+    last_commands = _of_current('last_commands')
+    u_ss = _of_current('u_ss')
+    fallbacks = _summed('fallbacks')
+    held_samples = _summed('held_samples')
 
     def step(self, sample: Sample) -> CommandResult:
         if not sample.ok:

@@ -12,10 +12,12 @@ angle (the far side of the tyres' peak, :data:`SLOPE_STEP_DEG`).
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
+import select
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -34,6 +36,7 @@ from dnc_mpc_ros.vehicle_control.envelope import (
     EnvelopePoint,
     EnvelopeSpec,
     config_record,
+    design_config,
     envelope_path,
     load_envelope,
     store_envelope,
@@ -99,8 +102,7 @@ def design_point(model, cfg: ControllerConfig, V: float, delta: float, Ts: float
     lm = linear_model_from_vehicle(vm)
     try:
         lm.check_plausible(cfg)
-        ctrl = VehicleController(lm, dataclasses.replace(
-            cfg, torque_limit=cfg.torque_limit - torque_margin), cache_dir=cache_dir)
+        ctrl = VehicleController(lm, design_config(cfg, torque_margin), cache_dir=cache_dir)
     except (DncMpcError, ValueError, np.linalg.LinAlgError) as exc:
         return point(REFUSED, f'{type(exc).__name__}: {exc}', lm), None
     return point(CERTIFIED, lm=lm, method=ctrl.design.terminal.method,
@@ -111,8 +113,6 @@ class _Worker:
     """One ``envelope_worker`` process (see that module) and the point it works on."""
 
     def __init__(self, init: dict):
-        import subprocess
-        import sys
         self.proc = subprocess.Popen(
             [sys.executable, '-m', 'dnc_mpc_ros.runner.envelope_worker',
              json.dumps(init)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
@@ -129,7 +129,6 @@ class _Worker:
     def answer(self) -> dict | None:
         """The next result line, when one is ready (never blocks); ``{'ready': True}`` once
         the worker has started."""
-        import select
         out = self.proc.stdout
         while select.select([out], [], [], 0)[0]:
             line = out.readline()

@@ -157,8 +157,6 @@ def driven_metrics(rec, scenario, config=None) -> dict:
     ``'fmvss_error'`` saying why they could not be computed), and the tracking cost
     (:func:`~dnc_mpc_ros.runner.driven.tracking_cost` with the stage cost of ``config``,
     default the shipped controller parameters)."""
-    from dnc_mpc_ros.vehicle_control.controller import load_controller_config
-    config = load_controller_config() if config is None else config
     from vehicle_sim.driven_steady_state import yaw_rate_references
     from vehicle_sim.driver import SineDwell
     from vehicle_sim.model import TwoTrackModel
@@ -167,6 +165,8 @@ def driven_metrics(rec, scenario, config=None) -> dict:
     from dnc_mpc_ros.recording.fmvss import fmvss_verdict
     from dnc_mpc_ros.recording.manoeuvre import manoeuvre_metrics
     from dnc_mpc_ros.runner.driven import tracking_cost
+    from dnc_mpc_ros.vehicle_control.controller import load_controller_config
+    config = load_controller_config() if config is None else config
     n = len(rec.t)
     delta = np.asarray(rec.delta[:n], dtype=float)
     model = TwoTrackModel()

@@ -52,6 +52,12 @@ STATUSES = (CERTIFIED, REFUSED, NO_STEADY_STATE)
 FORMAT = 1
 
 
+def design_config(cfg: ControllerConfig, torque_margin: float) -> ControllerConfig:
+    """``cfg`` with the torque limit less ``torque_margin``: what an envelope's points are
+    designed with."""
+    return dataclasses.replace(cfg, torque_limit=cfg.torque_limit - torque_margin)
+
+
 @dataclass(frozen=True)
 class EnvelopeSpec:
     """The grid and the scheduling distance (``config/envelope.yaml``).
@@ -75,9 +81,8 @@ class EnvelopeSpec:
     sample_time: float = 0.1
 
     def design_config(self, cfg: ControllerConfig) -> ControllerConfig:
-        """The configuration every point is designed with: ``cfg`` with the torque limit
-        less the margin."""
-        return dataclasses.replace(cfg, torque_limit=cfg.torque_limit - self.torque_margin)
+        """The configuration every point is designed with (:func:`design_config`)."""
+        return design_config(cfg, self.torque_margin)
 
     def validate(self, label: str = ENVELOPE_CONFIG_NAME) -> None:
         def bad(name: str, why: str):
@@ -343,7 +348,7 @@ def load_envelope(path: str | Path, cfg: ControllerConfig, sample_time: float,
         diff = _first_difference(stored_spec.to_dict(), spec.to_dict())
         if diff:
             raise EnvelopeError(f'{where}: another grid: {diff}')
-    if [(p.V, p.delta) for p in points] != stored_grid(stored_spec):
+    if [(p.V, p.delta) for p in points] != stored_spec.grid:
         raise EnvelopeError(f'{where}: its points are not the grid of its spec')
     env = Envelope(spec=stored_spec, points=points, config=config, vehicle=stored_vehicle,
                    path=path, seconds=float(data.get('seconds', 0.0)))
@@ -362,11 +367,6 @@ def load_envelope(path: str | Path, cfg: ControllerConfig, sample_time: float,
                                 f'{ctrl.design_path.name}, the manifest names {p.design_file}')
         env.controllers[i] = ctrl
     return env
-
-
-def stored_grid(spec: EnvelopeSpec) -> list[tuple[float, float]]:
-    """The grid of ``spec`` as stored (floats through JSON)."""
-    return [(float(V), float(d)) for V, d in spec.grid]
 
 
 def points_table(env: Envelope) -> list[dict]:

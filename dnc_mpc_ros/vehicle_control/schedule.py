@@ -49,11 +49,7 @@ class Pick:
 
     index: int
     wanted: int
-    target: int = -1
-
-    def __post_init__(self):
-        if self.target < 0:
-            object.__setattr__(self, 'target', self.index)
+    target: int
 
     @property
     def substituted(self) -> bool:
