@@ -214,6 +214,68 @@ def test_the_stored_form_is_checked_when_read():
         PolytopeCertificate.from_dict({k: v for k, v in data.items() if k != 'admissibility'})
 
 
+def _elongated_case(extent: float = 1e6):
+    """A bounded maximal invariant set that is long along a direction the input barely
+    sees (``K`` has ``1/extent`` there, the mode decays at 0.999), in rotated coordinates, so
+    the LPs' column scaling cannot shorten it: the envelope's terminal sets at high speed
+    look like this."""
+    rng = np.random.default_rng(1)
+    n = 4
+    A0 = np.diag([0.5, 0.6, 0.7, 0.999])
+    A0[0, 1] = 0.2
+    K0 = np.array([[0.8, -0.3, 0.2, 1.0 / extent]])
+    T, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    A, K = T @ A0 @ T.T, K0 @ T.T
+    return maximal_invariant_set(A, K, LO, HI), A, K, LO, HI
+
+
+def test_polished_multipliers_solve_their_equations_on_the_lp_support():
+    """For the LPs ``max c'x s.t. H x <= h`` of an elongated set (``c`` the rows of
+    ``H A_K`` and ``+-K``), the duals ``y`` of scipy's linprog (HiGHS) polished: ``v >= 0``
+    on the support of ``y``, ``H'v = c`` to round-off (relative to ``|c| + |v|'|H|``, where
+    HiGHS leaves more) and ``v'h`` the LP's maximum."""
+    from scipy.optimize import linprog
+    poly, A, K, _, _ = _elongated_case()
+    H, h = np.asarray(poly.H), np.asarray(poly.h)
+    worst_raw, worst = 0.0, 0.0
+    for c in np.vstack([H @ A, K, -K]):
+        lp = linprog(-c, A_ub=H, b_ub=h, bounds=(None, None), method='highs')
+        assert lp.status == 0
+        y = np.maximum(-lp.ineqlin.marginals, 0.0)
+        v = invariant.polish_multipliers(H, c, y)
+        scale = np.abs(c).sum() + (v @ np.abs(H)).sum()
+        worst_raw = max(worst_raw, float(np.abs(c - y @ H).sum() / scale))
+        worst = max(worst, float(np.abs(c - v @ H).sum() / scale))
+        assert np.all(v >= 0)
+        assert set(np.flatnonzero(v)) <= set(np.flatnonzero(y))
+        assert v @ h == pytest.approx(-lp.fun, rel=1e-9, abs=1e-12)
+    assert worst <= 1e-11
+    assert worst_raw > 10 * worst      # the LP's own duals did leave a residual to polish
+
+
+def test_an_elongated_set_is_proven_by_its_polished_certificate(monkeypatch):
+    """The LP duals as HiGHS gives them leave a residual that, times the set's extent,
+    exceeds CHECK_TOL: that certificate proves nothing, the polished one proves what the
+    LP check accepts."""
+    args = _elongated_case()
+    lp = check_polytope_invariance(*args)
+    rep = check_polytope_certificate(*args, _round_trip(polytope_certificate(*args)))
+    assert lp.ok and rep.ok
+    assert lp.invariance_margin <= rep.invariance_margin <= invariant.CHECK_TOL
+    assert lp.admissibility_margin <= rep.admissibility_margin <= invariant.CHECK_TOL
+    monkeypatch.setattr(invariant, 'polish_multipliers', lambda F, c, y: y)
+    assert not check_polytope_certificate(*args, _round_trip(polytope_certificate(*args))).ok
+
+
+def test_polishing_keeps_multipliers_it_cannot_improve():
+    """Exact multipliers come back as they are; an empty support too."""
+    F = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    y = np.array([2.0, 3.0, 0.0])
+    assert invariant.polish_multipliers(F, y @ F, y) is y
+    zero = np.zeros(3)
+    assert invariant.polish_multipliers(F, np.array([1.0, 1.0]), zero) is zero
+
+
 # ----------------------------------------------------------------------- the design
 def _count_lps(monkeypatch) -> list:
     calls = []

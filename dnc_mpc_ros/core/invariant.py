@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
+from scipy.optimize import linprog, nnls
 
 from dnc_mpc_ros.errors import DesignError, ModelError
 from dnc_mpc_ros.core.model import as_matrix, as_vector, check_vector
@@ -511,7 +511,7 @@ def polytope_certificate(poly: Polytope, A_K: np.ndarray, K: np.ndarray,
     Then, over ``{w : G W w <= g}``, the LPs of :func:`check_polytope_invariance` (one per
     facet, two per input; objectives ``c W``) and ``2k`` LPs ``max +-w_i`` (its extent); the
     multipliers are their duals (HiGHS: ``y = -ineqlin.marginals``, linprog minimizing
-    ``-c``). None when one of these LPs has no optimal dual (an unbounded set, a failed LP)
+    ``-c``), each polished on its support (:func:`polish_multipliers`). None when one of these LPs has no optimal dual (an unbounded set, a failed LP)
     or a row vanished in the LPs' coordinates. What the LPs found is not yet a proof:
     :func:`check_polytope_certificate` decides. ModelError (naming the argument) on bad
     input, DesignError when the polytope is empty.
@@ -537,9 +537,32 @@ def polytope_certificate(poly: Polytope, A_K: np.ndarray, K: np.ndarray,
             _, y = _lp_max_dual(c, Gw, s.g)
             if y is None or y.shape != (s.n_rows,) or not np.all(np.isfinite(y)):
                 return None
-            Y[i] = y
+            Y[i] = polish_multipliers(Gw, c, y)
         found[name] = Y
     return PolytopeCertificate(**found)
+
+
+def polish_multipliers(F: np.ndarray, c: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``y`` polished: the non-negative least-squares solution of ``F'v = c`` on the
+    support of ``y`` (``scipy.optimize.nnls``, the other entries 0), when its residual
+    ``||c - F'v||_1`` is smaller than that of ``y``; else ``y``.
+
+    An LP dual from HiGHS satisfies ``F'y = c`` only to the solver's tolerance (about
+    1e-9); :func:`check_polytope_certificate` charges that residual times the set's extent,
+    which for an elongated set (extent 1e4 or more in the LPs' coordinates) exceeds
+    CHECK_TOL. On the dual's own support (the active facets of the optimum) the equations
+    are solved to round-off, which keeps ``y >= 0`` and the support, so ``v'g`` stays the
+    LP's optimum up to the same tolerance. What the polished multipliers prove is still
+    decided by :func:`check_polytope_certificate`."""
+    support = np.flatnonzero(y > 0)
+    if support.size == 0:
+        return y
+    v_s, _ = nnls(F[support].T, c)
+    v = np.zeros_like(y)
+    v[support] = v_s
+    if np.all(np.isfinite(v)) and np.abs(c - v @ F).sum() < np.abs(c - y @ F).sum():
+        return v
+    return y
 
 
 def _certificate_arrays(func: str, certificate, s: _PolytopeSystem) -> list[np.ndarray]:
