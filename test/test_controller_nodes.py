@@ -422,6 +422,13 @@ def test_realtime_deadline_applies_the_best_plan_so_far(ros, bus, ctrl):
     assert bus.cmds['front_left'][0] == pytest.approx(expected, abs=1e-9)
     assert node.last_result.cut and node.core.cut_samples == 1
     assert 'deadline' in node.last_result.status
+    # the sample completed none of its 5 iterations: said in /diagnostics
+    node.publish_diagnostics(force=True)
+    ros.spin_until(lambda: not math.isnan(float(bus.diag.get(
+        'wheel_controller/front_left', {}).get('iterations_min', 'nan'))), 5.0,
+        'iterations in diagnostics')
+    d = bus.diag['wheel_controller/front_left']
+    assert (float(d['iterations_median']), float(d['iterations_min'])) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize('mode, init', [('dnc_iter', 'dnc'), ('coop', 'shifted')])
@@ -437,6 +444,9 @@ def test_four_iterative_nodes_equal_cooperative_mpc(ros, bus, ctrl, mode, init):
     for nd in nodes:
         assert nd.core.degraded_samples == 0 and nd.superseded_samples == 0
         assert nd.last_result.iterations == 2
+        assert nd.iteration_stats.summary() == {'iterations_median': 2.0,
+                                                'iterations_min': 2.0}
+        assert nd.iteration_stats.count == len(DEVIATIONS)
     keys = [key for key, _ in bus.plans['rear_right']]
     assert keys == [((k + 1) * TS_NS, r) for k in range(len(DEVIATIONS)) for r in range(2)]
     record_times(f'{mode}2 (per wheel node, all rounds)', nodes)

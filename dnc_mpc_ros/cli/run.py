@@ -185,19 +185,32 @@ def print_table(results: list[dict]) -> None:
 
 
 def _print_timing(results: list[dict]) -> None:
-    """Real time: late commands per wheel, and the margin of the commands to the next tick
-    (measured by the simulator when each command arrived), median and worst."""
+    """Real time: late commands per wheel, the margin of the commands to the next tick
+    (measured by the simulator when each command arrived), median and worst, and the
+    iterations the samples completed before their deadline."""
     from dnc_mpc_ros.interface import WHEELS
     print('\nreal time: late commands per wheel (not in by the next tick) and the margin to '
           'the tick, ms (median / worst)')
-    print(f'{"strategy":<12} {"samples":>7} ' + ' '.join(f'{w:>24}' for w in WHEELS))
+    print(f'{"strategy":<12} {"samples":>7} ' + ' '.join(f'{w:>24}' for w in WHEELS)
+          + f' {"iterations med/min":>19}')
     for r in results:
         cells = []
         for w in WHEELS:
             m = r.get('margin_ms', {}).get(w)
             late = r.get('late_commands', {}).get(w, '?')
             cells.append(f'{late} late, {m["median"]:.1f} / {m["min"]:.1f}' if m else '-')
-        print(f'{r["name"]:<12} {r["samples"]:>7} ' + ' '.join(f'{c:>24}' for c in cells))
+        print(f'{r["name"]:<12} {r["samples"]:>7} ' + ' '.join(f'{c:>24}' for c in cells)
+              + f' {_iterations_cell(r):>19}')
+
+
+def _iterations_cell(result: dict) -> str:
+    """The iterations completed per sample of the node that completed fewest (median /
+    min), '-' for a mode that does not iterate."""
+    its = [n for n in result.get('node_margin_ms', {}).values() if 'iterations_median' in n]
+    if not its:
+        return '-'
+    worst = min(its, key=lambda n: (n['iterations_min'], n['iterations_median']))
+    return f'{worst["iterations_median"]:g} / {worst["iterations_min"]:g}'
 
 
 def _fmt_s(v) -> str:

@@ -38,6 +38,7 @@ from dnc_mpc_ros.ros_common.diagnostics import (
     OK,
     WARN,
     WARN_THROTTLE_S,
+    IterationStats,
     StatusPublisher,
     TimingStats,
 )
@@ -185,6 +186,8 @@ class ControllerNodeBase(LifecycleNode):
         self.gate: SampleGate | None = None
         self.solve_stats = TimingStats()
         self.latency_stats = TimingStats()   # sample arrival -> command out, s
+        #: iterations completed per sample (an iterating wheel node sets it at start)
+        self.iteration_stats: IterationStats | None = None
         self.commands_sent = 0
         self.published: dict[str, int] = {}   # topic -> messages published (diagnostics too)
         self.internal_errors = 0         # unexpected exceptions in a per-sample callback
@@ -604,6 +607,8 @@ class ControllerNodeBase(LifecycleNode):
         self.latency_stats.add(time.monotonic() - arrived)
         if not result.held:
             self.solve_stats.add(result.solve_time)
+            if self.iteration_stats is not None:
+                self.iteration_stats.add(result.iterations)
         if result.held:
             self._problem = result.status
         elif not self.plant_lost:
@@ -693,6 +698,8 @@ class ControllerNodeBase(LifecycleNode):
             values.update(self.solve_stats.summary_ms('solve_time'))
             values.update(self.latency_stats.summary_ms('latency'))
             values.update(self.latency_stats.margin_ms(period))
+            if self.iteration_stats is not None:
+                values.update(self.iteration_stats.summary())
             values.update(self.status_values())
             values.update(self.schedule_values())
         if r is not None:

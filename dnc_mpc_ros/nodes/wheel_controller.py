@@ -54,7 +54,7 @@ from dnc_mpc_ros.nodes.sample_logic import (
     WheelControllerCore,
     check_peer_plan,
 )
-from dnc_mpc_ros.ros_common.diagnostics import OK, WARN, WARN_THROTTLE_S
+from dnc_mpc_ros.ros_common.diagnostics import OK, WARN, WARN_THROTTLE_S, IterationStats
 from dnc_mpc_ros.ros_common.messages import (
     PUBLISH_QOS,
     SAMPLE_QOS,
@@ -173,6 +173,7 @@ class WheelControllerNode(ControllerNodeBase):
             WrenchStamped, ifc.torque_cmd_topic(self.wheel), PUBLISH_QOS)
         self._cmd_msg = CommandMessage(self.wheel)
         if self.iterative:
+            self.iteration_stats = IterationStats(self.iterations)
             self.buffer = PlanBuffer(self.core.peers)
             #: this wheel's plan topic (its lifecycle publisher)
             self.plan_publisher = self.create_lifecycle_publisher(

@@ -261,7 +261,7 @@ def sine_with_dwell_of(rec: RunRecording, *, threshold: float = BOS_THRESHOLD,
 def timing_metrics(last_status: dict[str, dict[str, str]]) -> dict:
     """Late commands and deadline margins per wheel from the simulator's last status (it
     measures when each command arrived against the next tick), and each controller's own
-    margin."""
+    margin (and, iterating, the iterations its samples completed: median, min)."""
     sim = last_status.get(ifc.SIMULATOR_NODE, {})
     wheels = ifc.WHEELS
     late = {w: int(sim[f'timeouts.{w}']) for w in wheels if f'timeouts.{w}' in sim}
@@ -273,7 +273,10 @@ def timing_metrics(last_status: dict[str, dict[str, str]]) -> dict:
                for w in wheels if f'latency_median_ms.{w}' in sim}
     nodes = {name: {'median': float(st['deadline_margin_median_ms']),
                     'min': float(st['deadline_margin_min_ms']),
-                    'cut_samples': int(st.get('cut_samples', 0))}
+                    'cut_samples': int(st.get('cut_samples', 0)),
+                    **({'iterations_median': float(st['iterations_median']),
+                        'iterations_min': float(st['iterations_min'])}
+                       if 'iterations_median' in st else {})}
              for name, st in last_status.items() if 'deadline_margin_median_ms' in st}
     return {'late_commands': late, 'margin_ms': margin, 'command_latency_ms': latency,
             'node_margin_ms': nodes}

@@ -84,6 +84,31 @@ class TimingStats:
                 f'{prefix}_min_ms': 1e3 * (period_s - float(v.max()))}
 
 
+class IterationStats:
+    """How many cooperative iterations each sample completed before its command went out
+    (a histogram over ``0 .. iterations``: constant memory however long the run)."""
+
+    def __init__(self, iterations: int):
+        self.counts = np.zeros(int(iterations) + 1, dtype=np.int64)
+
+    def add(self, completed: int) -> None:
+        self.counts[min(max(int(completed), 0), self.counts.size - 1)] += 1
+
+    @property
+    def count(self) -> int:
+        return int(self.counts.sum())
+
+    def summary(self) -> dict[str, float]:
+        """``{iterations_median, iterations_min}`` over the samples so far (the lower median
+        of an even count; NaN while empty)."""
+        n = self.count
+        if n == 0:
+            return {'iterations_median': float('nan'), 'iterations_min': float('nan')}
+        cum = np.cumsum(self.counts)
+        return {'iterations_median': float(np.searchsorted(cum, (n + 1) // 2)),
+                'iterations_min': float(np.flatnonzero(self.counts)[0])}
+
+
 class DiagnosticsThrottle:
     """Decides when a device's status goes out: every ``period_s`` (wall), and at once when
     the level changes."""
