@@ -21,9 +21,11 @@ paired by stamp) it publishes exactly one ``wheel/<name>/torque_cmd``
 
 Timing (``timing``): in ``lockstep`` the simulator waits, so a sample may take its time; a
 peer silent for ``peer_timeout`` s degrades that sample to the no-iteration D&C plan. In
-``realtime`` the command must be out by ``deadline_fraction * Ts`` after the sample arrived:
-at that deadline the node applies the best plan it has (the latest iterate; the D&C plan if
-no iteration improved a shifted warm start) and never sends nothing (anytime D&C: each iterate
+``realtime`` the command must be out by ``deadline_fraction * Ts`` after the sample's tick
+(:class:`~dnc_mpc_ros.nodes.deadline.TickAnchor`: a sample that arrives late gets what is left
+of its budget, so late samples do not run into each other): at that deadline the node
+applies the best plan it has (the latest iterate; the D&C plan if no iteration improved a
+shifted warm start) and never sends nothing (anytime D&C: each iterate
 is feasible, and the paper's switching argument keeps stability).
 
 A rejected input (non-finite, implausible, malformed) makes the node answer that sample with
@@ -45,6 +47,7 @@ from trajectory_msgs.msg import JointTrajectory
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.modes import NODE_MODES, Mode
 from dnc_mpc_ros.nodes.controller_base import NODE_PREFIX, ControllerNodeBase
+from dnc_mpc_ros.nodes.deadline import TickAnchor
 from dnc_mpc_ros.nodes.scheduling import ScheduledWheelCore, envelope_targets
 from dnc_mpc_ros.nodes.sample_logic import (
     CommandResult,
@@ -196,6 +199,8 @@ class WheelControllerNode(ControllerNodeBase):
             self._round_timer = self.create_timer(
                 wait, lambda: self.guarded(self._on_round_timer), clock=self._wall)
             self._round_timer.cancel()
+            #: real time: each sample's deadline, counted from its tick
+            self.anchor = TickAnchor(ctrl.lm.Ts, self.deadline_fraction)
         self._subscribe_inputs()
 
     def _sample_publishers(self) -> list:
@@ -211,6 +216,7 @@ class WheelControllerNode(ControllerNodeBase):
         self.stop_sample()
         self.core.new_run()
         if self.iterative:   # the old run's plans (later stamps); the new run's may be in
+            self.anchor.reset()
             horizon = self.gate.future_horizon()
             self.buffer.discard(lambda tag: tag > horizon)
 
@@ -231,8 +237,10 @@ class WheelControllerNode(ControllerNodeBase):
         if not self.iterative:
             self._publish(core.step(sample))
             return
-        if self.timing == 'realtime':
-            self._round_timer.reset()    # the deadline counts from the sample's arrival
+        if self.timing == 'realtime':   # the deadline counts from the sample's tick
+            left = self.anchor.time_left(sample.stamp_ns, arrived)
+            self._round_timer.timer_period_ns = max(int(left * 1e9), 1)
+            self._round_timer.reset()
         U = core.begin_sample(sample)
         self.buffer.begin(sample.stamp_ns)
         self._publish_plan(U)
