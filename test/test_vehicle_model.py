@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -203,6 +204,98 @@ def test_the_steady_states_refusals_say_why_and_slow_points_are_no_refusal(model
         ss = solve_steady_state(model, V=V, beta=0.0, yaw_rate=0.0, delta=0.0)
         np.testing.assert_allclose(ss.x_ss[3:], V / pr.wheel_radius, rtol=1e-9)
         np.testing.assert_allclose(ss.u_ss, 0.0, atol=1e-9)
+
+
+def test_a_wheel_with_zero_free_rolling_speed_is_refused(model):
+    """The guard's boundary: in a left turn with beta = delta = 0 the left wheels' contact
+    points move at ``V - r w/2`` (track width w), so ``V = w/2`` with ``r = 1 rad/s`` stops
+    them exactly (free-rolling speed 0, not positive): refused by the guard, which names the
+    free-rolling speeds ``(V -+ r w/2) / R``, before IPOPT is asked."""
+    pr = model.params
+    V, r = 0.5 * pr.track_width, 1.0
+    w0 = np.array([V - r * pr.track_width / 2, V + r * pr.track_width / 2] * 2) / pr.wheel_radius
+    np.testing.assert_array_equal(w0, [0.0, 5.0, 0.0, 5.0])
+    np.testing.assert_array_equal(model.free_rolling_wheel_speeds(V, 0.0, r, 0.0), w0)
+    with pytest.raises(SteadyStateError, match=r'^a wheel would roll backwards at V=0\.75 m/s, '
+                                               r'.*: free-rolling speeds \[0\.0, 5\.0, 0\.0, '
+                                               r'5\.0\] rad/s$'):
+        solve_steady_state(model, V=V, beta=0.0, yaw_rate=r, delta=0.0)
+
+
+def test_free_rolling_at_a_crawl_and_no_locked_wheel_equilibrium(model):
+    """The NLP bounds each wheel speed below by 0.2 times its free-rolling speed (the
+    steady state is one of rolling wheels). The straight free-rolling equilibrium (``w = V /
+    R``, zero torque: no slip, no force) lies inside that bound at any ``V > 0``, also at a
+    crawl of 0.05 and 0.1 m/s (0.17 and 0.33 rad/s). A degenerate equilibrium below it is no
+    answer: straight ahead at 11 m/s with the front wheels steered by 0.05 rad, the forces
+    balance with the front wheels locked (w = 0, sliding: their force lies along the car's
+    velocity, against the driven rear wheels), which the bound excludes, and the point is
+    refused as infeasible."""
+    pr = model.params
+    for V in (0.05, 0.1):
+        ss = solve_steady_state(model, V=V, beta=0.0, yaw_rate=0.0, delta=0.0)
+        np.testing.assert_allclose(ss.x_ss[3:], V / pr.wheel_radius, rtol=1e-9)
+        np.testing.assert_allclose(ss.u_ss, 0.0, atol=1e-9)
+    with pytest.raises(SteadyStateError, match=r'Infeasible_Problem_Detected.*no wheel speeds '
+                                               r'make this point an equilibrium'):
+        solve_steady_state(model, V=11.0, beta=0.0, yaw_rate=0.0, delta=0.05)
+
+
+def test_ipopts_failure_names_its_status_and_only_infeasibility_gets_the_hint(model):
+    """A failed solve names IPOPT's return status and the point; the hint to choose a
+    consistent point follows the point only for ``Infeasible_Problem_Detected`` (the tyres
+    cannot supply the forces), not for another failure: a straight run at 1e20 m/s, whose
+    iterates diverge."""
+    with pytest.raises(SteadyStateError) as err:
+        solve_steady_state(model, V=15.0, beta=0.01, yaw_rate=0.3, delta=0.05)
+    assert re.fullmatch(r'IPOPT failed \(Infeasible_Problem_Detected\) for the steady state at '
+                        r'V=15 m/s, beta=0\.572958 deg, yaw_rate=17\.1887 deg/s, delta=2\.86479 '
+                        r'deg: no wheel speeds make this point an equilibrium \(the tyres cannot '
+                        r'supply the forces it needs\); choose a consistent \(V, beta, yaw_rate, '
+                        r'delta\)', str(err.value)), str(err.value)
+    with pytest.raises(SteadyStateError) as err:
+        solve_steady_state(model, V=1e20, beta=0.0, yaw_rate=0.0, delta=0.0)
+    found = re.fullmatch(r'IPOPT failed \((\w+)\) for the steady state at V=1e\+20 m/s, '
+                         r'beta=0 deg, yaw_rate=0 deg/s, delta=0 deg', str(err.value))
+    assert found and found[1] != 'Infeasible_Problem_Detected', str(err.value)
+
+
+def test_the_steady_state_reports_ipopts_status_and_prints_nothing(capfd):
+    """``solver_status`` is IPOPT's return status (``Solve_Succeeded`` for a solve that met
+    its tolerances); building the NLP, solving a point and refusing one write nothing to
+    stdout or stderr (no IPOPT banner, iteration log or CasADi timing table: the nodes log
+    through ROS)."""
+    model = TwoTrackModel()
+    capfd.readouterr()
+    ss = solve_steady_state(model)
+    with pytest.raises(SteadyStateError):
+        solve_steady_state(model, V=15.0, beta=0.01, yaw_rate=0.3, delta=0.05)
+    out, err = capfd.readouterr()
+    assert (out, err) == ('', '')
+    assert ss.solver_status == 'Solve_Succeeded'
+
+
+def test_the_steady_state_nlp_is_built_once_per_model(monkeypatch):
+    """The module's promise: the solver is built once per model and reused for every point
+    (the point is an NLP parameter). Counted at ``casadi.nlpsol``: two points of one model
+    build one solver, a second model its own."""
+    import casadi
+
+    built = []
+    nlpsol = casadi.nlpsol
+
+    def counting(*args, **kwargs):
+        built.append(args[0])
+        return nlpsol(*args, **kwargs)
+
+    monkeypatch.setattr(casadi, 'nlpsol', counting)
+    model = TwoTrackModel()
+    a = solve_steady_state(model)
+    b = solve_steady_state(model, V=20.0, beta=0.0, yaw_rate=0.0, delta=0.0)
+    assert len(built) == 1
+    assert not np.array_equal(a.x_ss, b.x_ss)
+    solve_steady_state(TwoTrackModel())
+    assert len(built) == 2
 
 
 # ---------------------------------------------------------------------------- model
