@@ -73,7 +73,7 @@ class OSQPBackend:
         Ht = sp.csc_matrix(Ht)
         A = sp.vstack([sp.eye(n), Ht]).tocsc()
         self._l = np.concatenate([lb, np.full(Ht.shape[0], -np.inf)])
-        self._u = np.concatenate([ub, ht])
+        self._u = np.concatenate([ub, ht], dtype=float)   # float: ht is written into it
         self.residual_tol = residual_tol
         self._solver = osqp.OSQP()
         self._solver.setup(P=sp.csc_matrix(np.triu(P)), q=np.zeros(n), A=A, l=self._l,
