@@ -8,14 +8,15 @@ Timing is measured by ``dnc-mpc bench``, never asserted here.
 """
 from __future__ import annotations
 
+import re
 import warnings
 
 import cvxpy as cp
 import numpy as np
 import pytest
 
-from dnc_mpc_ros.errors import ConfigError
-from dnc_mpc_ros.core.qp_backends import BACKENDS, make_backend
+from dnc_mpc_ros.errors import ConfigError, SolverError
+from dnc_mpc_ros.core.qp_backends import BACKENDS, DAQP_INF, make_backend
 from dnc_mpc_ros.core.solvers import (FEASIBILITY_TOL, UNCONSTRAINED, CentralizedQP,
                                       CooperativeNode, DnCMPC, LocalQP, SolverSettings,
                                       solve_sample)
@@ -281,3 +282,151 @@ def test_vehicle_closed_loops_equal_with_either_backend():
             assert rec.fallbacks == 0
     for mode in ('centralized', 'dnc', 'dnc_iter'):
         assert costs['daqp', mode] == pytest.approx(costs['osqp', mode], rel=1e-8), mode
+
+
+# --- each backend's contract on small problems: what solve() returns and when -------------
+def _violation(x, lb, ub, Ht, ht) -> float:
+    """The largest constraint violation of ``x`` (0 if feasible): what ``residual`` means."""
+    x = np.asarray(x)
+    return float(max(0.0, np.max(lb - x), np.max(x - ub), np.max(Ht @ x - ht)))
+
+
+def test_osqp_accepts_an_inaccurate_answer_only_within_the_residual_tolerance():
+    """qp_backends and solve_sample: an answer OSQP reports as 'solved inaccurate' (at its
+    iteration limit, passing only OSQP's looser termination test) is returned only if
+    ``residual(x)``, the largest constraint violation of that very answer, is at most
+    ``residual_tol``, the tolerance itself included; just below it, x is None. The status is
+    OSQP's either way."""
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(7), 8, 20, 'active')
+    loose = dict(qp_backend='osqp', eps_abs=1e-4, eps_rel=1e-4, polish=False,
+                 adaptive_rho=False)
+    for k in range(1, 1000):     # the first iteration limit that OSQP stops at inaccurately
+        st = SolverSettings(max_iter=k, **loose)
+        x, status, _ = make_backend(P, Ht, lb, ub, ht, st, np.inf).solve(q, ht, lambda x: 0.0)
+        if status != 'maximum iterations reached':
+            break
+    assert status == 'solved inaccurate' and x is not None, (k, status)
+    r = _violation(x, lb, ub, Ht, ht)
+    for tol, accepted in ((r, True), (np.nextafter(r, -np.inf), False)):
+        seen = []
+
+        def residual(y, seen=seen):
+            seen.append(y)
+            return _violation(y, lb, ub, Ht, ht)
+
+        be = make_backend(P, Ht, lb, ub, ht, st, tol)
+        y, status, iters = be.solve(q, ht, residual)
+        assert status == 'solved inaccurate' and iters == k
+        assert len(seen) == 1 and np.array_equal(seen[0], x)   # the answer's own residual
+        assert (y is not None) == accepted, (tol, r)
+        if accepted:
+            np.testing.assert_array_equal(y, x)
+
+
+def test_a_solved_status_with_a_non_finite_answer_is_no_solution(monkeypatch):
+    """qp_backends: x is None when the backend reports an optimum with non-finite entries.
+    DAQP does so by itself for a NaN in ``q`` (exit flag 1, x NaN): the status then says
+    so, 'daqp: non-finite solution', in the package's lower-case wording. OSQP is made to by
+    a subclass of ``osqp.OSQP`` that returns its answer with a NaN entry and the status
+    'solved'."""
+    import osqp
+
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(8), 8, 20, 'active')
+    be = make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend='daqp'), FEASIBILITY_TOL)
+    bad = q.copy()
+    bad[0] = np.nan
+    x, status, iters = be.solve(bad, ht)
+    assert x is None and status == 'daqp: non-finite solution' and isinstance(iters, int)
+
+    class NaNAnswer(osqp.OSQP):
+        def solve(self, *args, **kwargs):
+            res = super().solve(*args, **kwargs)
+            res.x = np.where(np.arange(res.x.size) == 0, np.nan, res.x)
+            return res
+
+    monkeypatch.setattr(osqp, 'OSQP', NaNAnswer)
+    be = make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend='osqp'), FEASIBILITY_TOL)
+    x, status, _ = be.solve(q, ht, lambda y: _violation(y, lb, ub, Ht, ht))
+    assert status == 'solved' and x is None
+
+
+def test_a_failed_osqp_solve_is_returned_not_raised_and_warns_nothing():
+    """A failure comes back as ``(None, status, iterations)``: OSQP raises on a failed solve
+    when told to, and warns (PendingDeprecationWarning) that this will become its default
+    when not told; the backend tells it not to raise, so an infeasible QP, with every
+    warning an error, gives OSQP's 'primal infeasible' and no warning."""
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(9), 8, 20, 'infeasible')
+    be = make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend='osqp'), FEASIBILITY_TOL)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        x, status, iters = be.solve(q, ht, lambda y: _violation(y, lb, ub, Ht, ht))
+    assert x is None and status == 'primal infeasible' and iters > 0
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
+@pytest.mark.parametrize('sparse_Ht', [False, True], ids=['dense Ht', 'sparse Ht'])
+def test_integer_problem_data_states_the_same_qp(backend, sparse_Ht):
+    """Integer arrays ``P``, ``Ht`` (dense or scipy.sparse), ``lb``, ``ub``, ``ht`` are the
+    QP of their float values (DAQP itself takes only float64 buffers): the backend solves
+    it, also after a fractional ``ht`` (the sample's update), to the Clarabel/KKT optimum."""
+    import scipy.sparse as sp
+
+    P = np.array([[4, 1, 0], [1, 3, 1], [0, 1, 2]])
+    Ht = np.array([[1, 1, 1], [1, -1, 0]])
+    lb, ub, ht = np.array([-2, -2, -2]), np.array([2, 2, 2]), np.array([1, 0])
+    q = np.array([-8.0, -6.0, -4.0])
+    be = make_backend(P, sp.csc_matrix(Ht) if sparse_Ht else Ht, lb, ub, ht,
+                      SolverSettings(qp_backend=backend), FEASIBILITY_TOL)
+    f = [np.asarray(a, dtype=float) for a in (P, Ht, lb, ub)]
+    for h in (ht, np.array([0.5, -0.25])):
+        ref = _clarabel(f[0], q, f[1], h.astype(float), f[2], f[3])
+        assert np.max(Ht @ ref - h) > -1e-9       # a terminal row binds: ht matters
+        x, status, _ = be.solve(q, h, lambda y, h=h: _violation(y, lb, ub, Ht, h))
+        assert status == 'solved', status
+        assert _agree(x, ref) < TOL
+
+
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_an_empty_box_is_refused_at_setup(backend):
+    """make_backend: SolverError if the setup fails. A box with ``lb > ub`` for one variable
+    holds no point; each backend's setup checks the bounds it is given and refuses it, rather
+    than solving per sample with bounds it did not check."""
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(10), 8, 20, 'active')
+    lb[3], ub[3] = 0.5, -0.5
+    with pytest.raises(SolverError, match=f'(?i){backend} setup failed'):
+        make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend=backend), FEASIBILITY_TOL)
+
+
+def test_daqp_refuses_a_terminal_bound_below_its_infinity():
+    """The terminal rows are one-sided: their lower bound is ``-DAQP_INF``, DAQP's minus
+    infinity. A right-hand side below it (-2e30, still finite: solve_sample passes it on)
+    crosses that lower bound, and DAQP's update refuses the bounds: no solution, a status that
+    says the update failed and gives DAQP's flag, and 0 iterations (nothing was solved). The
+    next sample with a sound ``ht`` is solved as if nothing had happened."""
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(11), 8, 20, 'active')
+    be = make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend='daqp'), FEASIBILITY_TOL)
+    low = ht.copy()
+    low[2] = -2.0 * DAQP_INF
+    x, status, iters = be.solve(q, low)
+    assert x is None and re.fullmatch(r'daqp update failed \(exit flag -\d+\)', status), status
+    assert iters == 0
+    x, status, _ = be.solve(q, ht)
+    assert status == 'solved' and _agree(x, _clarabel(P, q, Ht, ht, lb, ub)) < TOL
+
+
+def test_an_exit_flag_daqp_does_not_document_is_a_failure_named_by_its_number(monkeypatch):
+    """qp_backends.DaqpExit: anything but SOLVED is a failure. A flag outside DAQP's table
+    (here -99, from a subclass of ``daqp.Model``) gives no solution and a status (a string,
+    as /diagnostics publishes it) that names the flag."""
+    import daqp
+
+    class OtherFlag(daqp.Model):
+        def solve(self):
+            x, fval, _, info = super().solve()
+            return x, fval, -99, info
+
+    monkeypatch.setattr(daqp, 'Model', OtherFlag)
+    P, q, Ht, ht, lb, ub = _random_qp(np.random.default_rng(12), 8, 20, 'active')
+    be = make_backend(P, Ht, lb, ub, ht, SolverSettings(qp_backend='daqp'), FEASIBILITY_TOL)
+    x, status, _ = be.solve(q, ht)
+    assert x is None and isinstance(status, str) and re.search(r'(?<!\d)-99(?!\d)', status)
