@@ -511,8 +511,9 @@ def polytope_certificate(poly: Polytope, A_K: np.ndarray, K: np.ndarray,
     Then, over ``{w : G W w <= g}``, the LPs of :func:`check_polytope_invariance` (one per
     facet, two per input; objectives ``c W``) and ``2k`` LPs ``max +-w_i`` (its extent); the
     multipliers are their duals (HiGHS: ``y = -ineqlin.marginals``, linprog minimizing
-    ``-c``), each polished on its support (:func:`polish_multipliers`). None when one of these LPs has no optimal dual (an unbounded set, a failed LP)
-    or a row vanished in the LPs' coordinates. What the LPs found is not yet a proof:
+    ``-c``), each polished on its support (:func:`polish_multipliers`). None when one of
+    these LPs has no optimal dual (an unbounded set, a failed LP) or a row vanished in the
+    LPs' coordinates. What the LPs found is not yet a proof:
     :func:`check_polytope_certificate` decides. ModelError (naming the argument) on bad
     input, DesignError when the polytope is empty.
     """

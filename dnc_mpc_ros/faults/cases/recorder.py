@@ -53,7 +53,10 @@ def _recorder_kill_body(point: str):
     must open without repair; a restarted recorder records the rest."""
     def body(ctx: CaseContext, ev: Evidence) -> None:
         realtime = point == 'mid_run'
-        rig = system_rig(ctx, duration=8.0 if realtime else 3.0, realtime=realtime,
+        # mid-run: the restarted recorder starts about 5 s in (the kill at 3 s, the repair,
+        # a Python start-up) and must match every topic before the end, also on a loaded
+        # machine (at 8 s it sometimes matched none before the run ended)
+        rig = system_rig(ctx, duration=14.0 if realtime else 3.0, realtime=realtime,
                          wait_start=point != 'before_start')
         bag1 = ctx.workdir / 'bag'
         if point == 'before_start':
