@@ -19,6 +19,9 @@
     # lock-step: wall time to wait for a wheel's command before holding its previous torque
     # (a timeout, counted in /diagnostics), s; read-only
     command_timeout: 1.0
+    # SCHED_FIFO priority of the process (1 to 99; 0 = normal scheduling): ahead of every
+    # normal process in real time; without the right to it, a warning and normal scheduling
+    realtime_priority: 0
     # commands are clamped to +-torque_limit, N m (paper: motor limits +-400 N m)
     torque_limit: 400.0
     # stiff plant integrator (the wheel-spin modes have millisecond time constants): cvodes

@@ -431,6 +431,28 @@ def test_realtime_deadline_applies_the_best_plan_so_far(ros, bus, ctrl):
     assert (float(d['iterations_median']), float(d['iterations_min'])) == (0.0, 0.0)
 
 
+@pytest.mark.parametrize('mode', ['dnc_iter', 'coop'])
+def test_realtime_without_time_for_a_round_applies_the_dnc_plan_at_once(ros, bus, ctrl, mode):
+    """deadline_reserve beyond Ts (as at 100 Hz with the default 14 ms): no round fits, so
+    the D&C plan goes out at once (coop too, not its shifted plan), and no plan for the
+    peers."""
+    node = wheel_node(ros, ctrl, 'front_left', mode=mode, iterations=5,
+                      timing='realtime', deadline_reserve=0.2)
+    bus.connect([node])
+    # the bus hears this node's plans (so "no plan" below is one that was not sent)
+    ros.spin_until(lambda: bus.plan_subs[0].get_publisher_count() >= 1, 10.0, 'plan topic')
+    x, effort = measured(ctrl, 1), np.array(ctrl.lm.u_ss)
+    bus.publish(x, effort, TS_NS)
+    t = ros.spin_until(lambda: bus.n_cmds(['front_left']) == [1], 5.0, 'command at once')
+    assert t <= 0.04        # not the 0.05 s of the fraction, nor a peer timeout
+    expected = reference(ctrl, DnCMPC(ctrl.design))(x, effort)[0]
+    assert bus.cmds['front_left'][0] == pytest.approx(expected, abs=1e-9)
+    res = node.last_result
+    assert res.degraded and res.iterations == 0 and 'deadline passed at arrival' in res.status
+    ros.spin_for(0.1)
+    assert bus.plans['front_left'] == []
+
+
 @pytest.mark.parametrize('mode, init', [('dnc_iter', 'dnc'), ('coop', 'shifted')])
 def test_four_iterative_nodes_equal_cooperative_mpc(ros, bus, ctrl, mode, init):
     nodes = [wheel_node(ros, ctrl, w, mode=mode, iterations=2, peer_timeout=5.0)

@@ -57,10 +57,17 @@ def test_a_controller_started_30_s_late_gets_sample_0(tmp_path):
     assert 'commands timed out or late 0' in sim.stderr + sim.stdout
 
 
-@pytest.mark.parametrize('mode, iterations', [('dnc', 0), ('dnc_iter', 5)])
-def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations):
+@pytest.mark.parametrize('mode, iterations, priority', [('dnc', 0, 0), ('dnc_iter', 5, 10)])
+def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations, priority):
     res = run_one(RunSpec(name=f'rt_{mode}', mode=mode, iterations=iterations, realtime=True,
-                          tolerate_timeouts=True, out_dir=tmp_path), timeout=300)
+                          rt_priority=priority, tolerate_timeouts=True, out_dir=tmp_path),
+                  timeout=300)
+    # the control path takes SCHED_FIFO (or says it was refused), the recorder does not
+    logs = {p.stem: p.read_text() for p in (tmp_path / f'rt_{mode}').glob('*.log')}
+    assert {'vehicle_sim', 'bag_recorder', 'wheel_front_left'} <= set(logs), sorted(logs)
+    for name, text in logs.items():
+        said = f'SCHED_FIFO priority {priority}' in text
+        assert said == (priority > 0 and name != 'bag_recorder'), name
     n = res['samples'] - 1                                # integrated samples
     late = res['late_commands']
     assert set(late) == set(ifc.WHEELS) and n == 60

@@ -87,6 +87,7 @@ from dnc_mpc_ros.ros_common.messages import (
     linear_model_msgs,
     stamp_to_ns,
 )
+from dnc_mpc_ros.ros_common import cpu_priority
 from dnc_mpc_ros.ros_common.params import (
     BOOL,
     DOUBLE,
@@ -149,6 +150,7 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         'lockstep: wait for all four commands each sample; realtime: wall timer at 1/Ts', STRING)),
     'sample_time': (shipped_sample_time(), descriptor('sample time Ts, s', DOUBLE, low=1e-4,
                                                       high=10.0)),
+    cpu_priority.PARAMETER: (0, descriptor(cpu_priority.DESCRIPTION, INTEGER)),
     'command_timeout': (1.0, descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
         DOUBLE, low=1e-3, high=3600.0)),
@@ -252,6 +254,7 @@ class VehicleSimNode(Node):
         self.mode = one_of('mode', p['mode'], MODES)
         one_of('integrator', p['integrator'], STIFF_METHODS)
         self.command_timeout = float(p['command_timeout'])
+        self.realtime_priority = int(p[cpu_priority.PARAMETER])
         self.start_delay = float(p['start_delay'])
         self.start_timeout = float(p['start_timeout'])
         self.wait_for_controllers = bool(p['wait_for_controllers'])
@@ -571,6 +574,7 @@ class VehicleSimNode(Node):
             self.destroy_client(client)
         self._state_clients = {}
         self.state = 'running'
+        cpu_priority.take_realtime_priority(self.get_logger(), self.realtime_priority)
         if self.mode == 'lockstep':
             self._run_timer = self.create_timer(TIMEOUT_POLL_S, self._on_timeout_poll,
                                                 clock=self._wall)

@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--realtime', action='store_true',
                         help='simulator on a wall timer instead of lock-step; late commands '
                              'are counted and reported (not an error of the run)')
+    parser.add_argument('--rt-priority', type=int, default=10, metavar='P',
+                        help='with --realtime: the SCHED_FIFO priority of the simulator and the '
+                             'controllers (1 to 99), ahead of the recorder and any other '
+                             'process; 0 = normal scheduling. Without the right to it (root, '
+                             'CAP_SYS_NICE or an rtprio limit) the nodes warn and run normally')
     parser.add_argument('--cold', action='store_true',
                         help='do not design before starting the nodes: the first controller '
                              'designs (or loads the stored design), the others wait for it')
@@ -100,6 +105,8 @@ def _run(args: argparse.Namespace) -> int:
         raise BadInput(f'--config: no such file: {args.config}')
     if not args.sample_time > 0:
         raise BadInput(f'--sample-time must be > 0 s, got {args.sample_time}')
+    if not 0 <= args.rt_priority <= 99:
+        raise BadInput(f'--rt-priority must be 0 (none) or 1 to 99, got {args.rt_priority}')
     _check_scenario(args.scenario)
     if args.netns:
         from dnc_mpc_ros.runner.netns import NetnsLab, NetnsUnavailable
@@ -126,7 +133,8 @@ def _run(args: argparse.Namespace) -> int:
             for name, (mode, it) in plan.items():
                 bar.set_postfix_str(name if k is None else f'{name}, k {k:g}')
                 spec = RunSpec(name=name, mode=mode, iterations=it, scenario=scenario,
-                               realtime=args.realtime, out_dir=where, hog=args.hog,
+                               realtime=args.realtime, rt_priority=args.rt_priority,
+                               out_dir=where, hog=args.hog,
                                netns=args.netns, sample_time=args.sample_time,
                                controller_config=(None if args.config is None
                                                   else Path(args.config)),

@@ -33,6 +33,8 @@ from dnc_mpc_ros.nodes.sample_logic import (
     same_model,
 )
 from dnc_mpc_ros.ros_common.clocks import steady_clock
+from dnc_mpc_ros.nodes.deadline import deadline_after_tick
+from dnc_mpc_ros.ros_common import cpu_priority
 from dnc_mpc_ros.ros_common.diagnostics import (
     ERROR,
     OK,
@@ -58,6 +60,7 @@ from dnc_mpc_ros.ros_common.messages import (
 from dnc_mpc_ros.ros_common.params import (
     BOOL,
     DOUBLE,
+    INTEGER,
     STRING,
     declare_parameters,
     descriptor,
@@ -83,8 +86,13 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         "'lockstep' (the simulator waits for the commands) or 'realtime' (a command must be "
         'out by deadline_fraction * Ts after its sample arrived)', STRING)),
     'deadline_fraction': (0.5, descriptor(
-        'realtime: fraction of Ts after the arrival of a sample at which the best plan so far '
-        'is applied', DOUBLE, low=0.05, high=1.0)),
+        'realtime: fraction of Ts after the tick of a sample at which the best plan so far '
+        'is applied (at most Ts - deadline_reserve)', DOUBLE, low=0.05, high=1.0)),
+    'deadline_reserve': (0.014, descriptor(
+        'realtime: wall time kept before the next tick for the command to reach the plant, '
+        's: the deadline is min(deadline_fraction * Ts, Ts - deadline_reserve) after the '
+        'tick, and at once when that is <= 0 (the D&C plan)', DOUBLE, low=0.0, high=10.0)),
+    cpu_priority.PARAMETER: (0, descriptor(cpu_priority.DESCRIPTION, INTEGER)),
     'linear_model_timeout': (60.0, descriptor(
         'wall s to wait for the latched linear model before giving up (exit code 3)', DOUBLE,
         low=0.1, high=3600.0)),
@@ -168,6 +176,8 @@ class ControllerNodeBase(LifecycleNode):
     def _take_parameters(self, p: dict) -> None:
         self.timing = p['timing']
         self.deadline_fraction = float(p['deadline_fraction'])
+        self.deadline_reserve = float(p['deadline_reserve'])
+        self.realtime_priority = int(p[cpu_priority.PARAMETER])
         self.linear_model_timeout = float(p['linear_model_timeout'])
         self.plant_timeout = float(p['plant_timeout'])
         self.activate_timeout = float(p['activate_timeout'])
@@ -445,6 +455,7 @@ class ControllerNodeBase(LifecycleNode):
         return f'design: {ctrl.design.terminal.method}'
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        cpu_priority.take_realtime_priority(self.get_logger(), self.realtime_priority)
         self.commanding = True
         self._active_since = time.monotonic()
         self.get_logger().info(f'active: {self.describe()}')
@@ -453,6 +464,8 @@ class ControllerNodeBase(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.commanding = False
+        if self.realtime_priority > 0:
+            cpu_priority.set_normal_scheduling()
         self.stop_sample()
         self.get_logger().info('inactive: not commanding')
         return super().on_deactivate(state)
@@ -694,7 +707,8 @@ class ControllerNodeBase(LifecycleNode):
             values.update(self.gate.counters())
         if self.ctrl is not None:
             Ts = self.Ts_ns * 1e-9
-            period = self.deadline_fraction * Ts if self.timing == 'realtime' else Ts
+            period = (deadline_after_tick(Ts, self.deadline_fraction, self.deadline_reserve)
+                      if self.timing == 'realtime' else Ts)
             values.update(self.solve_stats.summary_ms('solve_time'))
             values.update(self.latency_stats.summary_ms('latency'))
             values.update(self.latency_stats.margin_ms(period))

@@ -21,9 +21,10 @@ paired by stamp) it publishes exactly one ``wheel/<name>/torque_cmd``
 
 Timing (``timing``): in ``lockstep`` the simulator waits, so a sample may take its time; a
 peer silent for ``peer_timeout`` s degrades that sample to the no-iteration D&C plan. In
-``realtime`` the command must be out by ``deadline_fraction * Ts`` after the sample's tick
-(:class:`~dnc_mpc_ros.nodes.deadline.TickAnchor`: a sample that arrives late gets what is left
-of its budget, so late samples do not run into each other): at that deadline the node
+``realtime`` the command must be out by ``min(deadline_fraction * Ts, Ts -
+deadline_reserve)`` after the sample's tick
+(:class:`~dnc_mpc_ros.nodes.deadline.TickAnchor`: a sample that arrives late gets what is
+left of its budget, so late samples do not run into each other): at that deadline the node
 applies the best plan it has (the latest iterate; the D&C plan if no iteration improved a
 shifted warm start) and never sends nothing (anytime D&C: each iterate
 is feasible, and the paper's switching argument keeps stability).
@@ -200,7 +201,7 @@ class WheelControllerNode(ControllerNodeBase):
                 wait, lambda: self.guarded(self._on_round_timer), clock=self._wall)
             self._round_timer.cancel()
             #: real time: each sample's deadline, counted from its tick
-            self.anchor = TickAnchor(ctrl.lm.Ts, self.deadline_fraction)
+            self.anchor = TickAnchor(ctrl.lm.Ts, self.deadline_fraction, self.deadline_reserve)
         self._subscribe_inputs()
 
     def _sample_publishers(self) -> list:
@@ -237,12 +238,20 @@ class WheelControllerNode(ControllerNodeBase):
         if not self.iterative:
             self._publish(core.step(sample))
             return
-        if self.timing == 'realtime':   # the deadline counts from the sample's tick
-            left = self.anchor.time_left(sample.stamp_ns, arrived)
-            self._round_timer.timer_period_ns = max(int(left * 1e9), 1)
-            self._round_timer.reset()
+        left = (self.anchor.time_left(sample.stamp_ns, arrived)
+                if self.timing == 'realtime' else None)   # from the sample's tick
         U = core.begin_sample(sample)
         self.buffer.begin(sample.stamp_ns)
+        if left is not None and left <= 0:
+            # no time for a round (the deadline passed, or Ts <= deadline_reserve): the D&C
+            # plan at once (in coop too: a shifted plan applied sample after sample would
+            # never solve a QP), and no plan for the peers, who have no time to use it either
+            core.degrade('deadline passed at arrival')
+            self._publish(core.finish())
+            return
+        if left is not None:
+            self._round_timer.timer_period_ns = max(int(left * 1e9), 1)
+            self._round_timer.reset()
         self._publish_plan(U)
         self._advance()
 

@@ -41,6 +41,8 @@ class RunSpec:
     iterations: int
     scenario: str = 'cornering'
     realtime: bool = False
+    #: real time: the SCHED_FIFO priority of the simulator and the controllers (0: none)
+    rt_priority: int = 0
     out_dir: Path = RUNS_DIR
     tolerate_timeouts: bool = False
     hog: bool = False             # a busy-loop process beside the run (a CPU hog)
@@ -91,6 +93,9 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
     py = sys.executable
     timing = 'realtime' if spec.realtime else 'lockstep'
     scheduled = {'envelope': str(spec.envelope)} if spec.envelope else {}
+    # real time: the control path (simulator, controllers) ahead of the recorder and the rest
+    priority = ({'realtime_priority': int(spec.rt_priority)}
+                if spec.realtime and spec.rt_priority > 0 else {})
     # the recorder subscribes /clock (which the simulator waits for) only once it has matched
     # the command publishers: the bag holds every command from sample 0 on
     cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
@@ -99,18 +104,19 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
         controllers = [SPEED_CONTROLLER_NODE]
         cmds[SPEED_CONTROLLER_NODE] = [py, '-m', 'dnc_mpc_ros.nodes.speed_controller',
                                        *_ros_args({'timing': timing, 'use_sim_time': True,
-                                                   **RECORDED}, spec.controller_params)]
+                                                   **RECORDED, **priority},
+                                                  spec.controller_params)]
     elif spec.mode == Mode.CENTRALIZED:
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
                                           *_ros_args({'timing': timing,
                                                       'use_sim_time': True,
-                                                      **RECORDED, **scheduled},
+                                                      **RECORDED, **scheduled, **priority},
                                                      spec.controller_params)]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
         params = {'mode': str(spec.mode), 'timing': timing, 'use_sim_time': True,
-                  **RECORDED, **scheduled}
+                  **RECORDED, **scheduled, **priority}
         if Mode(spec.mode).iterative:
             params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:
@@ -124,7 +130,8 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
                                        # and the simulator never runs far ahead of it
                                        'wait_for_subscribers': 'bag_recorder',
                                        'paced_by': 'bag_recorder',
-                                       'tolerate_timeouts': spec.tolerate_timeouts},
+                                       'tolerate_timeouts': spec.tolerate_timeouts,
+                                       **priority},
                                       spec.sim_params)]
     return cmds
 
