@@ -84,7 +84,7 @@ PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
 TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'timing': ('lockstep', descriptor(
         "'lockstep' (the simulator waits for the commands) or 'realtime' (a command must be "
-        'out by deadline_fraction * Ts after its sample arrived)', STRING)),
+        'out by min(deadline_fraction * Ts, Ts - deadline_reserve) after its tick)', STRING)),
     'deadline_fraction': (0.5, descriptor(
         'realtime: fraction of Ts after the tick of a sample at which the best plan so far '
         'is applied (at most Ts - deadline_reserve)', DOUBLE, low=0.05, high=1.0)),

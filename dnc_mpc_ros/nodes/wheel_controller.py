@@ -194,11 +194,10 @@ class WheelControllerNode(ControllerNodeBase):
             for l, sub in self.plan_subscriptions.items():
                 self.guard.watch(sub, [self.peer_nodes[ifc.WHEELS[l]]])
             self._plan_topics = {l: ifc.plan_topic(ifc.WHEELS[l]) for l in self.core.peers}
-            # one one-shot timer: the real-time deadline, or the lock-step peer timeout
-            wait = (self.deadline_fraction * ctrl.lm.Ts if self.timing == 'realtime'
-                    else self.peer_timeout)
+            # one one-shot timer: the lock-step peer timeout, or the real-time deadline (its
+            # period set per sample from the anchor below)
             self._round_timer = self.create_timer(
-                wait, lambda: self.guarded(self._on_round_timer), clock=self._wall)
+                self.peer_timeout, lambda: self.guarded(self._on_round_timer), clock=self._wall)
             self._round_timer.cancel()
             #: real time: each sample's deadline, counted from its tick
             self.anchor = TickAnchor(ctrl.lm.Ts, self.deadline_fraction, self.deadline_reserve)
