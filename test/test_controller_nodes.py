@@ -47,6 +47,7 @@ from dnc_mpc_ros.ros_common.messages import (
     time_msg,
 )
 from dnc_mpc_ros.ros_common.diagnostics import ERROR
+from dnc_mpc_ros.ros_common.pinned_subscription import gid_hex
 from dnc_mpc_ros.nodes.wheel_controller import WheelControllerNode
 from dnc_mpc_ros.vehicle_control.controller import load_controller_config
 
@@ -174,47 +175,63 @@ def _forged_model_publishers(ros, ctrl, name='forger'):
 
 
 def test_a_forged_linear_model_from_another_node_is_never_designed_on(ros, ctrl):
-    """A full forged model (B negated) from a node that is not vehicle_sim: refused while it
-    is on the topics, reported as an ERROR naming it; the real model is used once it goes."""
+    """A full forged model (B negated) from a node that is not vehicle_sim, published first:
+    refused by its endpoint and reported (ERROR naming it, with its GID), while the genuine
+    model from the pinned vehicle_sim endpoint is designed on, the forger still there."""
     node = wheel_node(ros, ctrl, 'rear_right')
     forger = _forged_model_publishers(ros, ctrl)
+    ros.spin_until(lambda: node.guard.refused >= 5, 5.0, 'the forged model refused')
+    assert node.ctrl is None and node.level() == ERROR
     bus = Bus(ros, ctrl)
     bus.publish_linear_model()
-    ros.spin_until(lambda: node.guard.refused > 0 and node.guard.foreign, 5.0, 'refused')
-    ros.spin_for(0.3)
-    assert not node.ready and node.ctrl is None
-    assert node.level() == ERROR
-    assert any('/forger' in names for names in node.guard.foreign.values())
-    diag = node.guard.status_values()
-    assert '/forger' in diag['foreign_publishers'] and int(diag['refused_messages']) >= 1
-    ros.remove(forger)
-    ros.spin_until(lambda: not node.guard.foreign, 5.0, 'the forger gone (graph refresh)')
-    bus.publish_linear_model()               # the simulator republishes until it starts
-    ros.spin_until(lambda: node.ready, 5.0, 'active with the real model')
+    ros.spin_until(lambda: node.ready, 5.0, 'active with the real model, the forger present')
     np.testing.assert_array_equal(node.ctrl.lm.B_d, ctrl.lm.B_d)
+    assert any('/forger (gid ' in n for names in node.guard.foreign.values() for n in names)
+    diag = node.guard.status_values()
+    assert '/forger (gid ' in diag['foreign_publishers'] and int(diag['refused_messages']) >= 5
+    assert node.guard.pinned(ifc.TOPIC_LM_B) == {
+        '/vehicle_sim': gid_hex(graph_gid(node, ifc.TOPIC_LM_B, 'vehicle_sim'))}
+    ros.remove(forger)
+    ros.spin_until(lambda: not node.guard.foreign, 6.0, 'the forger gone (graph refresh)')
 
 
-def test_a_foreign_state_publisher_is_refused_and_reported(ros, bus, ctrl):
+def graph_gid(node, topic: str, writer: str) -> bytes:
+    """The endpoint GID the graph lists for ``writer``'s publisher on ``topic``."""
+    (info,) = [i for i in node.get_publishers_info_by_topic(topic) if i.node_name == writer]
+    return bytes(info.endpoint_gid)
+
+
+def test_a_foreign_state_publisher_is_refused_and_the_genuine_sample_used(ros, bus, ctrl):
+    """A rogue on /vehicle/velocity publishing the next sample's stamp with another speed just
+    before the simulator: its message is refused by endpoint (ERROR naming it), the genuine
+    one is used: the command is the one of the genuine state, and no sample is lost."""
     node = wheel_node(ros, ctrl, 'front_left')
     bus.connect([node])
     effort = np.array(ctrl.lm.u_ss)
-    bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
+    step = reference(ctrl, DnCMPC(ctrl.design))
+    got = bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
+    assert got[0] == pytest.approx(step(measured(ctrl, 0), effort)[0], abs=1e-9)
     rogue = ros.node('rogue_estimator')
     pub = rogue.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
     ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0, 'rogue matched')
-    before = node.commands_sent
-    bus.publish(measured(ctrl, 1), effort, 2 * TS_NS)     # the real sample: refused as well
-    ros.spin_until(lambda: int(bus.diag.get('wheel_controller/front_left', {}).get(
-        'refused_messages', 0)) >= 1, 5.0, 'foreign publisher reported')
+    for k in (1, 2, 3):
+        forged = TwistStamped()
+        forged.header.stamp = time_msg((k + 1) * TS_NS)
+        forged.twist.linear.x = 30.0
+        pub.publish(forged)
+        x = measured(ctrl, k)
+        got = bus.step(x, effort, (k + 1) * TS_NS, ['front_left'])
+        assert got[0] == pytest.approx(step(x, effort)[0], abs=1e-9)
+    ros.spin_until(lambda: '/rogue_estimator' in bus.diag.get(
+        'wheel_controller/front_left', {}).get('foreign_publishers', ''), 5.0,
+        'foreign writer reported')
     d = bus.diag['wheel_controller/front_left']
-    assert '/rogue_estimator' in d['foreign_publishers'] and int(d['refused_messages']) >= 1
+    assert '(gid ' in d['foreign_publishers'] and int(d['refused_messages']) >= 1
+    assert node.guard.refused_on(ifc.TOPIC_VELOCITY) == 3
     assert d['message'].startswith('foreign publisher on /vehicle/velocity')
-    ros.spin_for(0.3)
-    assert node.commands_sent == before                  # nothing computed from it
+    assert node.gate.counters()['duplicates'] == 0   # the genuine messages never came second
     ros.remove(rogue)
-    ros.spin_until(lambda: not node.guard.foreign, 5.0, 'the rogue gone')
-    bus.step(measured(ctrl, 2), effort, 3 * TS_NS, ['front_left'])
-    assert node.commands_sent == before + 1
+    ros.spin_until(lambda: not node.guard.foreign, 6.0, 'the rogue gone')
 
 
 def test_a_plan_from_a_node_that_is_not_the_peer_is_refused(ros, bus, ctrl):

@@ -376,30 +376,29 @@ class TestNodeInProcess:
         assert rig.node.command_timeout == LONG_TIMEOUT
 
 
-    def test_a_foreign_command_publisher_is_refused_and_its_wheel_held(self, rig):
-        """A second node on front_left's command topic: +400 N m from it after every sample is
-        never applied; the wheel is held at its last legitimate torque (not waited for), the
-        fault is an ERROR naming the rogue, and the wheel is commanded again once it is gone."""
+    def test_a_foreign_command_writer_is_refused_and_the_genuine_commands_applied(self, rig):
+        """A second node on front_left's command topic sends +400 N m for every sample just
+        before the controller: its commands are refused by endpoint, the genuine ones applied
+        (no hold, no wait), the fault an ERROR naming the rogue with its GID."""
         probe, node, ros = rig.probe, rig.node, rig.ros
         probe.step([-101.0, -102.0, 253.0, 254.0])
         rogue = ros.node('rogue')
         pub = rogue.create_publisher(WrenchStamped, ifc.torque_cmd_topic(FL), SAMPLE_QOS)
-        ros.spin_until(lambda: FL in node.tainted_wheels(), 5.0, what='the rogue refused')
+        ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0, what='rogue matched')
         _, before = probe.diag(node)
-        for _ in range(3):
+        for k in range(3):
             stamp = _stamp_ns(probe.wheel_states[-1].header.stamp)
             pub.publish(command_msg(FL, stamp, 400.0))
-            js = probe.step([77.0, -103.0, 255.0, 256.0])     # our FL command refused too
-            assert js.effort[0] == -101.0, 'front_left was not held'
-            np.testing.assert_allclose(js.effort[1:], [-103.0, 255.0, 256.0])
+            js = probe.step([77.0 + k, -103.0, 255.0, 256.0])
+            np.testing.assert_allclose(js.effort, [77.0 + k, -103.0, 255.0, 256.0])
+        assert FL in node.tainted_wheels()
         status, values = probe.diag(node)
         assert status.level == DiagnosticStatus.ERROR and 'front_left' in status.message
-        assert '/rogue' in values['foreign_publishers']
-        assert int(values['refused_commands.front_left']) >= int(
-            before['refused_commands.front_left']) + 3
+        assert '/rogue (gid ' in values['foreign_publishers']
+        assert node.guard.refused_on(ifc.torque_cmd_topic(FL)) == 3
         assert values['timeouts.front_left'] == before['timeouts.front_left']  # never waited
         ros.remove(rogue)
-        ros.spin_until(lambda: not node.tainted_wheels(), 5.0, what='the rogue gone')
+        ros.spin_until(lambda: not node.tainted_wheels(), 6.0, what='the rogue gone')
         js = probe.step([78.0, -104.0, 257.0, 258.0])
         np.testing.assert_allclose(js.effort, [78.0, -104.0, 257.0, 258.0])
         status, values = probe.diag(node)

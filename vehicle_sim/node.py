@@ -236,9 +236,9 @@ class VehicleSimNode(Node):
                                 float(p['diagnostics_period']))
         self._subscribe_commands(p['command_sources'])
         if self.pacing.paced_by:
-            self._progress_sub = self.create_subscription(
-                ClockMsg, ifc.TOPIC_RECORDER_PROGRESS, self._on_recorder_progress, SAMPLE_QOS)
-            self.guard.watch(self._progress_sub, [self.pacing.paced_by])
+            self._progress_sub = self.guard.subscribe(
+                ClockMsg, ifc.TOPIC_RECORDER_PROGRESS, self._on_recorder_progress, SAMPLE_QOS,
+                [self.pacing.paced_by])
         self._ask_controllers()
         self._init_timing()
         self._start_timers()
@@ -290,17 +290,15 @@ class VehicleSimNode(Node):
 
     def _subscribe_commands(self, sources: str) -> None:
         """The torque command topics, each accepted only from its legitimate writers."""
-        self._cmd_subs = {
-            wheel: self.create_subscription(
-                WrenchStamped, ifc.torque_cmd_topic(wheel),
-                lambda msg, wheel=wheel: self._on_command(wheel, msg), SAMPLE_QOS)
-            for wheel in ifc.WHEELS}
-        # one legitimate writer per command topic (see dnc_mpc_ros/ros_common/sources.py)
+        # one legitimate writer per command topic, pinned by endpoint (ros_common/sources.py)
         self.guard = SourceGuard(self, on_change=lambda topic, foreign: self._on_foreign())
         writers = command_writers(sources, self.controllers)
-        for wheel, sub in self._cmd_subs.items():
-            self.guard.watch(sub, writers[wheel])
-        self.refused_commands = dict.fromkeys(ifc.WHEELS, 0)   # samples held: foreign writer
+        self._cmd_subs = {
+            wheel: self.guard.subscribe(
+                WrenchStamped, ifc.torque_cmd_topic(wheel),
+                lambda msg, wheel=wheel: self._on_command(wheel, msg), SAMPLE_QOS,
+                writers[wheel])
+            for wheel in ifc.WHEELS}
 
     def _ask_controllers(self) -> None:
         """Lifecycle-state clients of the controllers that must be active before sample 0."""
@@ -392,7 +390,7 @@ class VehicleSimNode(Node):
             problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
                         (('timed out', ev.timed_out), ('rejected non-finite', ev.rejected),
                          ('clamped', ev.clamped),
-                         ('foreign command publisher, held', self.tainted_wheels()))
+                         ('foreign command writer refused', self.tainted_wheels()))
                         if wheels]
             message = ('; '.join(problems) or 'ok') if self.state != 'waiting' else \
                 'waiting for: ' + ', '.join(self._missing()) if self._missing() else 'starting'
@@ -410,7 +408,8 @@ class VehicleSimNode(Node):
                             else self.samples_published) for p in self._sample_pubs}))
         for wheel in ifc.WHEELS:
             values[f'wrong_stamp.{wheel}'] = self.wrong_stamp[wheel]
-            values[f'refused_commands.{wheel}'] = self.refused_commands[wheel]
+            values[f'refused_commands.{wheel}'] = self.guard.refused_on(
+                self._cmd_subs[wheel].topic_name)
             stats = self.latency[wheel]
             values.update({f'{k}.{wheel}': v for k, v in stats.summary_ms('latency').items()})
             if self.mode == 'realtime':
@@ -421,21 +420,10 @@ class VehicleSimNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def tainted_wheels(self) -> tuple[str, ...]:
-        """Wheels whose command topic has a foreign publisher now."""
+        """Wheels whose command topic has a foreign writer now (refused; the pinned
+        controller's commands go on being applied)."""
         foreign = self.guard.foreign
         return tuple(w for w, sub in self._cmd_subs.items() if sub.topic_name in foreign)
-
-    def _hold_tainted(self) -> None:
-        """A wheel whose command topic has a foreign publisher is held at its previous
-        torque for the current sample (counted), instead of being waited for or driven by
-        the forged commands."""
-        if self.state != 'running':
-            return
-        for wheel in self.tainted_wheels():
-            if wheel in self.core.missing_commands():
-                i = ifc.WHEELS.index(wheel)
-                self.core.accept_command(wheel, float(self.core.held[i]), self.core.k)
-                self.refused_commands[wheel] += 1
 
     def _on_foreign(self) -> None:
         """A command topic got or lost a foreign publisher: say so at once."""
@@ -448,11 +436,6 @@ class VehicleSimNode(Node):
             # the integrated sample is held back for the recorder: nobody has seen it, so a
             # command now is for an earlier sample
             self.wrong_stamp[wheel] += 1
-            return
-        if not self.guard.allows(self._cmd_subs[wheel]):
-            self._hold_tainted()
-            if self.mode == 'lockstep' and self.core.all_commands_in():
-                self._step()
             return
         stamp_ns, value = command_of(msg)
         k = self.core.k
@@ -591,7 +574,6 @@ class VehicleSimNode(Node):
         if self.pacing.held is not None:
             self._release_paced()
             return
-        self._hold_tainted()
         if self.core.all_commands_in():
             self._step()
             return
@@ -617,7 +599,6 @@ class VehicleSimNode(Node):
         if self.state != 'running':
             return
         tick_at = time.monotonic()
-        self._hold_tainted()
         t0 = time.perf_counter()
         try:
             out = self.core.advance()
@@ -638,8 +619,6 @@ class VehicleSimNode(Node):
         self._emit(out, tick_at)
 
     def _on_recorder_progress(self, msg: ClockMsg) -> None:
-        if not self.guard.allows(self._progress_sub):
-            return
         pacing = self.pacing
         pacing.recorded(stamp_to_ns(msg.clock) // self._ts_ns)
         if pacing.held is not None:
@@ -730,6 +709,14 @@ class VehicleSimNode(Node):
             if left <= 0.0 or not p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
                 break
         self.context.try_shutdown()
+
+    def destroy_node(self) -> None:
+        """The guarded subscriptions (waitables, which rclpy does not destroy with the node)
+        go with the node."""
+        guard = getattr(self, 'guard', None)
+        if guard is not None:
+            guard.destroy()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

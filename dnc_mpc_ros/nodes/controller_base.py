@@ -203,7 +203,6 @@ class ControllerNodeBase(LifecycleNode):
         self.internal_errors = 0         # unexpected exceptions in a per-sample callback
         self.rejected_models = 0
         self.model_mismatch: set[str] = set()   # linear-model topics that differ from the design
-        self._lm_unverified: dict[str, Float64MultiArray] = {}   # refused: publisher unnamed
         self.last_result: CommandResult | None = None
         self.plant_lost = False
         self.plant_losses = 0
@@ -218,11 +217,11 @@ class ControllerNodeBase(LifecycleNode):
         self._problem = ''               # the current fault, for diagnostics
 
     def _subscribe_linear_model(self) -> None:
-        self._lm_subs = {topic: self.create_subscription(
+        # latched, sent once: a model that comes before the graph names its writer is kept
+        self._lm_subs = {topic: self.guard.subscribe(
             Float64MultiArray, topic, lambda msg, t=topic: self._on_linear_model(t, msg),
-            LATCHED_QOS) for topic in LINEAR_MODEL_SHAPES}
-        for sub in self._lm_subs.values():
-            self.guard.watch(sub, [self.plant_node])
+            LATCHED_QOS, [self.plant_node], keep_unverified=True)
+            for topic in LINEAR_MODEL_SHAPES}
 
     def _follow_clock(self) -> None:
         """The simulation clock (the reference of the gate's "from the future" check): the
@@ -230,9 +229,9 @@ class ControllerNodeBase(LifecycleNode):
         the launch file set it), else a /clock subscription of its own; one either way."""
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         #: the /clock subscription (None with use_sim_time: rclpy's own clock follows /clock)
-        self.clock_subscription = None if self._sim_time else self.create_subscription(
+        self.clock_subscription = None if self._sim_time else self.guard.subscribe(
             ClockMsg, ifc.TOPIC_CLOCK, lambda msg: self._observe_clock(stamp_to_ns(msg.clock)),
-            CLOCK_SUB_QOS)
+            CLOCK_SUB_QOS, [self.plant_node])
 
     def _start_timers(self) -> None:
         self._t_start = time.monotonic()
@@ -273,10 +272,7 @@ class ControllerNodeBase(LifecycleNode):
         if self.ctrl is not None:
             self._wait_timer.cancel()
             return
-        for topic, msg in list(self._lm_unverified.items()):
-            if self.guard.settled() and topic not in self.guard.foreign:
-                del self._lm_unverified[topic]
-                self._on_linear_model(topic, msg, checked=True)
+        self.guard.refresh()   # delivers a kept model whose writer the graph now names
         now = time.monotonic()
         if now - self._t_start > self.linear_model_timeout:
             missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
@@ -285,20 +281,8 @@ class ControllerNodeBase(LifecycleNode):
         elif now - self._last_wait_log >= WAIT_LOG_PERIOD_S:
             self._log_waiting()
 
-    def _on_linear_model(self, topic: str, msg: Float64MultiArray,
-                         checked: bool = False) -> None:
-        if not checked and not self.guard.allows(self._lm_subs[topic]):
-            self._lm.pop(topic, None)
-            if topic in self.guard.foreign:
-                # a forged model and the real one cannot be told apart: wait until the
-                # foreign publisher is gone (the simulator republishes until it starts)
-                self._lm_unverified.pop(topic, None)
-            else:
-                # its publisher is not named in the graph yet (a node that restarted while
-                # the run goes on gets the latched model once, before its graph knows
-                # vehicle_sim): kept, and taken once the graph names the publisher
-                self._lm_unverified[topic] = msg
-            return
+    def _on_linear_model(self, topic: str, msg: Float64MultiArray) -> None:
+        """A model from the pinned simulator endpoint (the guard refused any other)."""
         if self.exit_code:
             return  # failed for good
         if self.ctrl is not None:
@@ -521,15 +505,13 @@ class ControllerNodeBase(LifecycleNode):
 
     def _subscribe_inputs(self) -> None:
         topics = self.input_topics
-        self._input_subs = [self.create_subscription(
-            INPUT_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos)
-            for t in topics]
+        self._input_subs = [self.guard.subscribe(
+            INPUT_TYPES[t], t, lambda msg, t=t: self._on_state(t, msg), self.state_qos,
+            [self.plant_node]) for t in topics]
         self._input_sub_of = dict(zip(topics, self._input_subs))
-        for sub in self._input_subs:
-            self.guard.watch(sub, [self.plant_node])
 
     def _on_foreign(self) -> None:
-        """An input topic got or lost a foreign publisher: say so at once."""
+        """An input topic got or lost a foreign writer: say so at once."""
         self.publish_diagnostics(force=True)
 
     def _observe_clock(self, ns: int) -> None:
@@ -547,8 +529,6 @@ class ControllerNodeBase(LifecycleNode):
         """The simulator restarted: forget per-run state (subclasses add theirs)."""
 
     def _on_state(self, topic: str, msg) -> None:
-        if not self.guard.allows(self._input_sub_of[topic]):
-            return   # refused (counted): the sample goes unanswered, the plant holds
         now = time.monotonic()
         self._last_state_at = now
         if self.plant_lost:
@@ -724,7 +704,11 @@ class ControllerNodeBase(LifecycleNode):
     def destroy_node(self) -> None:
         """Destroy the node and its lifecycle state machine: rclpy's LifecycleNode (Jazzy)
         does not destroy the latter, which holds the node handle, so the node would stay in
-        the ROS graph (and its endpoints on the wire) until the process ends."""
+        the ROS graph (and its endpoints on the wire) until the process ends. The guarded
+        subscriptions (waitables, which rclpy does not destroy with the node) go first."""
+        guard = getattr(self, 'guard', None)
+        if guard is not None:
+            guard.destroy()
         super().destroy_node()
         machine = getattr(self, '_state_machine', None)
         if machine is not None:

@@ -94,9 +94,9 @@ class SpeedControllerNode(ControllerNodeBase):
         self._pub_cmd = [self.create_lifecycle_publisher(WrenchStamped, ifc.torque_cmd_topic(w),
                                                          PUBLISH_QOS) for w in ifc.WHEELS]
         self._cmd_msgs = [CommandMessage(w) for w in ifc.WHEELS]
-        self._request_sub = self.create_subscription(
-            TwistStamped, ifc.TOPIC_SPEED_REQUEST, self._on_request, self.state_qos)
-        self.guard.watch(self._request_sub, [self.plant_node])
+        self._request_sub = self.guard.subscribe(
+            TwistStamped, ifc.TOPIC_SPEED_REQUEST, self._on_request, self.state_qos,
+            [self.plant_node])
         self._subscribe_inputs()
 
     def _sample_publishers(self) -> list:
@@ -106,8 +106,6 @@ class SpeedControllerNode(ControllerNodeBase):
         return list(self._input_subs) + [self._request_sub]
 
     def _on_request(self, msg: TwistStamped) -> None:
-        if not self.guard.allows(self._request_sub):
-            return
         try:
             stamp, v = speed_request_of(msg)
         except InputRejected as exc:

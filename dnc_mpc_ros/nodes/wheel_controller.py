@@ -185,14 +185,12 @@ class WheelControllerNode(ControllerNodeBase):
             self._plan_out = PlanMessage(self.wheel, self.N, self.Ts_ns)
             # raw: the plans are read from their bytes (messages.plan_of_raw), not rebuilt as
             # Python objects point by point
-            self._plan_subs = [self.create_subscription(
+            self._plan_subs = [self.guard.subscribe(
                 JointTrajectory, ifc.plan_topic(ifc.WHEELS[l]),
                 lambda raw, l=l: self.guarded(self._on_peer_plan, l, raw), SAMPLE_QOS,
-                raw=True) for l in self.core.peers]
+                [self.peer_nodes[ifc.WHEELS[l]]], raw=True) for l in self.core.peers]
             #: peer -> the subscription of its plan topic
             self.plan_subscriptions = dict(zip(self.core.peers, self._plan_subs))
-            for l, sub in self.plan_subscriptions.items():
-                self.guard.watch(sub, [self.peer_nodes[ifc.WHEELS[l]]])
             self._plan_topics = {l: ifc.plan_topic(ifc.WHEELS[l]) for l in self.core.peers}
             # one one-shot timer: the lock-step peer timeout, or the real-time deadline (its
             # period set per sample from the anchor below)
@@ -317,8 +315,8 @@ class WheelControllerNode(ControllerNodeBase):
             self._round_timer.reset()
 
     def _on_peer_plan(self, l: int, raw: bytes) -> None:
-        if not self.commanding or not self.guard.allows(self.plan_subscriptions[l]):
-            return   # refused plans are missing ones: the round times out, degrades
+        if not self.commanding:
+            return
         peer = ifc.WHEELS[l]
         topic = self._plan_topics[l]
         try:
