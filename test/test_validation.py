@@ -2,9 +2,11 @@
 error naming the argument; a solver failure is an error or a fallback that says so."""
 import numpy as np
 import pytest
+import yaml
 
 from dnc_mpc_ros.core.design import DnCDesign
-from dnc_mpc_ros.errors import ModelError
+from dnc_mpc_ros.core.terminal import design_terminal, terminal_gains
+from dnc_mpc_ros.errors import ConfigError, ModelError
 from dnc_mpc_ros.core.invariant import (Polytope, check_ball_invariance,
                                         check_polytope_invariance, maximal_invariant_set)
 from dnc_mpc_ros.core.model import DistributedProblem
@@ -14,6 +16,7 @@ from dnc_mpc_ros.core.solvers import (NONFINITE, CentralizedMPC, CentralizedQP,
                                       make_strategy, solve_sample)
 from dnc_mpc_ros.core.transform import Reformulation, block_offsets
 from dnc_mpc_ros.examples.academic import load_academic
+from dnc_mpc_ros.paths import config_file
 
 
 @pytest.fixture(scope='module')
@@ -192,6 +195,45 @@ def test_short_QL_list_names_Q_L():
     _raises('Q_L', DnCDesign.build, p, [1.0], [1.0, 1.0])
     _raises('R_L', DnCDesign.build, p, [1.0, 1.0], [1.0, 1.0, 1.0])
     _raises('problem', DnCDesign.build, object(), [1.0], [1.0])
+
+
+def test_terminal_gains_needs_one_weight_per_virtual_subsystem():
+    """terminal_gains (and design_terminal, which has no count check of its own) refuses
+    one weight too few or too many, naming the list and both counts; M weights pass."""
+    p = _problem()
+    r = Reformulation.of(p)
+    ok = [1.0, 1.0]
+    for field, QL, RL in (('Q_L', [1.0], ok), ('Q_L', [1.0] * 3, ok),
+                          ('R_L', ok, [1.0]), ('R_L', ok, [1.0] * 3)):
+        err = _raises(field, terminal_gains, r, QL, RL)
+        assert isinstance(err, ValueError)
+        given = len(QL) if field == 'Q_L' else len(RL)
+        assert f'({p.M}), got {given}' in str(err)
+        _raises(field, design_terminal, p, r, QL, RL)
+    _raises('Q_L', terminal_gains, r, 1.0, ok)
+    assert len(terminal_gains(r, ok, ok)) == p.M
+
+
+@pytest.mark.parametrize('key', ['Q_L', 'R_L'])
+def test_academic_config_needs_one_terminal_weight_per_subsystem(tmp_path, key):
+    """A list of Q_L or R_L one weight short or one too long is refused at load, naming the
+    key, the file and both counts; the shipped count loads."""
+    with open(config_file('academic.yaml'), encoding='utf-8') as fh:
+        cfg = yaml.safe_load(fh)
+    M = len(cfg['A'])
+    weights = cfg[key]
+    for count in (M - 1, M + 1):
+        cfg[key] = (weights * 2)[:count]
+        path = tmp_path / f'{count}.yaml'
+        path.write_text(yaml.safe_dump(cfg), encoding='utf-8')
+        with pytest.raises(ConfigError) as info:
+            load_academic(path)
+        assert info.value.field == key
+        assert f'({M}) in {path}, got {count}' in str(info.value)
+    cfg[key] = weights
+    path = tmp_path / 'ok.yaml'
+    path.write_text(yaml.safe_dump(cfg), encoding='utf-8')
+    assert len(getattr(load_academic(path), key.replace('_', ''))) == M
 
 
 # ------------------------------------------------------------------ transform, prediction, sets

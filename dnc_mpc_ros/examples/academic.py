@@ -51,7 +51,10 @@ def iterations_label(p: int) -> str:
 
 
 def load_academic(path: str | Path | None = None) -> AcademicExample:
-    """Read ``config/academic.yaml`` (or ``path``) into an :class:`AcademicExample`."""
+    """Read ``config/academic.yaml`` (or ``path``) into an :class:`AcademicExample`.
+
+    ConfigError naming the key when one is missing, or when ``Q_L`` or ``R_L`` is not a list
+    of one weight per subsystem (as many as ``A`` has rows)."""
     path = Path(path) if path is not None else config_file('academic.yaml')
     with open(path, encoding='utf-8') as fh:
         cfg = yaml.safe_load(fh)
@@ -60,6 +63,11 @@ def load_academic(path: str | Path | None = None) -> AcademicExample:
         if key not in cfg:
             raise ConfigError(key, f'missing from {path}')
     M = len(cfg['A'])
+    for key in ('Q_L', 'R_L'):
+        if not isinstance(cfg[key], list) or len(cfg[key]) != M:
+            got = len(cfg[key]) if isinstance(cfg[key], list) else repr(cfg[key])
+            raise ConfigError(key, f'needs one weight per virtual subsystem ({M}) in {path}, '
+                                   f'got {got}')
     I2, E2 = np.eye(2), np.ones((2, 2))
     ident = np.asarray(cfg['Q1_blocks']['identity'], dtype=float)
     ones = np.asarray(cfg['Q1_blocks']['ones'], dtype=float)
@@ -71,7 +79,7 @@ def load_academic(path: str | Path | None = None) -> AcademicExample:
         u_lower=[[v] for v in cfg['u_lower']], u_upper=[[v] for v in cfg['u_upper']],
         N=int(cfg['horizon']))
     td = cfg.get('terminal_design', {})
-    return AcademicExample(problem=problem, QL=tuple(cfg['Q_L'][:M]), RL=tuple(cfg['R_L'][:M]),
+    return AcademicExample(problem=problem, QL=tuple(cfg['Q_L']), RL=tuple(cfg['R_L']),
                            method=td.get('method', 'lmi'),
                            objective=td.get('objective', 'closest'),
                            experiments=cfg.get('experiments', {}))

@@ -27,7 +27,21 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
 
 
 def terminal_gains(reform: Reformulation, QL: Sequence, RL: Sequence) -> tuple[np.ndarray, ...]:
-    """``K_j`` by LQR on each virtual subsystem ``(Abar_j, Btilde_j)`` with ``(Q_Lj, R_Lj)``."""
+    """``K_j`` by LQR on each virtual subsystem ``(Abar_j, Btilde_j)`` with ``(Q_Lj, R_Lj)``.
+
+    ``QL`` and ``RL`` hold one weight per virtual subsystem (``reform.M``): a matrix, or a
+    scalar for that multiple of the identity. ModelError (a ValueError) naming ``Q_L`` or
+    ``R_L`` when one is not a sequence of ``reform.M`` weights, or a weight has the wrong
+    shape or definiteness."""
+    for name, seq in (('Q_L', QL), ('R_L', RL)):
+        try:
+            count = len(seq)
+        except TypeError as exc:
+            raise ModelError(name, f'must be a sequence of {reform.M} weights, one per '
+                                   f'virtual subsystem, got {type(seq).__name__}') from exc
+        if count != reform.M:
+            raise ModelError(name, f'needs one weight per virtual subsystem ({reform.M}), '
+                                   f'got {count}')
     gains = []
     for j in range(reform.M):
         n_j, m_j = reform.Btilde[j].shape
