@@ -31,9 +31,11 @@ from types import TracebackType
 from typing import Self, TypeVar
 
 import rclpy
+from rcl_interfaces.msg import Log
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 N = TypeVar('N', bound=Node)
 
@@ -134,6 +136,35 @@ def _finish_node(node: Node) -> None:
             hook()
     finally:
         node.destroy_node()
+
+
+class RosoutLog:
+    """Every ``/rosout`` line in the harness's domain, kept by a helper node: a node's log
+    as other processes see it (level, logger name, text)."""
+
+    #: as rcl publishes /rosout: reliable and transient local, so a late reader gets the past
+    QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    def __init__(self, harness: RosHarness, name: str = 'rosout_reader') -> None:
+        self.harness = harness
+        self.lines: list[Log] = []
+        self.node = harness.node(name)
+        self.node.create_subscription(Log, '/rosout', self.lines.append, self.QOS)
+
+    def texts(self, logger: str, level: int = Log.WARN) -> list[str]:
+        """The texts logged so far by ``logger`` (a node's logger name) at ``level``."""
+        return [m.msg for m in self.lines if m.name == logger and m.level == level]
+
+    def wait_for(self, logger: str, *words: str, level: int = Log.WARN,
+                 timeout: float = 5.0) -> str:
+        """Spin until ``logger`` has logged a line at ``level`` holding every one of
+        ``words``; that line (TimeoutError naming them otherwise)."""
+        def found() -> list[str]:
+            return [t for t in self.texts(logger, level) if all(w in t for w in words)]
+        self.harness.spin_until(lambda: bool(found()), timeout,
+                                what=f'a {logger} log line at level {level} with {words}')
+        return found()[0]
 
 
 def wait_for_subscribers(harness: RosHarness, publishers: Sequence, count: int = 1,

@@ -33,7 +33,7 @@ from dnc_mpc_ros.ros_common.messages import (
     labels_of,
     msg_to_array,
 )
-from ros_helpers import REPO_ROOT, NodeProcess, RosHarness
+from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, RosoutLog
 from vehicle_sim.scenario import load_scenario, scenario_from_mapping
 from vehicle_sim.simulator import (
     CMD_CLAMPED,
@@ -371,9 +371,13 @@ class TestNodeInProcess:
         np.testing.assert_allclose(js.effort, [5.0, 6.0, 7.0, 8.0])
 
     def test_safety_parameters_are_read_only(self, rig):
+        """Refused, and logged at WARN with the value asked (log_refused_parameter_changes)."""
+        log = RosoutLog(rig.ros)
         (result,) = rig.node.set_parameters([Parameter('command_timeout', value=0.001)])
         assert not result.successful and 'read-only' in result.reason
         assert rig.node.command_timeout == LONG_TIMEOUT
+        log.wait_for(rig.node.get_logger().name, "'command_timeout' = 0.001 (double)",
+                     'read-only parameter')
 
 
     def test_a_foreign_command_publisher_is_refused_and_its_wheel_held(self, rig):

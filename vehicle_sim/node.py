@@ -96,6 +96,7 @@ from dnc_mpc_ros.ros_common.params import (
     STRING_ARRAY,
     declare_parameters,
     descriptor,
+    log_refused_parameter_changes,
     one_of,
 )
 from dnc_mpc_ros.ros_common.ros_main import EXIT_OK, run_node
@@ -224,6 +225,7 @@ class VehicleSimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        log_refused_parameter_changes(self)
         p = declare_parameters(self, PARAMETERS)
         self._take_parameters(p)
         self.core = core_from_parameters(p)

@@ -46,6 +46,7 @@ from dnc_mpc_ros.ros_common.clocks import steady_clock
 from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, qos_profile
 from dnc_mpc_ros.ros_common.params import (
     descriptor,
+    log_refused_parameter_changes,
 )
 from dnc_mpc_ros.ros_common.ros_main import run_node
 
@@ -119,6 +120,7 @@ class BagRecorderNode(Node):
                 message names the parameter and value.
         """
         super().__init__(NODE_NAME, **node_kwargs)
+        log_refused_parameter_changes(self)
         output, names, clock_best_effort, flush_interval = self._declare_parameters()
         self._init_state()
         # Contract name -> fully qualified name (namespace and remapping applied).

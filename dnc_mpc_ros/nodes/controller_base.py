@@ -64,6 +64,7 @@ from dnc_mpc_ros.ros_common.params import (
     STRING,
     declare_parameters,
     descriptor,
+    log_refused_parameter_changes,
     one_of,
     parameter_type,
 )
@@ -148,6 +149,7 @@ class ControllerNodeBase(LifecycleNode):
     def __init__(self, node_name: str, controller: VehicleController | None = None,
                  **kwargs) -> None:
         super().__init__(node_name, **kwargs)
+        log_refused_parameter_changes(self)
         try:
             p = self._declare_parameters()
         except BaseException:
