@@ -386,6 +386,13 @@ class SourceGuard:
         state = self._state(topic)
         return {} if state is None else {n: gid_hex(g) for n, g in state.pins.items()}
 
+    def refusals(self, topic: str) -> dict[str, tuple[str, str, int]]:
+        """The writers refused on ``topic`` (still remembered): GID (dotted hex) -> (node,
+        reason, messages refused)."""
+        state = self._state(topic)
+        return {} if state is None else {gid_hex(g): (w.name, w.reason, w.count)
+                                         for g, w in state.writers.items()}
+
     @property
     def refused(self) -> int:
         """Messages refused so far, all topics."""
