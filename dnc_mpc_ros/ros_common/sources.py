@@ -166,12 +166,17 @@ class SourceGuard:
             state.heard[gid] = now
             return True
         known = state.writers.get(gid)
-        if known is not None and now - known.checked < RECHECK_S:
+        if known is None or known.reason == UNVERIFIED:
+            # asked again at every message, waiting only for the first: the graph names a
+            # legitimate writer a moment after its first messages (a restart mid-run)
+            return self._judge(topic, state, gid, now, wait=known is None)
+        if now - known.checked < RECHECK_S:
             return self._refuse(topic, state, gid, known.name, known.reason, now)
         return self._judge(topic, state, gid, now)
 
-    def _judge(self, topic: str, state: _TopicState, gid: bytes, now: float) -> bool:
-        infos = self._graph(topic, gid)
+    def _judge(self, topic: str, state: _TopicState, gid: bytes, now: float,
+               wait: bool = True) -> bool:
+        infos = self._graph(topic, gid if wait else None)
         info = next((i for i in infos if bytes(i.endpoint_gid)[:GID_SIZE] == gid), None)
         if info is None or info.node_name == UNKNOWN_NODE:
             seen = state.writers.get(gid)
@@ -262,14 +267,14 @@ class SourceGuard:
         endpoints unpinned, and each expected writer the graph lists is pinned (read now;
         foreign writers are refused, not waited for)."""
         ok = True
-        for topic, state in self._topics.items():
+        for topic, state in list(self._topics.items()):   # a delivery may subscribe more
             ok &= self._survey(topic, state, pin=True)
         return ok
 
     def refresh(self) -> None:
         """Read the graph again for every watched topic: foreign writers that came (reported
         at ERROR before they send) or went."""
-        for topic, state in self._topics.items():
+        for topic, state in list(self._topics.items()):   # a delivery may subscribe more
             self._survey(topic, state, pin=False)
 
     def _survey(self, topic: str, state: _TopicState, pin: bool) -> bool:
