@@ -63,15 +63,16 @@ def test_gate_pairs_by_stamp_exactly_in_any_order():
     assert (s2.stamp_ns, s2.V, s2.beta, s2.yaw_rate, s2.index) == (2 * TS_NS, 12.0, 0.02, 0.8, 1)
     assert s2.wheel_speeds == WS[0] and s2.efforts == WS[1]
     assert g.counters() == {'samples': 2, 'stale': 0, 'duplicates': 0, 'future': 0,
-                            'incomplete': 0, 'off_grid': 0, 'rejected_inputs': 0}
+                            'incomplete': 0, 'off_grid': 0, 'rejected_inputs': 0,
+                            'input_conflicts': 0, 'replaced_rejected': 0}
 
 
 def test_gate_ignores_duplicates_replays_future_and_floods():
     g = SampleGate(sample_time_ns=TS_NS)
     g.observe_clock(TS_NS)
     assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None
-    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 99.0) is None          # duplicate: first wins
-    assert g.duplicates == 1
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None          # the same again
+    assert g.duplicates == 1 and g.conflicts == 0
     (s,) = _offer_all(g, TS_NS, order=ifc.STATE_TOPICS[1:])
     assert s.V == 11.0
     assert _offer_all(g, TS_NS) == [] and g.stale == 4               # the whole set replayed
@@ -85,6 +86,41 @@ def test_gate_ignores_duplicates_replays_future_and_floods():
     assert len(g.pending_stamps) <= 8    # bounded, and nothing older survives a release
     assert all(t > 2 * TS_NS for t in g.pending_stamps)
     assert g.samples == 2
+
+
+def test_two_different_messages_for_one_stamp_are_a_conflict_never_the_first_kept():
+    g = SampleGate(sample_time_ns=TS_NS)
+    g.observe_clock(2 * TS_NS)
+    assert g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, WS) is None
+    other = (WS[0], (-200.0, -230.0, 340.0, 351.0))              # one effort differs
+    assert g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, other) is None
+    assert g.offer(ifc.TOPIC_WHEEL_STATES, TS_NS, WS) is None     # a third: nothing undone
+    (s,) = _offer_all(g, TS_NS, order=ifc.STATE_TOPICS[:3])
+    assert not s.ok and s.stamp_ns == TS_NS
+    assert any(r.startswith('integrity conflict') and 'wheel_states' in r for r in s.rejected)
+    assert (g.conflicts, g.duplicates, g.rejected_inputs) == (1, 1, 0)
+    (s,) = _offer_all(g, 2 * TS_NS)                               # the next sample: normal
+    assert s.ok and s.V == 11.0
+    assert g.offer(ifc.TOPIC_YAW_RATE, 2 * TS_NS, 0.7) is None     # answered: the same, stale
+    assert g.conflicts == 1
+    assert g.offer(ifc.TOPIC_YAW_RATE, 2 * TS_NS, 0.9) is None     # answered: different
+    assert g.conflicts == 2 and 'already answered' in g.last_conflict and g.stale == 2
+
+
+def test_a_rejected_message_never_keeps_the_valid_one_out():
+    g = SampleGate(sample_time_ns=TS_NS, plausibility=None)
+    g.observe_clock(2 * TS_NS)
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, None, 'velocity: not finite') is None
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, 11.0) is None      # valid: takes the slot
+    assert g.offer(ifc.TOPIC_VELOCITY, TS_NS, None, 'velocity: not finite') is None
+    (s,) = _offer_all(g, TS_NS, order=ifc.STATE_TOPICS[1:])
+    assert s.ok and s.V == 11.0
+    assert (g.rejected_inputs, g.replaced_rejected, g.duplicates, g.conflicts) == (1, 1, 1, 0)
+    # two rejected ones: the set stays rejected
+    assert g.offer(ifc.TOPIC_VELOCITY, 2 * TS_NS, None, 'velocity: not finite') is None
+    assert g.offer(ifc.TOPIC_VELOCITY, 2 * TS_NS, None, 'velocity: stamp') is None
+    (s,) = _offer_all(g, 2 * TS_NS, order=ifc.STATE_TOPICS[1:])
+    assert not s.ok and s.rejected == ('velocity: not finite',)
 
 
 def test_gate_drops_a_set_whose_member_was_lost_and_resets_on_a_new_run():

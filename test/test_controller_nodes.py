@@ -302,7 +302,7 @@ def test_samples_are_paired_by_stamp_under_duplicates_replays_and_floods(ros, bu
     effort = np.array(ctrl.lm.u_ss)
     bus.publish(xa, effort, TS_NS, topics=('v', 'beta', 'r'))     # wheel_states delayed
     bus.publish(xb, effort, 2 * TS_NS, topics=('v', 'beta'))      # the next sample begins
-    bus.publish(xb * 0 + 5.0, effort, TS_NS, topics=('v',), clock=False)   # duplicate V of a
+    bus.publish(xa, effort, TS_NS, topics=('v',), clock=False)    # V of a again, the same
     ros.spin_until(lambda: node.gate.duplicates == 1, 5.0, 'duplicate counted')
     assert bus.n_cmds(['front_right']) == [0]
     bus.publish(xa, effort, TS_NS, topics=('ws',), clock=False)    # a completes: xa exactly
@@ -319,6 +319,32 @@ def test_samples_are_paired_by_stamp_under_duplicates_replays_and_floods(ros, bu
     assert bus.cmd_stamps['front_right'] == [TS_NS, 2 * TS_NS]
     assert bus.cmds['front_right'][1] == pytest.approx(ref(xb, effort)[1], abs=1e-9)
     assert node.gate.stale == 4 and node.gate.future == 8 and node.gate.duplicates == 1
+
+
+def test_a_different_second_message_for_a_stamp_is_a_conflict_answered_as_missing(
+        ros, bus, ctrl):
+    """V of sample a twice with different values from the pinned writer: an integrity
+    conflict (ERROR, counted); a is answered as a missing sample (the held command), never
+    with the first V; the next sample is normal."""
+    node = wheel_node(ros, ctrl, 'front_left')
+    bus.connect([node])
+    ref = reference(ctrl, DnCMPC(ctrl.design))
+    x0, xa, xb = measured(ctrl, 0), measured(ctrl, 1), measured(ctrl, 2)
+    effort = np.array(ctrl.lm.u_ss)
+    bus.step(x0, effort, TS_NS, ['front_left'])
+    core = WheelControllerCore(ctrl, 'front_left', 'dnc')     # the node's rules, offline
+    core.step(sample_of(x0, effort, TS_NS))
+    held = core.hold(Sample(index=1, stamp_ns=2 * TS_NS, rejected=('x',))).commands[0]
+    bus.publish(xa, effort, 2 * TS_NS, topics=('v', 'beta', 'r'))
+    bus.publish(xa + 0.5, effort, 2 * TS_NS, topics=('v',), clock=False)   # V differs
+    ros.spin_until(lambda: node.gate.conflicts == 1, 5.0, 'conflict counted')
+    bus.publish(xa, effort, 2 * TS_NS, topics=('ws',), clock=False)
+    ros.spin_until(lambda: bus.n_cmds(['front_left']) == [2], 5.0, 'a answered')
+    assert bus.cmds['front_left'][1] == pytest.approx(held, abs=1e-9)
+    assert bus.cmds['front_left'][1] != pytest.approx(ref(xa, effort)[0], abs=1e-6)
+    assert node.gate.counters()['input_conflicts'] == 1
+    got = bus.step(xb, effort, 3 * TS_NS, ['front_left'])
+    assert np.isfinite(got[0]) and bus.cmd_stamps['front_left'][-1] == 3 * TS_NS
 
 
 def test_a_lost_message_never_pairs_with_the_next_sample(ros, bus, ctrl):

@@ -83,7 +83,7 @@ def test_child_process_pairs_by_stamp_and_a_rejected_member_costs_one_sample(ros
         effort = np.array(ctrl.lm.u_ss)
         xa, xb = measured(ctrl, 1), measured(ctrl, 2)
         bus.publish(xa, effort, TS_NS)
-        bus.publish(xa * 0 + 3.0, effort, TS_NS, topics=('v',), clock=False)   # duplicate
+        bus.publish(xa, effort, TS_NS, topics=('v',), clock=False)   # duplicate (the same)
         ros.spin_until(lambda: bus.n_cmds(['rear_left']) == [1], 10.0, 'command of a')
         bus.publish(xa, effort, TS_NS, clock=False)                            # replayed
         for _ in range(5):

@@ -72,7 +72,7 @@ def test_every_kind_of_refusal_is_one_warn_line_with_name_value_and_reason(ros):
     assert all(t.startswith('refused parameter change ') for t in warned), warned
 
 
-def _nodes(tmp_path):
+def _node_factories(tmp_path):
     """Each node executable's class, built with defaults (controllers wait for a model)."""
     return {
         'wheel_controller': lambda ctx: WheelControllerNode('front_left', context=ctx),
@@ -87,7 +87,7 @@ def _nodes(tmp_path):
                                   'speed_controller', 'bag_recorder'])
 def test_a_node_logs_a_read_only_change_refused_in_process_and_by_service(ros, tmp_path, kind):
     """The simulator's case is in test_vehicle_sim_node.py (its node is shared there)."""
-    node = ros.add(_nodes(tmp_path)[kind](ros.context))
+    node = ros.add(_node_factories(tmp_path)[kind](ros.context))
     log = RosoutLog(ros)
     name = node.get_logger().name
     param = 'diagnostics_period' if kind != 'bag_recorder' else 'flush_interval'

@@ -37,6 +37,7 @@ from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, RosoutLog
 from vehicle_sim.scenario import load_scenario, scenario_from_mapping
 from vehicle_sim.simulator import (
     CMD_CLAMPED,
+    CMD_CONFLICT,
     CMD_OK,
     CMD_REJECTED,
     CMD_STALE,
@@ -102,6 +103,26 @@ def test_core_missing_command_holds_that_wheels_previous_one():
     np.testing.assert_allclose(out.applied_torques, [-100.0, -110.0, 300.0, 350.0])
     assert core.timeouts == {FL: 0, FR: 0, RL: 0, RR: 1}
     assert core.last_events.timed_out == (RR,)
+
+
+def test_two_different_commands_for_one_sample_are_a_conflict_and_the_wheel_held():
+    core = SimulatorCore(scenario=_short_scenario())
+    u_ss = np.array(core.linear_model().u_ss)
+    assert core.accept_command(FL, 100.0, 0) == CMD_OK
+    assert core.accept_command(FL, 100.0, 0) == CMD_OK            # the same again: no change
+    assert core.accept_command(FR, 50.0, 0) == CMD_OK
+    assert core.accept_command(FR, 60.0, 0) == CMD_CONFLICT       # different: held
+    assert core.accept_command(FR, 50.0, 0) == CMD_CONFLICT       # nothing after it counts
+    assert core.conflicted_now() == (FR,) and core.first_command(FR) == 50.0
+    for w in (RL, RR):
+        core.accept_command(w, 10.0, 0)
+    out = core.advance()
+    np.testing.assert_allclose(out.applied_torques, [100.0, u_ss[1], 10.0, 10.0])
+    assert core.conflicts == {FL: 0, FR: 1, RL: 0, RR: 0}
+    assert core.last_events.conflicted == (FR,) and core.last_events.timed_out == ()
+    assert core.counters()['conflicts'][FR] == 1 and core.conflicted_now() == ()
+    assert core.accept_command(FR, 70.0, 1) == CMD_OK             # the next sample: normal
+    assert core.accept_command(FR, 1e4, 1) == CMD_CONFLICT        # clamped or not: differs
 
 
 def test_core_clamps_to_the_torque_limit():

@@ -106,6 +106,7 @@ from vehicle_sim.pacing import RecorderPacing
 from vehicle_sim.plant import STIFF_METHODS, PlantError
 from vehicle_sim.simulator import (
     CMD_CLAMPED,
+    CMD_CONFLICT,
     CMD_REJECTED,
     DEFAULT_ABSTOL,
     DEFAULT_RELTOL,
@@ -372,9 +373,10 @@ class VehicleSimNode(Node):
         return dict(self.core.timeouts)
 
     def level(self) -> bytes:
-        if self.failed or self.exit_code == EXIT_START_TIMEOUT or self.guard.foreign:
-            return ERROR
         ev = self.core.last_events
+        if (self.failed or self.exit_code == EXIT_START_TIMEOUT or self.guard.foreign
+                or ev.conflicted or self.core.conflicted_now()):
+            return ERROR
         return WARN if (ev.timed_out or ev.rejected or self.state == 'waiting') else OK
 
     def _on_diagnostics_timer(self) -> None:
@@ -391,7 +393,7 @@ class VehicleSimNode(Node):
         if message is None:
             problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
                         (('timed out', ev.timed_out), ('rejected non-finite', ev.rejected),
-                         ('clamped', ev.clamped),
+                         ('clamped', ev.clamped), ('integrity conflict, held', ev.conflicted),
                          ('foreign command writer refused', self.tainted_wheels()))
                         if wheels]
             message = ('; '.join(problems) or 'ok') if self.state != 'waiting' else \
@@ -453,6 +455,8 @@ class VehicleSimNode(Node):
                 f'(t = {self.core.sim_time:.3f} s)', throttle_duration_sec=WARN_THROTTLE_S)
             return
         first = wheel in self.core.missing_commands()
+        conflicts = self.core.conflicts[wheel]
+        earlier = self.core.first_command(wheel)
         result = self.core.accept_command(wheel, value, k)
         if first:
             self.latency[wheel].add(time.monotonic() - self._published_at)
@@ -460,6 +464,14 @@ class VehicleSimNode(Node):
             self.get_logger().warn(f'{wheel}: non-finite torque command {value!r} rejected; '
                                    'holding the previous one',
                                    throttle_duration_sec=WARN_THROTTLE_S)
+        elif result == CMD_CONFLICT and self.core.conflicts[wheel] > conflicts:
+            writer = ', '.join(f'{n} (gid {g})' for n, g in
+                               self.guard.pinned(self._cmd_subs[wheel].topic_name).items())
+            self.get_logger().error(
+                f'{wheel}: integrity conflict at sample {k}: two different commands '
+                f'({earlier:g} and {value:g} N m) from {writer or "its writer"}; the sample '
+                'counts as missing: holding the previous torque')
+            self.publish_diagnostics(force=True)
         elif result == CMD_CLAMPED:
             self.get_logger().warn(f'{wheel}: torque command {value:g} N m clamped to '
                                    f'+-{self.core.torque_limit:g} N m',

@@ -45,6 +45,7 @@ CMD_OK = 'ok'                      # taken as given
 CMD_CLAMPED = 'clamped'            # taken, clamped to +-torque_limit
 CMD_REJECTED = 'rejected_nonfinite'  # NaN or inf: ignored, the held command stays
 CMD_STALE = 'stale'                # for a sample already integrated: ignored
+CMD_CONFLICT = 'conflict'          # a second, different command for the sample: held torque
 
 #: sub-steps of a sample over which a moving steering profile is integrated (delta held at
 #: each sub-step's midpoint: 10 ms steps at Ts = 0.1 s)
@@ -97,11 +98,14 @@ class StepEvents:
         timed_out: wheels without a usable command (their held torque was applied).
         rejected: wheels that sent a non-finite command.
         clamped: wheels whose command was clamped to ``+-torque_limit``.
+        conflicted: wheels that sent two different finite commands for the sample (their
+            held torque was applied).
     """
 
     timed_out: tuple[str, ...] = ()
     rejected: tuple[str, ...] = ()
     clamped: tuple[str, ...] = ()
+    conflicted: tuple[str, ...] = ()
 
 
 class SimulatorCore:
@@ -182,10 +186,13 @@ class SimulatorCore:
         self.timeouts = dict.fromkeys(WHEELS, 0)
         self.rejected = dict.fromkeys(WHEELS, 0)
         self.clamped = dict.fromkeys(WHEELS, 0)
+        self.conflicts = dict.fromkeys(WHEELS, 0)
         self.last_events = StepEvents()
         self._pending: dict[str, float] = {}   # wheel -> command for sample k
+        self._given: dict[str, float] = {}     # wheel -> the finite command it sent for k
         self._rejected_now: set[str] = set()
         self._clamped_now: set[str] = set()
+        self._conflicted_now: set[str] = set()
 
     def _driver_start(self):
         """The car's own steady state (equal torques) under the initial driver inputs."""
@@ -246,13 +253,16 @@ class SimulatorCore:
         """Take wheel ``wheel``'s torque command ``value`` (N m) for sample ``k``.
 
         Invariant: a wheel is in :meth:`missing_commands` until it sent something for the
-        current sample, finite or not; a later command for the same sample replaces an
-        earlier finite one (the latest wins), a non-finite one never replaces anything.
+        current sample, finite or not. A second finite command for the same sample that
+        differs from the first is an integrity conflict: the wheel gets its held torque for
+        this sample, whatever it sends after (never the first one kept silently); the same
+        command again changes nothing. A non-finite one never replaces anything.
 
         Returns:
             ``'ok'``, ``'clamped'`` (to ``+-torque_limit``, counted), ``'rejected_nonfinite'``
             (counted; the wheel keeps its held torque for this sample unless it already sent
-            a finite command) or ``'stale'`` (``k`` is an integrated sample; ignored).
+            a finite command), ``'conflict'`` (counted once per sample; the held torque) or
+            ``'stale'`` (``k`` is an integrated sample; ignored).
 
         Raises:
             ValueError: for an unknown wheel name.
@@ -271,6 +281,16 @@ class SimulatorCore:
             self._rejected_now.add(wheel)
             self._pending.setdefault(wheel, float(self.held[WHEELS.index(wheel)]))
             return CMD_REJECTED
+        if wheel in self._conflicted_now:
+            return CMD_CONFLICT
+        given = self._given.get(wheel)
+        if given is not None and given != value:
+            self.conflicts[wheel] += 1
+            self._conflicted_now.add(wheel)
+            self._clamped_now.discard(wheel)
+            self._pending[wheel] = float(self.held[WHEELS.index(wheel)])
+            return CMD_CONFLICT
+        self._given[wheel] = value
         if abs(value) > self.torque_limit:
             self.clamped[wheel] += 1
             self._clamped_now.add(wheel)
@@ -278,6 +298,14 @@ class SimulatorCore:
             return CMD_CLAMPED
         self._pending[wheel] = value
         return CMD_OK
+
+    def conflicted_now(self) -> tuple[str, ...]:
+        """Wheels in integrity conflict for the current sample (held torque)."""
+        return tuple(w for w in WHEELS if w in self._conflicted_now)
+
+    def first_command(self, wheel: str) -> float | None:
+        """The first finite command ``wheel`` sent for the current sample (None: none)."""
+        return self._given.get(wheel)
 
     def missing_commands(self) -> tuple[str, ...]:
         """Wheels that have sent nothing for the current sample, in WHEELS order."""
@@ -310,7 +338,8 @@ class SimulatorCore:
         self.last_events = StepEvents(
             timed_out=missing,
             rejected=tuple(w for w in WHEELS if w in self._rejected_now),
-            clamped=tuple(w for w in WHEELS if w in self._clamped_now))
+            clamped=tuple(w for w in WHEELS if w in self._clamped_now),
+            conflicted=tuple(w for w in WHEELS if w in self._conflicted_now))
         self.x = x_next
         self.held = u
         self.applied = u.copy()
@@ -319,8 +348,10 @@ class SimulatorCore:
             self._radius_driver.update(self.x, self.Ts)
         self._delta_now = self._steering_at(self.sim_time)
         self._pending.clear()
+        self._given.clear()
         self._rejected_now.clear()
         self._clamped_now.clear()
+        self._conflicted_now.clear()
         return self.outputs()
 
     def outputs(self) -> SampleOutputs:
@@ -332,9 +363,10 @@ class SimulatorCore:
             delta=float(self._delta_now), speed_request=self.speed_request_at(self.sim_time))
 
     def counters(self) -> Mapping[str, dict[str, int]]:
-        """``{'timeouts': {wheel: n}, 'rejected': {...}, 'clamped': {...}}`` (copies)."""
+        """``{'timeouts': {wheel: n}, 'rejected': {...}, 'clamped': {...}, 'conflicts':
+        {...}}`` (copies)."""
         return {'timeouts': dict(self.timeouts), 'rejected': dict(self.rejected),
-                'clamped': dict(self.clamped)}
+                'clamped': dict(self.clamped), 'conflicts': dict(self.conflicts)}
 
 
 # ====================================================================== from the node's parameters

@@ -548,9 +548,15 @@ class ControllerNodeBase(LifecycleNode):
         if self._sim_time:
             self._observe_clock(self.get_clock().now().nanoseconds)
         gate = self.gate
-        ignored, rejected = gate.ignored, gate.rejected_inputs
+        ignored, rejected, conflicts = gate.ignored, gate.rejected_inputs, gate.conflicts
         sample = gate.offer(topic, stamp, value, reason)
-        if gate.rejected_inputs > rejected:
+        if gate.conflicts > conflicts:
+            writer = ', '.join(f'{n} (gid {g})' for n, g in self.guard.pinned(topic).items())
+            self.get_logger().error(f'integrity conflict: {gate.last_conflict} from '
+                                    f'{writer or "its writer"}; the sample counts as missing',
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+            self.publish_diagnostics(force=True, level=ERROR)
+        elif gate.rejected_inputs > rejected:
             self.get_logger().warning(f'rejected input: {gate.last_reject}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
         elif gate.ignored > ignored:

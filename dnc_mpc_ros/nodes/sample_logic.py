@@ -154,11 +154,30 @@ class Plausibility:
                                 f'[{lo:g}, {hi:g}]')
 
 
+#: the reason of a set released as rejected for an integrity conflict
+CONFLICT = 'integrity conflict'
+
+
+def same_value(a, b) -> bool:
+    """Two parsed input values (floats, or ``(speeds, efforts)``) are equal."""
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return a == b
+
+
 class SampleGate:
     """The four state topics paired by stamp, one complete :class:`Sample` per stamp.
 
     Invariant: a released sample holds exactly one message of each topic, all of one stamp,
     and stamps are released in increasing order, each at most once.
+
+    Integrity: a second message for a pending (topic, stamp) that differs from the first is a
+    *conflict*: the set is released as rejected (the node answers it as a missing sample),
+    never with the first value kept silently; one that differs from a released set's value
+    is a conflict too (counted, the sample was answered already). A valid message takes the
+    slot of a rejected one (a rejected message never keeps a valid one out); the same message
+    again is a duplicate.
 
     Args:
         topics: the topics of a set.
@@ -185,8 +204,12 @@ class SampleGate:
         self.incomplete = 0               # pending sets dropped: a member never came
         self.off_grid = 0                 # stamp not a multiple of the sample time
         self.rejected_inputs = 0          # messages failing the structural/plausibility check
+        self.conflicts = 0                # two different messages for one (topic, stamp)
+        self.replaced_rejected = 0        # valid messages that took a rejected one's slot
         self.last_reject: str = ''
         self.last_ignored: str = ''
+        self.last_conflict: str = ''
+        self._released_values: dict[str, object] = {}   # of the last released set
 
     @property
     def ignored(self) -> int:
@@ -247,6 +270,12 @@ class SampleGate:
             raise KeyError(f'SampleGate: unknown topic {topic!r}')
         stamp_ns = int(stamp_ns)
         if self.last_released is not None and stamp_ns <= self.last_released:
+            if (stamp_ns == self.last_released and reason is None
+                    and topic in self._released_values
+                    and not same_value(self._released_values[topic], value)):
+                self.conflicts += 1
+                self.last_conflict = (f'{topic}: a second, different message for stamp '
+                                      f'{stamp_ns * 1e-9:.3f} s, already answered')
             self.stale += 1
             self._recent_stale.append((topic, stamp_ns, value, reason))
             self.last_ignored = (f'{topic}: stamp {stamp_ns * 1e-9:.3f} s already answered '
@@ -277,16 +306,25 @@ class SampleGate:
                     return None
                 del self._pending[victim]
             slots = self._pending[stamp_ns] = {}
-        elif topic in slots:
-            self.duplicates += 1
-            self.last_ignored = f'{topic}: a second message for stamp {stamp_ns * 1e-9:.3f} s'
-            return None
         if reason is None and self.plausibility is not None:
             try:
                 self.plausibility.check(topic, value)
             except InputRejected as exc:
                 reason = str(exc)
-        if reason is not None:
+        if topic in slots:
+            old_value, old_reason = slots[topic]
+            at = f'stamp {stamp_ns * 1e-9:.3f} s'
+            if old_reason is None and reason is None and not same_value(old_value, value):
+                self.conflicts += 1
+                self.last_conflict = f'{topic}: two different messages for {at}'
+                slots[topic] = (old_value, f'{CONFLICT}: {self.last_conflict}')
+                return None
+            if old_reason is None or reason is not None or old_reason.startswith(CONFLICT):
+                self.duplicates += 1
+                self.last_ignored = f'{topic}: a second message for {at}'
+                return None
+            self.replaced_rejected += 1      # a valid message after a rejected one
+        elif reason is not None:
             self.rejected_inputs += 1
             self.last_reject = reason
         slots[topic] = (value, reason)
@@ -300,6 +338,7 @@ class SampleGate:
             del self._pending[old]       # can never complete now: a member was lost
             self.incomplete += 1
         self.last_released = stamp_ns
+        self._released_values = {t: v for t, (v, r) in slots.items() if r is None}
         index = self.samples
         self.samples += 1
         rejected = tuple(r for _, r in slots.values() if r is not None)
@@ -316,7 +355,8 @@ class SampleGate:
     def counters(self) -> dict[str, int]:
         return {'samples': self.samples, 'stale': self.stale, 'duplicates': self.duplicates,
                 'future': self.future, 'incomplete': self.incomplete, 'off_grid': self.off_grid,
-                'rejected_inputs': self.rejected_inputs}
+                'rejected_inputs': self.rejected_inputs, 'input_conflicts': self.conflicts,
+                'replaced_rejected': self.replaced_rejected}
 
 
 # ====================================================================== plans on the wire
