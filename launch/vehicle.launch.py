@@ -47,8 +47,10 @@ def _nodes(context):
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
     controller_yaml = os.path.join(config, 'controller.yaml')
     actions = [PushRosNamespace(arg['namespace'])] if arg['namespace'] else []
-    # a controller (a restarted one too) commands only once the recorder subscribes to it
-    recorded = {'wait_for_subscribers': 'bag_recorder' if record else ''}
+    # a controller (a restarted one too) commands only once the recorder subscribes to it;
+    # with expected_model it refuses any other published linear model
+    recorded = {'wait_for_subscribers': 'bag_recorder' if record else '',
+                'expected_model': arg['expected_model']}
     if arg['mode'] == 'equal_torque':
         controllers = ['speed_controller']
         actions.append(Node(package=PACKAGE, executable='speed_controller',
@@ -101,6 +103,8 @@ ARGUMENTS: dict[str, tuple[str, str]] = {
     'record': ('true', 'record the run with bag_recorder'),
     'bag': ('', "bag directory ('' = runs/bag_<UTC time>)"),
     'namespace': ('', 'a namespace for every node and topic'),
+    'expected_model': ('', 'a linear model file (.npz) the controllers must be given, e.g. '
+                           'the expected_model.npz of a dnc-mpc run; empty: any plausible one'),
 }
 
 

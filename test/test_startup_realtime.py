@@ -79,18 +79,23 @@ def test_realtime_10_hz_commands_meet_the_tick(tmp_path, mode, iterations, prior
         assert res['inter_node_msgs_per_sample'] > 0
 
 
-def test_a_design_that_fails_at_configure_ends_the_node_with_code_3(tmp_path):
+def test_a_design_that_fails_at_configure_leaves_the_node_unconfigured_then_code_3(tmp_path):
     """The Corollary 1 LP has no solution for the vehicle (terminal_design:=dd, and no
-    fallback to the LMI routes): configure fails, the node says why in one line and exits 3,
-    without a traceback."""
+    fallback to the LMI routes): configure fails, the node says why at ERROR and stays
+    unconfigured waiting for another model (the simulator republishes the same one: not
+    designed again), and once linear_model_timeout is over it exits 3 naming the design
+    error, without a traceback."""
     sim_args = ['--params-file', str(PARAMS_FILE), '-p', 'start_timeout:=60.0']
     with NodeProcess.module('vehicle_sim.node', tmp_path, ros_args=sim_args,
                             name='vehicle_sim'), \
             NodeProcess.module('dnc_mpc_ros.nodes.wheel_controller', tmp_path,
                                ros_args=['-p', 'wheel:=front_left', '-p',
                                          'terminal_design:=dd', '-p',
-                                         'design_fallback:=false'], name='fl') as ctrl:
+                                         'design_fallback:=false', '-p',
+                                         'linear_model_timeout:=12.0'], name='fl') as ctrl:
         ctrl.wait_exit(60.0)
     assert ctrl.returncode == 3, ctrl.stderr
-    assert 'cannot build the controller from vehicle/linear_model/*' in ctrl.stderr
+    assert ctrl.stderr.count('cannot build the controller from vehicle/linear_model/*') == 2
+    assert 'unconfigured, waiting for another model' in ctrl.stderr   # the first, at ERROR
+    assert 'no usable linear model after 12 s: the last one: cannot build' in ctrl.stderr
     assert 'Corollary 1 LP' in ctrl.stderr and 'Traceback' not in ctrl.stderr

@@ -93,6 +93,42 @@ def cache_path(problem: DistributedProblem, QL: Sequence, RL: Sequence, method: 
     return cache_dir / f'design_{key}.json'
 
 
+#: most designs kept in a cache directory: storing one more drops the least recently used
+#: (never one that an envelope manifest there refers to)
+MAX_STORED_DESIGNS = 256
+
+
+def prune_stored(cache_dir: Path, keep: int = MAX_STORED_DESIGNS) -> list[Path]:
+    """Keep the ``keep`` most recently used ``design_*.json`` of ``cache_dir`` that no
+    ``envelope_*.json`` there names, and remove the others (with their locks); designs an
+    envelope names are never removed and not counted. Use is the file's modification time
+    (:func:`load_stored` touches it). The files removed, oldest last."""
+    cache_dir = Path(cache_dir)
+    spared: set[str] = set()
+    for manifest in cache_dir.glob('envelope_*.json'):
+        try:
+            points = json.loads(manifest.read_text()).get('points', [])
+            spared.update(str(pt.get('design_file', '')) for pt in points)
+        except (OSError, ValueError, AttributeError):
+            continue
+    entries = []
+    for path in cache_dir.glob('design_*.json'):
+        if path.name in spared:
+            continue
+        try:
+            entries.append((path.stat().st_mtime_ns, path.name, path))
+        except OSError:
+            continue
+    entries.sort(reverse=True)
+    removed = []
+    for _, _, path in entries[max(0, keep):]:
+        for victim in (path, path.with_suffix('.lock')):
+            with contextlib.suppress(OSError):
+                victim.unlink()
+        removed.append(path)
+    return removed
+
+
 #: longest wait for another process's design of the same problem, s; then design here too
 LOCK_WAIT_S = 300.0
 _LOCK_POLL_S = 0.05
@@ -171,9 +207,12 @@ def load_stored(problem: DistributedProblem, reform: Reformulation,
                          kind=s.get('kind', 'maximal'))
                 for s in data['terminal_sets']]
         certificates = [_stored_certificate(s) for s in data['terminal_sets']]
-        return DnCDesign.from_terminal(problem, reform, terminal, sets, certificates)
+        design = DnCDesign.from_terminal(problem, reform, terminal, sets, certificates)
     except (DesignError, KeyError, ValueError, TypeError):
         return None
+    with contextlib.suppress(OSError):
+        os.utime(path)       # used now: the last to go when the store is pruned
+    return design
 
 
 def _stored_certificate(entry: dict) -> PolytopeCertificate | None:
@@ -214,6 +253,7 @@ def _design_and_store(problem: DistributedProblem, reform: Reformulation, QL: Se
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
+        prune_stored(cache_dir)
     except OSError:
         pass  # a read-only home is no reason to fail a design
     return design

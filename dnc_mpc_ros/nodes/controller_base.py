@@ -71,6 +71,7 @@ from dnc_mpc_ros.ros_common.params import (
 from dnc_mpc_ros.ros_common.sources import SourceGuard
 from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearModelData,
                                                     VehicleController)
+from dnc_mpc_ros.vehicle_control.model_file import load_linear_model, model_differences
 
 NODE_PREFIX = ifc.WHEEL_NODE_PREFIX
 #: topic -> parser and message type of every input a sample may pair
@@ -123,6 +124,10 @@ TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
         'scheduled over its certified points by the driver inputs vehicle/steering and '
         'driver/speed_request of each sample; empty: the one design of the published linear '
         'model', STRING)),
+    'expected_model': ('', descriptor(
+        'a linear model file (.npz, as dnc-mpc run writes it): a published model that differs '
+        'from it is refused (the node stays unconfigured, ERROR naming the difference); '
+        'empty: any plausible model from plant_node', STRING)),
     'plant_node': (ifc.SIMULATOR_NODE, descriptor(
         'the only node whose state and linear-model messages are accepted (a message on a '
         'topic that another node also publishes on is refused)', STRING)),
@@ -187,6 +192,9 @@ class ControllerNodeBase(LifecycleNode):
         self.autostart = bool(p['autostart'])
         self.plant_node = str(p['plant_node'])
         self.envelope_file = str(p['envelope'])
+        path = str(p['expected_model']).strip()
+        #: the model this node must be given (None: any plausible one)
+        self.expected_model = load_linear_model(path) if path else None
         self.state_qos = SAMPLE_QOS if p['state_reliability'] == 'reliable' else SENSOR_QOS
 
     def _init_state(self, controller: VehicleController | None) -> None:
@@ -215,6 +223,8 @@ class ControllerNodeBase(LifecycleNode):
         self.schedule = None
         #: the published linear model accepted at configure (a later one is compared to it)
         self.designed_lm: LinearModelData | None = None
+        self._undesignable: LinearModelData | None = None   # its design failed
+        self._design_error = ''
         self._lm: dict[str, np.ndarray] = {}
         self._problem = ''               # the current fault, for diagnostics
 
@@ -278,8 +288,10 @@ class ControllerNodeBase(LifecycleNode):
         now = time.monotonic()
         if now - self._t_start > self.linear_model_timeout:
             missing = [t for t in LINEAR_MODEL_SHAPES if t not in self._lm]
-            self._fail(f'no usable linear model after {self.linear_model_timeout:g} s: missing '
-                       f'{", ".join(missing)}; is vehicle_sim running (same ROS_DOMAIN_ID)?')
+            self._fail(f'no usable linear model after {self.linear_model_timeout:g} s: '
+                       + (f'the last one: {self._design_error}' if self._design_error else
+                          f'missing {", ".join(missing)}; is vehicle_sim running (same '
+                          'ROS_DOMAIN_ID)?'))
         elif now - self._last_wait_log >= WAIT_LOG_PERIOD_S:
             self._log_waiting()
 
@@ -382,11 +394,11 @@ class ControllerNodeBase(LifecycleNode):
         lm = self.linear_model()
         try:
             lm.check_plausible(self.config)
+            self._check_expected(lm)
         except ValueError as exc:
-            self.rejected_models += 1
-            self._lm.clear()   # wait for a plausible one
-            self.get_logger().error(f'rejected linear model: {exc}')
-            return TransitionCallbackReturn.FAILURE
+            return self._refuse_model(f'rejected linear model: {exc}')
+        if self._undesignable is not None and same_model(lm, self._undesignable):
+            return self._refuse_model('', log=False)   # the same model again: no new attempt
         t0 = time.monotonic()
         try:
             given = self._given_controller
@@ -404,14 +416,37 @@ class ControllerNodeBase(LifecycleNode):
                                    plausibility=Plausibility(self.config))
             self._start(ctrl)
         except Exception as exc:  # noqa: BLE001 - a bad model or design must not crash spin
-            self._fail(f'cannot build the controller from vehicle/linear_model/*: {exc}')
-            return TransitionCallbackReturn.FAILURE
+            self._undesignable = lm
+            self._design_error = (f'cannot build the controller from vehicle/linear_model/*: '
+                                  f'{exc}')
+            return self._refuse_model(f'{self._design_error}; unconfigured, waiting for '
+                                      'another model')
         self.ctrl = ctrl
         self.designed_lm = lm
         self._wait_timer.cancel()
         self.get_logger().info(f'configured in {time.monotonic() - t0:.1f} s '
                                f'({self.design_summary(ctrl)})')
         return TransitionCallbackReturn.SUCCESS
+
+    def _check_expected(self, lm: LinearModelData) -> None:
+        """ValueError naming what differs when ``lm`` is not the ``expected_model``."""
+        if self.expected_model is None:
+            return
+        diff = model_differences(self.expected_model, lm)
+        if diff:
+            raise ValueError('it differs from expected_model (the model the run was designed '
+                             f'on): {"; ".join(diff)}')
+
+    def _refuse_model(self, why: str, log: bool = True) -> TransitionCallbackReturn:
+        """Stay unconfigured: the model is dropped and the node waits for another (until
+        ``linear_model_timeout``); ERROR."""
+        self._lm.clear()
+        if log:
+            self.rejected_models += 1
+            self._problem = why
+            self.get_logger().error(why)
+            self.publish_diagnostics(force=True, level=ERROR)
+        return TransitionCallbackReturn.FAILURE
 
     def build_controller(self, lm: LinearModelData):
         """The controller of the linear model ``lm``: the MPC design, stored or made

@@ -88,11 +88,28 @@ def _ros_args(params: dict, params_file: Path | None = None) -> list[str]:
 RECORDED = {'wait_for_subscribers': 'bag_recorder'}
 
 
-def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
-    """The child-process command lines of one run (python -m, so no install step needed)."""
+def expected_model(spec: RunSpec, run_dir: Path) -> Path | None:
+    """The linear model the run's simulator publishes (the shipped vehicle, ``Ts`` of the
+    run), written to ``run_dir/expected_model.npz`` for the controllers' ``expected_model``
+    parameter: a forged model published first is then refused, not designed on. None with
+    another simulator params file (its model is not known here)."""
+    if spec.sim_config is not None:
+        return None
+    from dnc_mpc_ros.runner.inprocess import vehicle_linear_model
+    from dnc_mpc_ros.vehicle_control.model_file import save_linear_model
+    _, _, lm = vehicle_linear_model(float(spec.sample_time))
+    return save_linear_model(lm, run_dir / 'expected_model.npz')
+
+
+def commands(spec: RunSpec, bag_dir: Path,
+             model: Path | None = None) -> dict[str, list[str]]:
+    """The child-process command lines of one run (python -m, so no install step needed);
+    ``model``: the controllers' ``expected_model`` file."""
     py = sys.executable
     timing = 'realtime' if spec.realtime else 'lockstep'
     scheduled = {'envelope': str(spec.envelope)} if spec.envelope else {}
+    if model is not None:
+        scheduled['expected_model'] = str(model)
     # real time: the control path (simulator, controllers) ahead of the recorder and the rest
     priority = ({'realtime_priority': int(spec.rt_priority)}
                 if spec.realtime and spec.rt_priority > 0 else {})
@@ -104,7 +121,9 @@ def commands(spec: RunSpec, bag_dir: Path) -> dict[str, list[str]]:
         controllers = [SPEED_CONTROLLER_NODE]
         cmds[SPEED_CONTROLLER_NODE] = [py, '-m', 'dnc_mpc_ros.nodes.speed_controller',
                                        *_ros_args({'timing': timing, 'use_sim_time': True,
-                                                   **RECORDED, **priority},
+                                                   **RECORDED, **priority,
+                                                   **({'expected_model': str(model)}
+                                                      if model is not None else {})},
                                                   spec.controller_params)]
     elif spec.mode == Mode.CENTRALIZED:
         controllers = [CENTRALIZED_NODE]
@@ -216,7 +235,7 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
         import shutil
         shutil.rmtree(bag_dir)
     env = ros_env()
-    cmds = commands(spec, bag_dir)
+    cmds = commands(spec, bag_dir, expected_model(spec, run_dir))
     lab = None
     if spec.netns:
         from dnc_mpc_ros.runner.netns import NetnsLab
