@@ -22,6 +22,12 @@
     # SCHED_FIFO priority of the process (1 to 99; 0 = normal scheduling): ahead of every
     # normal process in real time; without the right to it, a warning and normal scheduling
     realtime_priority: 0
+    # a wheel may go max_hold_samples samples in a row without a valid command (its previous
+    # torque held); after that every wheel ramps, over safe_ramp_samples, to the equal torque
+    # split (the mean of the last torques, no torque vectoring): the safe state, an ERROR
+    # until every wheel sends valid commands again
+    max_hold_samples: 10
+    safe_ramp_samples: 10
     # commands are clamped to +-torque_limit, N m (paper: motor limits +-400 N m)
     torque_limit: 400.0
     # stiff plant integrator (the wheel-spin modes have millisecond time constants): cvodes
@@ -33,8 +39,8 @@
     # the controller nodes that must be active (lifecycle state) and subscribed to the state
     # topics before sample 0; the centralized run names [centralized_controller]. They are
     # also the only accepted command publishers: wheel_controller_<w> for wheel w, another
-    # name (centralized_controller) for all four; a wheel whose topic has any other
-    # publisher is held at its previous torque (an ERROR naming it)
+    # name (centralized_controller) for all four; pinned by endpoint, any other writer is
+    # refused (an ERROR naming it) while the pinned one's commands are applied
     controllers: [wheel_controller_front_left, wheel_controller_front_right,
                   wheel_controller_rear_left, wheel_controller_rear_right]
     # comma-separated: the node allowed to command each wheel (front_left, front_right,

@@ -472,7 +472,16 @@ class TestNodeInProcess:
 
     def test_diagnostics_are_a_rate_limited_summary(self, rig):
         probe = rig.probe
-        assert len(probe.diags) < len(probe.wheel_states)   # not one per sample
+        n, d, w = probe.n_samples, len(probe.diags), len(probe.wheel_states)
+        probe.auto_command = list(rig.node.core.linear_model().u_ss)
+        try:
+            probe.command(dict(zip(ifc.WHEELS, probe.auto_command)))
+            probe.wait_samples(n + 20, timeout=10.0)
+        finally:
+            probe.auto_command = None
+        rig.ros.spin_for(0.1)
+        # 20 samples in well under the 1 s period: at most a couple of statuses, not 20
+        assert len(probe.diags) - d <= 3 < len(probe.wheel_states) - w
         status, values = probe.diag(rig.node)
         assert status.name == 'vehicle_sim' and status.hardware_id == 'vehicle_sim'
         assert values['mode'] == 'lockstep' and values['state'] == 'running'

@@ -103,6 +103,8 @@ from dnc_mpc_ros.ros_common.ros_main import EXIT_OK, run_node
 from dnc_mpc_ros.ros_common.sources import SourceGuard
 
 from vehicle_sim.pacing import RecorderPacing
+from vehicle_sim.safe_state import ENTERED as SAFE_ENTERED
+from vehicle_sim.safe_state import LEFT as SAFE_LEFT
 from vehicle_sim.plant import STIFF_METHODS, PlantError
 from vehicle_sim.simulator import (
     CMD_CLAMPED,
@@ -156,6 +158,13 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'command_timeout': (1.0, descriptor(
         'lock-step: wall time to wait for a command before holding the previous one, s',
         DOUBLE, low=1e-3, high=3600.0)),
+    'max_hold_samples': (10, descriptor(
+        'samples in a row a wheel may go without a valid command (its previous torque held) '
+        'before every wheel ramps to the equal torque split, the safe state (>= 1)',
+        INTEGER)),
+    'safe_ramp_samples': (10, descriptor(
+        'samples of the ramp from the last torques to the equal split in the safe state '
+        '(>= 1)', INTEGER)),
     'torque_limit': (shipped_torque_limit(), descriptor(
         'commands are clamped to +-torque_limit, N m', DOUBLE, low=1.0, high=1e5)),
     'integrator': ('cvodes', descriptor(
@@ -375,7 +384,7 @@ class VehicleSimNode(Node):
     def level(self) -> bytes:
         ev = self.core.last_events
         if (self.failed or self.exit_code == EXIT_START_TIMEOUT or self.guard.foreign
-                or ev.conflicted or self.core.conflicted_now()):
+                or ev.conflicted or self.core.conflicted_now() or self.core.safe_state.active):
             return ERROR
         return WARN if (ev.timed_out or ev.rejected or self.state == 'waiting') else OK
 
@@ -394,6 +403,8 @@ class VehicleSimNode(Node):
             problems = [f'{what}: {", ".join(wheels)}' for what, wheels in
                         (('timed out', ev.timed_out), ('rejected non-finite', ev.rejected),
                          ('clamped', ev.clamped), ('integrity conflict, held', ev.conflicted),
+                         ('safe state: equal torque split, no command from',
+                          self.core.safe_state.silent_wheels()),
                          ('foreign command writer refused', self.tainted_wheels()))
                         if wheels]
             message = ('; '.join(problems) or 'ok') if self.state != 'waiting' else \
@@ -405,6 +416,9 @@ class VehicleSimNode(Node):
         for kind, per_wheel in self.core.counters().items():
             for wheel, n in per_wheel.items():
                 values[f'{kind}.{wheel}'] = n
+        safe = self.core.safe_state
+        values.update({'safe_state': safe.active, 'safe_state_entries': safe.entries,
+                       'safe_state_samples': safe.samples})
         values.update(self.guard.status_values())
         values.update(self.pacing.status_values())
         values.update(published_values(
@@ -607,6 +621,22 @@ class VehicleSimNode(Node):
                                                   'at start-up')
         return SetParametersResult(successful=True)
 
+    def _report_safe_state(self, k: int, event: str | None) -> None:
+        """Say when sample ``k`` entered (ERROR) or left (WARN) the safe state."""
+        safe = self.core.safe_state
+        if event == SAFE_ENTERED:
+            self.get_logger().error(
+                f'sample {k}: no valid command from {", ".join(safe.silent_wheels())} for '
+                f'more than {safe.policy.max_hold_samples} samples: safe state, every wheel '
+                f'ramps to the equal torque split ({safe.target:.1f} N m each, no torque '
+                f'vectoring) over {safe.policy.ramp_samples} samples')
+            self.publish_diagnostics(force=True)
+        elif event == SAFE_LEFT:
+            self.get_logger().warning(f'sample {k}: valid commands from every wheel again: '
+                                      f'back to control after {safe.samples} samples in the '
+                                      'safe state so far')
+            self.publish_diagnostics(force=True)
+
     # ------------------------------------------------------------------ the run
     def _step(self) -> None:
         """Integrate one sample and publish the next, or end the run."""
@@ -624,6 +654,7 @@ class VehicleSimNode(Node):
             return
         self._integration_s = time.perf_counter() - t0
         events = self.core.last_events
+        self._report_safe_state(out.k - 1, events.safe_state)
         if self.mode == 'realtime' and events.timed_out:
             self.get_logger().warn(f'sample {out.k - 1}: no command from '
                                    f'{", ".join(events.timed_out)} by the tick; holding the '

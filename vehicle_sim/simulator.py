@@ -36,7 +36,8 @@ from vehicle_sim.driver import RadiusDriver, RadiusDriverState
 from vehicle_sim.linearize import LinearModel, linearize
 from vehicle_sim.model import TwoTrackModel
 from vehicle_sim.parameters import VehicleParameters, load_vehicle_parameters
-from vehicle_sim.plant import Plant
+from vehicle_sim.plant import Plant, PlantError
+from vehicle_sim.safe_state import SafeState, SafeStatePolicy
 from vehicle_sim.scenario import Scenario, load_scenario
 from vehicle_sim.steady_state import SteadyStateError, solve_steady_state
 
@@ -100,12 +101,15 @@ class StepEvents:
         clamped: wheels whose command was clamped to ``+-torque_limit``.
         conflicted: wheels that sent two different finite commands for the sample (their
             held torque was applied).
+        safe_state: ``'entered'`` or ``'left'`` when the sample began or ended the safe
+            state (:mod:`vehicle_sim.safe_state`), else None.
     """
 
     timed_out: tuple[str, ...] = ()
     rejected: tuple[str, ...] = ()
     clamped: tuple[str, ...] = ()
     conflicted: tuple[str, ...] = ()
+    safe_state: str | None = None
 
 
 class SimulatorCore:
@@ -119,6 +123,8 @@ class SimulatorCore:
         torque_limit: commands are clamped to ``+-torque_limit``, N m.
         method: plant integrator, ``'cvodes'`` or ``'idas'``.
         abstol, reltol: integrator tolerances.
+        safe_state: when missing commands end in the safe state
+            (:mod:`vehicle_sim.safe_state`).
 
     Raises:
         ValueError: for a non-positive Ts or torque_limit, or a bad integrator name;
@@ -144,7 +150,8 @@ class SimulatorCore:
     def __init__(self, params: VehicleParameters | None = None,
                  scenario: Scenario | str | Path = 'cornering', Ts: float | None = None,
                  torque_limit: float | None = None, method: str = 'cvodes',
-                 abstol: float = DEFAULT_ABSTOL, reltol: float = DEFAULT_RELTOL) -> None:
+                 abstol: float = DEFAULT_ABSTOL, reltol: float = DEFAULT_RELTOL,
+                 safe_state: SafeStatePolicy | None = None) -> None:
         if Ts is None:
             Ts = shipped_sample_time()
         if torque_limit is None:
@@ -187,6 +194,8 @@ class SimulatorCore:
         self.rejected = dict.fromkeys(WHEELS, 0)
         self.clamped = dict.fromkeys(WHEELS, 0)
         self.conflicts = dict.fromkeys(WHEELS, 0)
+        #: hold, then the equal split: where a wheel's commands stay missing
+        self.safe_state = SafeState(WHEELS, safe_state or SafeStatePolicy())
         self.last_events = StepEvents()
         self._pending: dict[str, float] = {}   # wheel -> command for sample k
         self._given: dict[str, float] = {}     # wheel -> the finite command it sent for k
@@ -331,7 +340,17 @@ class SimulatorCore:
                                  f'({self.scenario.duration:g} s); nothing to advance')
         missing = self.missing_commands()
         u = np.array([self._pending.get(w, self.held[i]) for i, w in enumerate(WHEELS)])
-        x_next = self._integrate(u)
+        valid = [w for w in self._given if w not in self._conflicted_now]
+        safe = self.safe_state
+        before = (safe.missing_run.copy(), safe.active, safe.entries, safe.samples,
+                  safe.target)
+        u, safe_event = safe.step(valid, u, self.applied)
+        try:
+            x_next = self._integrate(u)
+        except PlantError:
+            # the sample did not happen: the safe state's count goes back with it
+            (safe.missing_run, safe.active, safe.entries, safe.samples, safe.target) = before
+            raise
         # committed only after a successful integration
         for w in missing:
             self.timeouts[w] += 1
@@ -339,7 +358,8 @@ class SimulatorCore:
             timed_out=missing,
             rejected=tuple(w for w in WHEELS if w in self._rejected_now),
             clamped=tuple(w for w in WHEELS if w in self._clamped_now),
-            conflicted=tuple(w for w in WHEELS if w in self._conflicted_now))
+            conflicted=tuple(w for w in WHEELS if w in self._conflicted_now),
+            safe_state=safe_event)
         self.x = x_next
         self.held = u
         self.applied = u.copy()
@@ -372,8 +392,10 @@ class SimulatorCore:
 # ====================================================================== from the node's parameters
 def core_from_parameters(p: Mapping) -> SimulatorCore:
     """The core from the node's parameters (``vehicle_config``, ``scenario``, ``sample_time``,
-    ``torque_limit``, ``integrator``, ``abstol``, ``reltol``); configuration errors as
-    ValueError naming one."""
+    ``torque_limit``, ``integrator``, ``abstol``, ``reltol``, ``max_hold_samples``,
+    ``safe_ramp_samples``); configuration errors as ValueError naming one."""
+    safe = SafeStatePolicy(max_hold_samples=int(p['max_hold_samples']),
+                           ramp_samples=int(p['safe_ramp_samples']))
     try:
         params = load_vehicle_parameters(p['vehicle_config'] or None)
     except FileNotFoundError as exc:
@@ -381,7 +403,8 @@ def core_from_parameters(p: Mapping) -> SimulatorCore:
     try:
         return SimulatorCore(params, p['scenario'], Ts=float(p['sample_time']),
                              torque_limit=float(p['torque_limit']), method=p['integrator'],
-                             abstol=float(p['abstol']), reltol=float(p['reltol']))
+                             abstol=float(p['abstol']), reltol=float(p['reltol']),
+                             safe_state=safe)
     except FileNotFoundError as exc:
         raise ValueError(f"parameter 'scenario': {exc}") from exc
     except SteadyStateError as exc:
