@@ -56,9 +56,11 @@
     # QoS, best effort depth 1; run bag_recorder with clock_best_effort:=true then)
     clock_qos: reliable
     # lock-step: a recorder node (e.g. "bag_recorder") that the simulator never runs more than
-    # max_recorder_lag samples ahead of, by the recorder's recording/progress topic; ""= none
+    # max_recorder_lag samples ahead of, by the recorder's recording/progress topic; ""= none.
+    # With the recorder's durable_ack and a lag of 1, sample k+1 goes out only once sample k
+    # is on disk: a SIGKILL of the recorder loses at most the sample in flight
     paced_by: ""
-    max_recorder_lag: 20
+    max_recorder_lag: 1
     # longest wait for a lagging recorder; then the run goes on unpaced until it catches up
     # (warned and counted; the recorder reports what its bag misses), s. A recorder stopped
     # for 3 s needs about 5 s: after it resumes, DDS re-sends what it missed on its next

@@ -286,3 +286,27 @@ def test_bad_flush_interval_is_rejected(tmp_path: Path, interval) -> None:
     with pytest.raises(ValueError, match='flush_interval'):
         BagWriter(tmp_path / 'bag', TOPICS, flush_interval=interval)
     assert not (tmp_path / 'bag').exists()
+
+
+def test_metadata_from_a_template_is_exactly_pyyamls_dump():
+    """render_metadata fills a cached template: the text must be PyYAML's own dump of the
+    same info, for new counts (a cache hit), a new shape and values near the sentinels."""
+    import yaml
+
+    from dnc_mpc_ros.recording.metadata import FileStats, TopicInfo, bag_info, render_metadata
+
+    def plain(info):
+        return yaml.dump({'rosbag2_bagfile_information': dict(info)}, Dumper=yaml.SafeDumper,
+                         default_flow_style=False, sort_keys=True, width=1 << 16)
+    topics = [TopicInfo('/a', 'std_msgs/msg/Float64', 'cdr', (), 'RIHS01_' + '0' * 64),
+              TopicInfo('/b/c', 'geometry_msgs/msg/TwistStamped', 'cdr', (), 'RIHS01_1')]
+    cases = [({'/a': 0}, [FileStats('bag_0.mcap', 0, None, None)]),
+             ({'/a': 3, '/b/c': 12}, [FileStats('bag_0.mcap', 15, 100, 7_000_000_000)]),
+             ({'/a': 4, '/b/c': 12}, [FileStats('bag_0.mcap', 16, 100, 7_100_000_000)]),
+             ({'/a': 7_346_921_508_000_000_001, '/b/c': -5},
+              [FileStats('bag_0.mcap', 9, 2**62, 2**62 + 1)])]
+    for counts, files in cases:
+        info = bag_info('mcap', topics, counts, files)
+        assert render_metadata(info) == plain(info)
+    info = bag_info('mcap', topics[:1], {'/a': 2}, [FileStats('x.mcap', 2, 5, 6)])
+    assert render_metadata(info) == plain(info)

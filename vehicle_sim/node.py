@@ -195,9 +195,10 @@ PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
     'paced_by': ('', descriptor(
         "lock-step: a recorder node (e.g. bag_recorder) the simulator never runs more than "
         "max_recorder_lag samples ahead of (its recording/progress); '' = not paced", STRING)),
-    'max_recorder_lag': (20, descriptor(
+    'max_recorder_lag': (1, descriptor(
         'lock-step with paced_by: samples the recorder may lag behind before the simulator '
-        'waits for it', INTEGER)),
+        'waits for it (1: sample k+1 goes out once the recorder acknowledged k, which with '
+        'its durable_ack means on disk)', INTEGER)),
     'recorder_timeout': (10.0, descriptor(
         'lock-step with paced_by: longest wait for a lagging recorder (then the run goes on '
         'unpaced until it catches up, warned and counted), s', DOUBLE, low=0.01, high=3600.0)),
@@ -681,10 +682,10 @@ class VehicleSimNode(Node):
             return
         held, stalled = released
         if stalled:
-            self.get_logger().warning(
+            self.get_logger().error(
                 f'{pacing.paced_by} is {pacing.behind(held.out.k)} samples behind and did not '
-                f'catch up within {pacing.timeout:g} s: going on unpaced (its bag may '
-                'miss messages; it reports them)')
+                f'catch up within {pacing.timeout:g} s (stalled or gone): going on unpaced '
+                '(its bag may miss messages; it reports them)')
         # the wait is the recorder's, not the controllers': the sample starts now
         self._emit(held.out, time.monotonic())
 

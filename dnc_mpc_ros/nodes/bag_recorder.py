@@ -147,10 +147,16 @@ class BagRecorderNode(Node):
         topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
         clock_best_effort = self.declare_parameter('clock_best_effort', False).value
         self.wait_for_commands = bool(self.declare_parameter('wait_for_commands', False).value)
-        flush_interval = self.declare_parameter('flush_interval', 1.0, descriptor(
+        flush_interval = self.declare_parameter('flush_interval', 0.5, descriptor(
             'wall-clock seconds between checkpoints: a recorded message is on disk, in a bag '
             'that opens as it is, at most this long after it arrived (what a crash can lose)',
             ParameterType.PARAMETER_DOUBLE, low=0.05, high=3600.0)).value
+        self.durable_ack = bool(self.declare_parameter('durable_ack', True, descriptor(
+            'acknowledge a sample on recording/progress only once its /clock, its states '
+            '(vehicle/wheel_states, published last) and everything recorded before them are '
+            'on disk (a checkpoint per sample, about 2 ms): a simulator paced by this '
+            'recorder never runs ahead of what a SIGKILL would leave',
+            ParameterType.PARAMETER_BOOL)).value)
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
         if not topics:
@@ -179,6 +185,10 @@ class BagRecorderNode(Node):
         except FileExistsError as exc:
             raise ValueError(f"parameter 'output': {exc}") from exc
         self._counts = {resolved[n]: 0 for n in names}
+        #: durable_ack: the sample's last message (its states), and the /clock not acked yet
+        self._ack_topic = (resolved[ifc.TOPIC_WHEEL_STATES]
+                           if ifc.TOPIC_WHEEL_STATES in names else None)
+        self._unacked: bytes | None = None
         self._latched_last: dict[str, bytes | None] = {resolved[n]: None for n in names
                                                        if n in LATCHED_TOPICS}
 
@@ -280,7 +290,30 @@ class BagRecorderNode(Node):
                 'ns; holding stamps at the latest time so the bag stays monotone')
         if self._record_clock:
             self.record(self._clock_topic, raw)
-        self._pub_progress.publish(raw)   # a paced simulator goes on (same bytes: a Clock)
+        if not self.durable_ack:
+            self._pub_progress.publish(raw)   # a paced simulator goes on (same bytes: a Clock)
+            return
+        if self._unacked is not None:     # the last sample's states never came: ack it now
+            self._acknowledge()
+        self._unacked = raw
+        if self._ack_topic is None:
+            self._acknowledge()
+
+    def _acknowledge(self) -> None:
+        """Checkpoint, then acknowledge the sample of the last /clock on recording/progress:
+        its /clock, its states (the simulator publishes vehicle/wheel_states last) and
+        everything before them are on disk."""
+        raw, self._unacked = self._unacked, None
+        if raw is None or self.bag.closed:
+            return
+        try:
+            self.bag.checkpoint()
+        except OSError as exc:
+            self.errors += 1
+            self.get_logger().error(f'checkpoint failed, not acknowledging the sample: {exc}',
+                                    throttle_duration_sec=5.0)
+            return
+        self._pub_progress.publish(raw)
 
     def record(self, topic: str, raw: bytes) -> None:
         """Write one raw message at the current sim time; log, never raise, on failure. A
@@ -303,6 +336,8 @@ class BagRecorderNode(Node):
             self.errors += 1
             self.get_logger().error(f'{topic}: message not recorded: {exc}',
                                     throttle_duration_sec=5.0)
+        if topic == self._ack_topic and self._unacked is not None:
+            self._acknowledge()
 
     def _account_diagnostics(self, raw: bytes) -> None:
         """Note the publishers' own counts (``published.*`` values) of a status."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from io import StringIO
 from pathlib import Path
@@ -146,11 +147,47 @@ def dump_info(info: Mapping[str, Any]) -> str:
                      width=1 << 16).strip()
 
 
+#: integers from here on stand for the numbers of a metadata template (see render_metadata)
+_SENTINEL = 7_346_921_508_000_000_000
+_SENTINEL_RE = re.compile(r'(?<![\w.])7346921508\d{9}(?![\w.])')
+_TEMPLATES: dict[str, str] = {}
+_MAX_TEMPLATES = 16
+
+
+def _masked(obj: Any, values: list[int]) -> Any:
+    """``obj`` with every int (not bool) replaced by a sentinel, the ints appended to
+    ``values``."""
+    if isinstance(obj, bool) or not isinstance(obj, (int, dict, list)):
+        return obj
+    if isinstance(obj, int):
+        values.append(obj)
+        return _SENTINEL + len(values) - 1
+    if isinstance(obj, dict):
+        return {k: _masked(v, values) for k, v in obj.items()}
+    return [_masked(v, values) for v in obj]
+
+
+def render_metadata(info: Mapping[str, Any]) -> str:
+    """The text of ``metadata.yaml`` for ``info``: exactly PyYAML's dump of it (keys sorted,
+    block style), rendered from a cached template when only numbers changed. A checkpoint
+    rewrites metadata.yaml with new counts and times: dumping it anew cost some 4 ms of a
+    5 ms checkpoint, filling a template costs a few per cent of that."""
+    values: list[int] = []
+    masked = {'rosbag2_bagfile_information': _masked(dict(info), values)}
+    key = repr(masked)
+    template = _TEMPLATES.get(key)
+    if template is None:
+        template = yaml.dump(masked, Dumper=_Dumper, default_flow_style=False, sort_keys=True,
+                             width=1 << 16)
+        if len(_TEMPLATES) >= _MAX_TEMPLATES:
+            _TEMPLATES.clear()
+        _TEMPLATES[key] = template
+    return _SENTINEL_RE.sub(lambda m: str(values[int(m.group()) - _SENTINEL]), template)
+
+
 def write_metadata(bag_dir: str | Path, info: Mapping[str, Any]) -> int:
     """Replace ``bag_dir/metadata.yaml`` atomically with ``info``; return the bytes written."""
-    text = yaml.dump({'rosbag2_bagfile_information': dict(info)}, Dumper=_Dumper,
-                     default_flow_style=False, sort_keys=True, width=1 << 16)
-    data = text.encode('utf8')
+    data = render_metadata(info).encode('utf8')
     path = Path(bag_dir) / METADATA_FILE
     tmp = path.with_suffix('.yaml.tmp')
     with open(tmp, 'wb') as stream:

@@ -103,6 +103,38 @@ def _recorder_kill_body(point: str):
     return body
 
 
+def _lockstep_kill_body(at_sample: int, duration: float):
+    """SIGKILL of the recorder at ``at_sample`` of a lock-step run: with durable
+    acknowledgements and a lag of 1 the simulator never ran ahead of what was on disk, so the
+    bag as left holds every sample but the one in flight; the simulator says the recorder is
+    gone (ERROR) and finishes unpaced."""
+    def body(ctx: CaseContext, ev: Evidence) -> None:
+        rig = system_rig(ctx, duration=duration)
+        wait_sample(ctx, rig, at_sample, timeout=120.0)
+        rig.rec.kill()
+        at = rig.probe.last_stamp // TS_NS
+        ev.note(f'SIGKILL bag_recorder at sample {at} of {rig.n} (lock-step)')
+        rep = read_back(ctx.workdir / 'bag')
+        ev.check(rep.ok, f'killed bag as left: {rep.text}')
+        if rep.ok:
+            got = set(rep.stamps)
+            # samples 0 .. at-1 complete; the one in flight (at) may be missing
+            lost = [k for k in range(at) if stamp(k) not in got]
+            ev.check(not lost, f'it holds samples 0-{at - 1} (the kill at {at}: at most the '
+                     'sample in flight lost)' if not lost else
+                     f'it lacks {len(lost)} samples before the kill at {at} '
+                     f'(first {lost[0]})')
+            commands_ok(ev, _applied(rep), 'applied (bag)')
+        code = ctx.wait_exit(rig.sim, 120.0)
+        ev.check(code == 0, f'vehicle_sim ran to the end unpaced, exit {code}')
+        log = rig.sim.log()
+        said = 'did not catch up' in log and '[ERROR]' in log
+        ev.check(said, 'vehicle_sim ERROR: the recorder stalled or gone' if said
+                 else 'vehicle_sim did not report the lost recorder at ERROR')
+        stop_others(ctx, rig)
+    return body
+
+
 def _published(probe: Probe, topic: str) -> float:
     """What vehicle_sim says it published on ``topic`` (its own count, heard by the probe,
     not through the recorder)."""
@@ -211,6 +243,13 @@ CASES: list[Case] = [
     Case('sigkill_recorder_after_run', 'SIGKILL bag_recorder after the run, before SIGINT',
          'the bag opens as left with every sample; bag repair',
          _recorder_kill_body('after_run'), timeout=120.0, needs=NEW_CRASH_SAFE),
+    Case('sigkill_recorder_lockstep_early', 'SIGKILL bag_recorder at sample 50 of a lock-step '
+         'run', 'the bag as left holds every sample before the one in flight; vehicle_sim '
+         'ERROR, then unpaced to the end', _lockstep_kill_body(50, 12.0), quick=True,
+         timeout=150.0, needs=NEW_CRASH_SAFE),
+    Case('sigkill_recorder_lockstep_late', 'SIGKILL bag_recorder at sample 1000 of a 1200-'
+         'sample lock-step run', 'the same', _lockstep_kill_body(1000, 120.0), timeout=200.0,
+         needs=NEW_CRASH_SAFE),
     Case('sigstop_recorder_lockstep', 'SIGSTOP bag_recorder 3 s during a lock-step run',
          "the simulator waits for it: the bag holds every sample, recorder exit 0, no 'lost'",
          _recorder_stop_body('lockstep'), quick=True, timeout=150.0, needs=NEW_RECORDING),
