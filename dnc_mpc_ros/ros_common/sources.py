@@ -262,14 +262,16 @@ class SourceGuard:
         endpoints unpinned, and each expected writer the graph lists is pinned (read now;
         foreign writers are refused, not waited for)."""
         ok = True
-        for topic, state in self._topics.items():
+        # a copy: a kept message delivered by a survey may make the node subscribe more
+        # topics (the last member of the linear model configures it)
+        for topic, state in list(self._topics.items()):
             ok &= self._survey(topic, state, pin=True)
         return ok
 
     def refresh(self) -> None:
         """Read the graph again for every watched topic: foreign writers that came (reported
         at ERROR before they send) or went."""
-        for topic, state in self._topics.items():
+        for topic, state in list(self._topics.items()):
             self._survey(topic, state, pin=False)
 
     def _survey(self, topic: str, state: _TopicState, pin: bool) -> bool:
