@@ -167,7 +167,9 @@ class SourceGuard:
             return True
         known = state.writers.get(gid)
         if known is not None and now - known.checked < RECHECK_S:
-            return self._refuse(topic, state, gid, known.name, known.reason, now)
+            # a writer the graph did not name yet stays unreported until it is judged again
+            return self._refuse(topic, state, gid, known.name, known.reason, now,
+                                alarm=known.reason != UNVERIFIED)
         return self._judge(topic, state, gid, now)
 
     def _judge(self, topic: str, state: _TopicState, gid: bytes, now: float) -> bool:
