@@ -318,8 +318,11 @@ def run_case(case: Case, domain: int, workdir: Path) -> Outcome:
     try:
         try:
             case.body(ctx, ev)
-        except CaseAbort:
-            pass                      # the failed requirement is in the evidence
+        except CaseAbort as exc:
+            # a failed requirement is in the evidence already; a wait's abort (a process
+            # that exited before logging what was awaited) is not
+            if not any(not ok and text == str(exc) for ok, text in ev.items):
+                ev.check(False, str(exc))
         except CaseTimeout as exc:
             ev.check(False, f'timed out: {exc}')
         except Exception as exc:  # noqa: BLE001 - a harness error fails the case, not the run
