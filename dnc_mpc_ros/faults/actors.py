@@ -89,6 +89,9 @@ class FakeSim:
             n.create_subscription(WrenchStamped, ifc.torque_cmd_topic(w),
                                   lambda m, w=w: self._on_cmd(w, m), SAMPLE_QOS)
         self.effort = np.array(self.lm.u_ss, dtype=float)
+        #: sample -> (state, efforts) of the first set :meth:`publish` built for it (before
+        #: any ``mutate``; a replay later does not change it): the genuine inputs
+        self.inputs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._republish = None
         self._model_kw: dict = {}
 
@@ -151,6 +154,9 @@ class FakeSim:
 
         from dnc_mpc_ros.ros_common.messages import time_msg
         msgs = self.messages(k, x, effort)
+        self.inputs.setdefault(k, (np.array(self.x(k) if x is None else x, dtype=float),
+                                   np.array(self.effort if effort is None else effort,
+                                            dtype=float)))
         if stamp_ns is not None:
             for m in msgs.values():
                 m.header.stamp = time_msg(stamp_ns)

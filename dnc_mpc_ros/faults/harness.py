@@ -350,9 +350,12 @@ class RosSide:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.nodes: list = []
 
-    def node(self, name: str):
+    def node(self, name: str, rosout: bool = True):
+        """A node of this context; ``rosout`` False: no /rosout logger publisher (a second
+        node of one name would have rcl warn that the name's is taken)."""
         from rclpy.node import Node
-        n = Node(name, context=self.context, start_parameter_services=False)
+        n = Node(name, context=self.context, start_parameter_services=False,
+                 enable_rosout=rosout)
         self.executor.add_node(n)
         self.nodes.append(n)
         return n
@@ -543,6 +546,13 @@ def warm_design() -> float:
     from dnc_mpc_ros.vehicle_control.controller import VehicleController, load_controller_config
     _MODEL_CACHE['design'] = VehicleController(linear_model(), load_controller_config())
     return time.monotonic() - t0
+
+
+def designed_controller():
+    """The controller designed for the linear model with the shipped configuration, as the
+    nodes design it (:func:`warm_design`, once per process)."""
+    warm_design()
+    return _MODEL_CACHE['design']
 
 
 def write_scenario(ctx: CaseContext, duration: float, name: str = 'fault') -> Path:

@@ -5,7 +5,11 @@ checks.
   its peers), a probe of ``/diagnostics``, the real recorder;
 - :func:`sim_rig`: the real simulator and recorder, the harness as the four wheel
   controllers;
-- :func:`system_rig`: the real system as ``dnc-mpc run`` starts it, for the process faults.
+- :func:`system_rig`: the real system as ``dnc-mpc run`` starts it, for the process faults;
+- :func:`rogue_node`: a harness node (any name, a legitimate one too) publishing on the
+  topics of a legitimate writer, and the checks of its refusal (:func:`check_rogue_reported`,
+  :func:`check_rogue_gone`) and of the genuine writer's values being used
+  (:func:`genuine_commands`, :func:`check_genuine_commands`).
 
 The processes are started with the command lines of ``dnc-mpc run``
 (:func:`run_commands`); a case appends its own ``-p`` (:func:`extra_params`).
@@ -13,8 +17,11 @@ The processes are started with the command lines of ``dnc-mpc run``
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from dnc_mpc_ros import interface as ifc
 
@@ -23,10 +30,12 @@ from dnc_mpc_ros.faults.harness import (
     PROBE_NODE,
     TS_NS,
     CaseContext,
+    CaseTimeout,
     Evidence,
     Probe,
     check_alive,
     check_bag,
+    designed_controller,
     no_traceback,
     ros_args,
     torques_ok,
@@ -110,16 +119,21 @@ class ControllerRig:
 
 def controller_rig(ctx: CaseContext, *, mode: str = 'dnc', params: dict | None = None,
                    record: bool = True, model: bool = True,
-                   centralized: bool = False, peers: bool = False) -> ControllerRig:
+                   centralized: bool = False, peers: bool = False,
+                   before_start: Callable[[FakeSim, Probe], None] | None = None
+                   ) -> ControllerRig:
     """A real controller process (wheel ``front_left``, or the centralized one), the harness
     as ``vehicle_sim`` (and, with ``peers``, as its three peers: made before the node starts,
     so that it activates only once its graph names them), a probe of /diagnostics and
-    (``record``) the real recorder."""
+    (``record``) the real recorder. ``before_start(sim, probe)`` is called before the
+    processes start."""
     sim = FakeSim(ctx)
     probe = Probe(ctx)
     fake_peers = FakePeers(ctx, W) if peers else None
     if model:
         sim.publish_model()
+    if before_start is not None:
+        before_start(sim, probe)
     # a plain recorder: with wait_for_commands it would wait for all four command topics
     rec = start_recorder(ctx, wait_for_commands=False) if record else None
     extra = extra_params(**(params or {}))
@@ -322,3 +336,181 @@ def stop_others(ctx, rig: SystemRig) -> None:
     for p in [*rig.ctrls.values(), rig.sim]:
         p.stop()
 
+
+
+# ====================================================================== rogue writers
+@dataclass
+class Rogue:
+    """What :func:`rogue_node` made: its name, the node, its publishers by topic, and its
+    endpoints' GIDs (dotted hex, as the nodes log them) by topic."""
+
+    name: str
+    node: object
+    pubs: dict
+    gids: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def pub(self):
+        """The publisher of a rogue on one topic."""
+        (pub,) = self.pubs.values()
+        return pub
+
+
+def endpoint_gids(node, topic: str, name: str) -> set[str]:
+    """The GIDs (dotted hex) of the publishers of ``topic`` that ``node``'s graph lists under
+    the node name ``name``."""
+    from dnc_mpc_ros.ros_common.pinned_subscription import GID_SIZE, gid_hex
+    resolved = node.resolve_topic_name(topic)
+    return {gid_hex(bytes(i.endpoint_gid)[:GID_SIZE])
+            for i in node.get_publishers_info_by_topic(resolved) if i.node_name == name}
+
+
+def rogue_node(ctx: CaseContext, name: str, msg_type, topics, qos, timeout: float = 10.0,
+               subscribers: int = 2, meanwhile: Callable[[], None] | None = None) -> Rogue:
+    """A harness node ``name`` (a legitimate node's name too: rclpy allows two) with a
+    publisher of ``msg_type`` (or of ``msg_type[topic]``, a mapping) on each of ``topics``,
+    returned once every one has matched
+    ``subscribers`` subscriptions and has had 0.5 s more to be in everyone's graph.
+    ``meanwhile()``, if given, is called over and over until then (e.g. a genuine sample
+    stepped, so that the genuine writer never falls silent while the rogue is discovered).
+    Its GIDs are those of the endpoints under ``name`` that are new (not the genuine
+    writer's, for a second node of one name)."""
+    node = ctx.ros.node(name, rosout=False)
+    before = {t: endpoint_gids(node, t, name) for t in topics}
+    types = msg_type if isinstance(msg_type, dict) else dict.fromkeys(topics, msg_type)
+    pubs = {t: node.create_publisher(types[t], t, qos) for t in topics}
+    gids = {}
+    for t in topics:
+        new = endpoint_gids(node, t, name) - before[t]
+        if len(new) == 1:
+            (gids[t],) = new
+
+    def ready() -> bool:
+        return all(p.get_subscription_count() >= subscribers for p in pubs.values())
+    if meanwhile is None:
+        ctx.wait(ready, timeout, f'the rogue {name} matched')
+        ctx.sleep(0.5)                     # in everyone's graph
+    else:
+        limit = time.monotonic() + timeout
+        since = None
+        while since is None or time.monotonic() - since < 0.5:
+            meanwhile()
+            if since is None and ready():
+                since = time.monotonic()
+            if since is None and time.monotonic() > limit:
+                raise CaseTimeout(f'the rogue {name} matched: not within {timeout:g} s')
+    return Rogue(name, node, pubs, gids)
+
+
+def _foreign_values(probe: Probe, diag: str) -> list[str]:
+    return [s.values.get('foreign_publishers', '') for s in probe.of(diag)]
+
+
+def fresh_value(ctx: CaseContext, probe: Probe, diag: str, key: str,
+                timeout: float = 3.0) -> float:
+    """The largest ``key`` of ``diag`` once a status published from now on is in (0 if none
+    has it): a count to compare a later one with."""
+    since = time.monotonic()
+    ctx.wait(lambda: bool(probe.of(diag, since)), timeout, f'a status of {diag}', fail=False)
+    return probe.value(diag, key, 0.0)
+
+
+def check_rogue_reported(ev: Evidence, probe: Probe, proc, diag: str, rogue: Rogue | str,
+                         counter: str, reason: str = '', sent: int | None = None,
+                         before: float = 0.0) -> None:
+    """The refusal of a rogue is reported: an ERROR line 'foreign publisher' naming it (with
+    each of its GIDs, and ``reason`` in one of them), ``diag`` at ERROR with
+    ``foreign_publishers`` naming it (``name (gid ...)``, its GIDs) and ``counter`` (a key,
+    or the prefix of per-wheel keys) above ``before``: by exactly ``sent``, if given (every
+    message of the rogue refused, nothing else)."""
+    name = rogue if isinstance(rogue, str) else rogue.name
+    gids = [] if isinstance(rogue, str) else sorted(set(rogue.gids.values()))
+    lines = [ln for ln in proc.all_logs().splitlines() if ln.startswith('[ERROR]')
+             and 'foreign publisher' in ln and f'/{name} (gid ' in ln]
+    logged = bool(lines) and all(any(f'(gid {g})' in ln for ln in lines) for g in gids)
+    with_reason = not reason or any(reason in ln for ln in lines)
+    ev.check(logged and with_reason, f"{proc.name} ERROR 'foreign publisher': /{name}"
+             + (f' with its gid{"s" if len(gids) > 1 else ""}' if gids else '')
+             + (f", '{reason}'" if reason else '') if logged and with_reason else
+             f"{proc.name} log lacks an ERROR 'foreign publisher' naming /{name}"
+             + (f' and its gid {", ".join(gids)}' if gids else '')
+             + (f" with '{reason}'" if reason else '')
+             + (f" (it has: {lines[0].split(']: ', 1)[-1][:160]})" if lines else ''))
+    worst = probe.worst_level(diag)
+    values = _foreign_values(probe, diag)
+    named = any(f'/{name} (gid ' in v for v in values) and all(
+        any(f'/{name} (gid {g})' in v for v in values) for g in gids)
+    keys = {k for st in probe.of(diag) for k in st.values if k.startswith(counter)}
+    cnt = max((probe.value(diag, k) for k in keys), default=0.0)
+    rose = cnt - before == sent if sent is not None else cnt > before
+    ev.check(worst >= 2 and named and rose,
+             f'{diag} level {worst}, foreign_publishers '
+             f'{"names" if named else "does not name"} /{name} (gid ...), {counter} '
+             f'{before:g} -> {cnt:g}' + ('' if sent is None else
+                                        f' (the rogue sent {sent})'))
+
+
+def check_rogue_gone(ctx: CaseContext, ev: Evidence, probe: Probe, proc, diag: str,
+                     name: str, timeout: float = 6.0) -> None:
+    """After a rogue left: its departure logged ('is gone') and a status of ``diag`` with
+    ``foreign_publishers`` 'none' (within ``timeout`` s)."""
+    since = time.monotonic()
+
+    def clear() -> bool:
+        st = [s for s in probe.of(diag, since)]
+        return bool(st) and st[-1].values.get('foreign_publishers') == 'none'
+    ok = ctx.wait(clear, timeout, f'{diag} foreign_publishers none', fail=False)
+    gone = any('is gone' in ln and f'/{name} (gid ' in ln
+               for ln in proc.all_logs().splitlines())
+    ev.check(ok and gone, f'after it left: {proc.name} logged /{name} gone, foreign_publishers '
+             'none' if ok and gone else f'after it left: {"" if gone else "no gone line, "}'
+             f'foreign_publishers {"none" if ok else "still not none"} within {timeout:g} s')
+
+
+# ====================================================================== genuine commands
+def genuine_commands(sim: FakeSim, last: int, mode: str = 'dnc', iterations: int = 0,
+                     replace: dict | None = None) -> dict[int, float]:
+    """The commands front_left's controller computes from the genuine inputs the harness
+    published (:attr:`FakeSim.inputs`) for samples 0 .. ``last``: the samples replayed in
+    order through the node's per-sample logic (a
+    :class:`~dnc_mpc_ros.nodes.sample_logic.WheelControllerCore` of the controller the
+    nodes design), iterating (``mode`` 'dnc_iter') with every peer's plan at its
+    steady-state torque (the harness peers' valid plan). ``replace``: sample -> (state,
+    efforts) used instead (what a forged input would have commanded). Sample -> N m."""
+    from dnc_mpc_ros.nodes.sample_logic import Sample, WheelControllerCore
+    ctrl = designed_controller()
+    core = WheelControllerCore(ctrl, W, mode, iterations, attribution=ctrl.config.attribution)
+    zero = np.zeros((ctrl.design.N, 1))
+    out = {}
+    for i, k in enumerate(sorted(j for j in sim.inputs if j <= last)):
+        x, effort = (replace or {}).get(k, sim.inputs[k])
+        sample = Sample(index=i, stamp_ns=stamp(k), V=float(x[0]), beta=float(x[1]),
+                        yaw_rate=float(x[2]), wheel_speeds=tuple(float(v) for v in x[3:]),
+                        efforts=tuple(float(e) for e in effort))
+        if mode == 'dnc':
+            result = core.step(sample)
+        else:
+            core.begin_sample(sample)
+            while core.rounds_left > 0:
+                core.round([zero] * core.M)
+            result = core.finish()
+        out[k] = float(result.commands[0])
+    return out
+
+
+def check_genuine_commands(ev: Evidence, sim: FakeSim, ks, mode: str = 'dnc',
+                           iterations: int = 0, tol: float = 1e-6) -> bool:
+    """Every command front_left's controller sent for a sample of ``ks`` is the one the
+    genuine inputs give (:func:`genuine_commands`, within ``tol`` N m)."""
+    ks = list(ks)
+    want = genuine_commands(sim, max(ks), mode, iterations)
+    got = {k: [v for s, v in sim.cmds[W] if s == stamp(k)] for k in ks}
+    bad = [(k, g) for k, g in got.items() if not g or any(not abs(v - want[k]) <= tol for v in g)]
+    worst = max((abs(v - want[k]) for k, g in got.items() for v in g), default=math.nan)
+    if bad:
+        k, g = bad[0]
+        return ev.check(False, f'{len(bad)} of {len(ks)} commands are not the genuine-state '
+                               f'command, e.g. k={k}: {g or "none"}, not {want[k]:.3f} N m')
+    span = f'{ks[0]}-{ks[-1]}' + ('' if len(ks) == ks[-1] - ks[0] + 1 else ' but the lost')
+    return ev.check(True, f'the {len(ks)} commands of samples {span} are the genuine-state '
+                          f'commands (max |diff| {worst:.1e} N m)')
