@@ -6,6 +6,8 @@
   bag read back).
 - :mod:`.actors`: the harness's stand-ins for the legitimate nodes (it plays ``vehicle_sim``,
   the wheel controllers, a wheel controller's peers).
+- :mod:`.impostor`: a writer in a process of its own under any node name (a second process
+  started with a legitimate node's name).
 - :mod:`.rigs`: the set-ups the cases share (a real controller, the real simulator, the whole
   system, each with the stand-ins it needs) and their common checks.
 - :mod:`.cases`: one :class:`~.harness.Case` per fault, a module per family of faults, each

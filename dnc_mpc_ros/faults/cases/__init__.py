@@ -11,6 +11,9 @@ one module per family:
   non-finite, absurd, wrong-stamp, flooded, missing;
 - :mod:`.rogues`: rogue nodes (other names on the same topics): commands, a command flood,
   states, a linear model, plans;
+- :mod:`.impersonation`: nodes under a legitimate node's own name (the simulator's states,
+  after and before the controller pinned them; a wheel controller's command; a peer's
+  plans), and a foreign writer flooding a state topic;
 - :mod:`.processes`: SIGKILL and SIGSTOP of every node kind during a run, with restart;
 - :mod:`.recorder`: SIGKILL of the recorder before, during and after a run (the bag read back
   as left, then repaired), SIGSTOP of it, a truncated bag repaired;
@@ -28,6 +31,7 @@ from __future__ import annotations
 from dnc_mpc_ros.faults.cases import (
     bad_input,
     commands,
+    impersonation,
     inputs,
     plans,
     processes,
@@ -38,7 +42,8 @@ from dnc_mpc_ros.faults.harness import Case
 
 #: every case, in the order ``dnc-mpc faults`` runs and lists them
 CASES: list[Case] = [*inputs.CASES, *plans.CASES, *commands.CASES, *rogues.CASES,
-                     *processes.CASES, *recorder.CASES, *bad_input.CASES]
+                     *impersonation.CASES, *processes.CASES, *recorder.CASES,
+                     *bad_input.CASES]
 
 #: name -> case
 BY_NAME: dict[str, Case] = {c.name: c for c in CASES}
