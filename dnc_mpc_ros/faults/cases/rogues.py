@@ -1,5 +1,5 @@
 """Rogue nodes: other node names publishing on the topics of a legitimate writer (commands,
-a command flood, states, a linear model, plans). The node under test must refuse the rogue's
+a command flood, states, a linear model, plans, /clock). The node under test must refuse the rogue's
 messages and go on using the genuine writer's while the rogue is there, report it (ERROR,
 its name and GID), and report it gone once it left.
 """
@@ -261,6 +261,54 @@ def _rogue_plans_body(ctx: CaseContext, ev: Evidence) -> None:
     finish_controller(ctx, ev, rig)
 
 
+def _rogue_clock_body(ctx: CaseContext, ev: Evidence) -> None:
+    from rosgraph_msgs.msg import Clock
+
+    from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS, time_msg
+    rig = running_controller_rig(ctx)
+    sim = rig.sim
+    k = [3]
+
+    def genuine_sample() -> None:
+        sim.step(k[0], [W])
+        k[0] += 1
+        ctx.sleep(0.2)
+    before = fresh_value(ctx, rig.probe, DIAG_W, 'refused_messages')
+    rogue = rogue_node(ctx, 'rogue_clock', Clock, [ifc.TOPIC_CLOCK], SAMPLE_QOS,
+                       meanwhile=genuine_sample)
+    first = k[0]
+    during = range(first, first + 4)
+    lost = []
+    for j in during:
+        def mutate(msgs, j=j) -> None:
+            sim.pub_clock.publish(Clock(clock=time_msg(stamp(j))))   # vehicle_sim's /clock
+            rogue.pub.publish(Clock(clock=time_msg(0)))               # then the rogue's
+        sim.publish(j, mutate=mutate, clock=False)
+        if not ctx.wait(lambda j=j: sim.answers(W).get(stamp(j), 0) >= 1, 3.0,
+                        f'the answer of sample {j}', fail=False):
+            lost.append(j)
+    ctx.ros.remove(rogue.node)
+    last = during[-1] + 4
+    lost += [j for j in range(during[-1] + 1, last)
+             if sim.step(j, [W], timeout=3.0, fail=False) is None]
+    ev.note(f'rogue_clock sent /clock 0 s after vehicle_sim\'s /clock in samples '
+            f'{during[0]}-{during[-1]}')
+    ev.check(not lost, 'every sample answered' if not lost else
+             f'{len(lost)} samples unanswered: {lost}')
+    ok = [j for j in range(last) if j not in lost]
+    answered_safely(ev, sim, [W], ok)
+    check_genuine_commands(ev, sim, ok)
+    back = rig.ctrl.all_logs().count('went backwards')
+    future = rig.probe.value(DIAG_W, 'future', 0.0)
+    ev.check(back == 0 and future == 0, 'no new run assumed, no input from the future'
+             if back == 0 and future == 0 else f"'simulation time went backwards: a new "
+             f"run' logged {back} times, future {future:g} (the genuine states ignored)")
+    check_rogue_gone(ctx, ev, rig.probe, rig.ctrl, DIAG_W, 'rogue_clock')
+    check_rogue_reported(ev, rig.probe, rig.ctrl, DIAG_W, rogue, 'refused_messages',
+                         reason='not a writer of this topic', sent=len(during), before=before)
+    finish_controller(ctx, ev, rig)
+
+
 REPORTED = ("reported: ERROR log 'foreign publisher' with its name and gid, ERROR status, "
             'foreign_publishers, the refused count; reported gone after it left')
 #: the cases of this family, in the order of ``dnc-mpc faults --list``
@@ -285,4 +333,10 @@ CASES: list[Case] = [
          "wheel/front_right/plan before front_right, 4 samples", 'refused: iterating '
          'normally (not degraded, no duplicate plan), every command that of the genuine '
          f'plans; {REPORTED}', _rogue_plans_body, needs=PINNED_WRITER),
+    Case('rogue_clock', "node rogue_clock publishes /clock 0 s just after vehicle_sim's "
+         '/clock of each sample, 4 samples (the controller follows /clock with '
+         'use_sim_time, as dnc-mpc run starts it)', 'refused like the state topics: every '
+         "sample answered once with the genuine-state command, no 'went backwards', no "
+         f'input counted from the future; {REPORTED}', _rogue_clock_body,
+         needs=PINNED_WRITER),
 ]
