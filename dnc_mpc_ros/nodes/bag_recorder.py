@@ -54,6 +54,9 @@ NODE_NAME = 'bag_recorder'
 #: readiness: poll period, how long the matching must hold, and the longest wait, s
 READY_POLL_S = 0.05
 READY_STABLE_S = 0.3
+#: durable_ack: longest wait (wall s) for a sample's states after its /clock before the
+#: sample is acknowledged without them
+ACK_WAIT_S = 0.05
 READY_WAIT_S = 10.0
 NS_PER_S = 1_000_000_000
 
@@ -189,6 +192,7 @@ class BagRecorderNode(Node):
         self._ack_topic = (resolved[ifc.TOPIC_WHEEL_STATES]
                            if ifc.TOPIC_WHEEL_STATES in names else None)
         self._unacked: bytes | None = None
+        self._unacked_at = 0.0
         self._latched_last: dict[str, bytes | None] = {resolved[n]: None for n in names
                                                        if n in LATCHED_TOPICS}
 
@@ -219,6 +223,7 @@ class BagRecorderNode(Node):
         self._stable_since: float | None = None
         # wall time: with use_sim_time the node's clock stands at 0 until the first /clock,
         # which comes only after this timer has subscribed it
+        self._ack_timer = self.create_timer(ACK_WAIT_S, self._ack_late, clock=steady_clock())
         self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready,
                                               clock=steady_clock())
         self._check_ready()
@@ -295,8 +300,14 @@ class BagRecorderNode(Node):
             return
         if self._unacked is not None:     # the last sample's states never came: ack it now
             self._acknowledge()
-        self._unacked = raw
+        self._unacked, self._unacked_at = raw, time.monotonic()
         if self._ack_topic is None:
+            self._acknowledge()
+
+    def _ack_late(self) -> None:
+        """A /clock whose states did not follow within ACK_WAIT_S (a sample without
+        them, or the run's last): acknowledged anyway."""
+        if self._unacked is not None and time.monotonic() - self._unacked_at >= ACK_WAIT_S:
             self._acknowledge()
 
     def _acknowledge(self) -> None:

@@ -236,12 +236,13 @@ class ControllerNodeBase(LifecycleNode):
             for topic in LINEAR_MODEL_SHAPES}
 
     def _follow_clock(self) -> None:
-        """The simulation clock (the reference of the gate's "from the future" check): the
-        node's own ROS clock when it follows /clock (use_sim_time:=true, as the runner and
-        the launch file set it), else a /clock subscription of its own; one either way."""
-        self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        #: the /clock subscription (None with use_sim_time: rclpy's own clock follows /clock)
-        self.clock_subscription = None if self._sim_time else self.guard.subscribe(
+        """The simulation clock (the reference of the gate's "from the future" check and of
+        a new run): a /clock subscription of the node's own, pinned to ``plant_node``. With
+        use_sim_time (as the runner and the launch file set it) rclpy's time source follows
+        /clock too, from any writer, for the node's ROS time (log stamps); the control path
+        never reads that one."""
+        #: the guarded /clock subscription
+        self.clock_subscription = self.guard.subscribe(
             ClockMsg, ifc.TOPIC_CLOCK, lambda msg: self._observe_clock(stamp_to_ns(msg.clock)),
             CLOCK_SUB_QOS, [self.plant_node])
 
@@ -366,6 +367,16 @@ class ControllerNodeBase(LifecycleNode):
         waited = time.monotonic() - self._configured_at
         if not self.connected() and waited < self.activate_timeout:
             return
+        duplicates = self.guard.duplicates
+        if duplicates:
+            # two endpoints under a legitimate writer's name: never activate on a timeout
+            # (the guard logged it at ERROR); wait until one of them is gone
+            self._problem = ('not activating: more than one endpoint under the name of '
+                             + '; '.join(f'{", ".join(n)} on {t}'
+                                         for t, n in sorted(duplicates.items())))
+            self.publish_diagnostics(force=waited >= self.activate_timeout, level=ERROR)
+            return
+        self._problem = ''
         self._activate_timer.cancel()
         if waited >= self.activate_timeout:
             missing = self.missing_subscribers()
@@ -580,8 +591,6 @@ class ControllerNodeBase(LifecycleNode):
             reason = None
         except InputRejected as exc:
             stamp, value, reason = stamp_to_ns(msg.header.stamp), None, str(exc)
-        if self._sim_time:
-            self._observe_clock(self.get_clock().now().nanoseconds)
         gate = self.gate
         ignored, rejected, conflicts = gate.ignored, gate.rejected_inputs, gate.conflicts
         sample = gate.offer(topic, stamp, value, reason)
