@@ -97,9 +97,16 @@ MALFORMED_JOINT_STATES = [
 
 
 def _duplicates_body(ctx: CaseContext, ev: Evidence) -> None:
-    rig = running_controller_rig(ctx)
+    rig = running_controller_rig(ctx, first=2)
     sim = rig.sim
-    # sample 3: a second velocity for the pending stamp (different value) before the rest
+    # sample 2: the same velocity twice (a duplicate); sample 3: a second, different one for
+    # the pending stamp before the rest (an integrity conflict: answered as missing)
+    def same(msgs):
+        sim.pubs[ifc.TOPIC_VELOCITY].publish(msgs[ifc.TOPIC_VELOCITY])
+        sim.pubs[ifc.TOPIC_VELOCITY].publish(msgs[ifc.TOPIC_VELOCITY])
+    sim.publish(2, mutate=same, topics=ifc.STATE_TOPICS[1:])
+    ctx.wait(lambda: sim.answers(W).get(stamp(2)) == 1, 10.0, 'the answer of sample 2')
+
     def dup(msgs):
         sim.pubs[ifc.TOPIC_VELOCITY].publish(msgs[ifc.TOPIC_VELOCITY])
         second = type(msgs[ifc.TOPIC_VELOCITY])()
@@ -115,11 +122,17 @@ def _duplicates_body(ctx: CaseContext, ev: Evidence) -> None:
         sim.step(k, [W])
     answered_safely(ev, sim, [W], range(8))
     rig.probe.wait_value(DIAG_W, 'stale', 16, 3.0)
-    report_status(ev, rig.probe, DIAG_W, ['duplicates', 'stale'], level=None)
+    report_status(ev, rig.probe, DIAG_W, ['duplicates', 'stale', 'input_conflicts'],
+                  level=None)
     dups, stale = rig.probe.value(DIAG_W, 'duplicates'), rig.probe.value(DIAG_W, 'stale')
-    ev.check(dups >= 1 and stale >= 16, f'duplicates {dups:g} (1 sent), stale {stale:g} '
-                                        '(16 replayed)')
+    conflicts = rig.probe.value(DIAG_W, 'input_conflicts')
+    ev.check(dups >= 1 and stale >= 16 and conflicts == 1,
+             f'duplicates {dups:g} (1 sent), stale {stale:g} (16 replayed), input_conflicts '
+             f'{conflicts:g} (1 sent)')
+    held = rig.probe.value(DIAG_W, 'held_samples', 0.0)
+    ev.check(held >= 1, f'the conflicting sample answered as missing (held_samples {held:g})')
     log_has(ev, rig.ctrl, 'ignored: ')
+    log_has(ev, rig.ctrl, 'integrity conflict: vehicle/velocity')
     finish_controller(ctx, ev, rig)
 
 
@@ -287,8 +300,10 @@ CASES: list[Case] = [
                            _set(ifc.TOPIC_YAW_RATE, '', INF),
                            _set(ifc.TOPIC_WHEEL_STATES, 'effort.2', 1e300)],
                           centralized=True)),
-    Case('samples_duplicated_replayed', 'a second V for a pending stamp; whole sets replayed '
-         '(the last, older ones)', 'ignored and counted (duplicates, stale), each sample '
+    Case('samples_duplicated_replayed', 'the same V twice; a second, different V for a '
+         'pending stamp; whole sets replayed (the last, older ones)', 'the duplicate and the '
+         'replays ignored and counted (duplicates, stale); the different V an integrity '
+         'conflict (ERROR, input_conflicts), its sample answered as missing; each sample '
          'answered once', _duplicates_body, quick=True),
     Case('samples_future', 'whole sets stamped 5 s, 1000 s, 1e8 s ahead of /clock',
          'ignored and counted (future), nothing answered for them', _future_body),
