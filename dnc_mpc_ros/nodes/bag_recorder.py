@@ -318,7 +318,9 @@ class BagRecorderNode(Node):
         if raw is None or self.bag.closed:
             return
         try:
-            self.bag.checkpoint()
+            # the chunk and the tail: the MCAP holds the sample; metadata.yaml follows within
+            # flush_interval (and `dnc-mpc bag repair` rebuilds it from the MCAP)
+            self.bag.checkpoint(metadata=False)
         except OSError as exc:
             self.errors += 1
             self.get_logger().error(f'checkpoint failed, not acknowledging the sample: {exc}',

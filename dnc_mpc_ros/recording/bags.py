@@ -264,6 +264,7 @@ class BagWriter:
         self._first_stamp_ns: int | None = None
         self._cond = threading.Condition(threading.Lock())
         self._storage: _Storage | None = None
+        self._metadata_stale = False   # a checkpoint without metadata.yaml came since the last
         self._pending_since: float | None = None    # monotonic time of the oldest unflushed
         self._flusher: threading.Thread | None = None
         self._metadata_bytes = 0
@@ -434,11 +435,20 @@ class BagWriter:
             elif self._due(now):
                 self._checkpoint()
 
-    def checkpoint(self) -> bool:
+    def checkpoint(self, metadata: bool = True) -> bool:
         """Put every message written so far on disk now (one chunk, a new tail, metadata.yaml);
-        False if there was nothing new or the bag is closed."""
+        False if there was nothing new or the bag is closed. ``metadata=False``: the chunk and
+        the tail only (a fraction of the time: most of a checkpoint is metadata.yaml); the
+        storage file then opens with every message written, and metadata.yaml follows at the
+        next full checkpoint, at most ``flush_interval`` later."""
         with self._cond:
-            return self._storage is not None and self._checkpoint()
+            if self._storage is None:
+                return False
+            if metadata:
+                return self._checkpoint()
+            wrote = self._storage.checkpoint()
+            self._metadata_stale |= wrote
+            return wrote
 
     def _due(self, now: float) -> bool:
         return (self.flush_interval is not None and self._pending_since is not None
@@ -447,7 +457,7 @@ class BagWriter:
     def _checkpoint(self) -> bool:
         """Checkpoint the storage and then metadata.yaml; the lock is held."""
         assert self._storage is not None
-        if not self._storage.checkpoint():
+        if not self._storage.checkpoint() and not self._metadata_stale:
             return False
         self._checkpointed()
         return True
@@ -455,6 +465,7 @@ class BagWriter:
     def _checkpointed(self) -> None:
         self._pending_since = None
         self._write_metadata(self.path)
+        self._metadata_stale = False
         self.checkpoints += 1
 
     def _flush_loop(self) -> None:

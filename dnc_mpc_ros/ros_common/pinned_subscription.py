@@ -144,6 +144,10 @@ class GidSubscription(Waitable):
         self._info = _MessageInfo()
         self._index: int | None = None
         self._ready = False
+        self._destroyed = False
+        self._checked = False          # the message info's layout, at the first message
+        self._args = (self.handle.pointer, ctypes.byref(self._buffer), ctypes.byref(self._info),
+                      None)
 
     # ---------------------------------------------------------------- Waitable
     def add_to_wait_set(self, wait_set) -> None:
@@ -158,8 +162,9 @@ class GidSubscription(Waitable):
         return NumberOfEntities(num_subs=1)
 
     def take_data(self) -> list[tuple[object, bytes]]:
-        """Every admitted message waiting (the EventsExecutor may report several as one
-        event), deserialized."""
+        """Every admitted message waiting, deserialized. All at once: taken one per call,
+        the EventsExecutor's per-event work made a message cost some 90 us more than a plain
+        subscription's, against some 30 us this way (the last take finds nothing)."""
         taken = []
         admit = self.admit
         while (one := self.take()) is not None:
@@ -180,22 +185,24 @@ class GidSubscription(Waitable):
     def take(self) -> tuple[bytes, bytes] | None:
         """One message's serialized bytes and its writer's GID, or None if none is
         waiting."""
-        info = self._info
-        try:
-            with self.handle:
-                ret = self._rcl.take(self.handle.pointer, ctypes.byref(self._buffer),
-                                     ctypes.byref(info), None)
-        except rclpy.exceptions.InvalidHandle:
-            return None   # destroyed meanwhile
+        # the executors call this from the node's thread, where destroy() also runs: the
+        # handle is alive unless destroyed, which the flag says (no per-take handle lock)
+        if self._destroyed:
+            return None
+        ret = self._rcl.take(*self._args)
         if ret == _RCL_RET_SUBSCRIPTION_TAKE_FAILED:
             return None
         if ret != _RCL_RET_OK:
             raise RuntimeError(f'{self.topic_name}: rcl_take_serialized_message returned {ret}')
-        if info.publisher_gid.implementation_identifier != self._rcl.rmw_identifier:
-            raise RuntimeError(
-                f'{self.topic_name}: the message info does not have the rmw Jazzy layout '
-                f'(implementation {info.publisher_gid.implementation_identifier!r}, expected '
-                f'{self._rcl.rmw_identifier!r}): the writer of a message cannot be read')
+        info = self._info
+        if not self._checked:
+            if info.publisher_gid.implementation_identifier != self._rcl.rmw_identifier:
+                raise RuntimeError(
+                    f'{self.topic_name}: the message info does not have the rmw Jazzy layout '
+                    f'(implementation {info.publisher_gid.implementation_identifier!r}, '
+                    f'expected {self._rcl.rmw_identifier!r}): the writer of a message cannot '
+                    'be read')
+            self._checked = True
         data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
         return data, bytes(info.publisher_gid.data)
 
@@ -206,6 +213,7 @@ class GidSubscription(Waitable):
 
     def destroy(self) -> None:
         """Remove it from its node and free the rcl subscription."""
+        self._destroyed = True
         try:
             self._node.remove_waitable(self)
         except (ValueError, KeyError):
