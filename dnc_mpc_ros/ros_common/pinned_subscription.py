@@ -22,7 +22,6 @@ import os
 import sys
 from collections.abc import Callable
 
-import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
