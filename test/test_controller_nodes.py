@@ -536,15 +536,18 @@ def test_centralized_node_equals_centralized_mpc(ros, bus, ctrl):
 
 
 # ====================================================================== clock, lifecycle, graph
-def test_with_use_sim_time_the_node_clock_is_the_future_reference(ros, bus, ctrl):
-    """use_sim_time:=true (the runner's and the launch file's setting): the node's own ROS
-    clock follows /clock and no second /clock subscription is made."""
+def test_with_use_sim_time_the_future_reference_is_the_pinned_clock(ros, bus, ctrl):
+    """use_sim_time:=true (the runner's and the launch file's setting): rclpy's ROS clock
+    follows /clock from any writer, so the gate's reference is the node's own /clock
+    subscription, pinned to the simulator like the states."""
     node = wheel_node(ros, ctrl, 'front_left', use_sim_time=True)
     bus.connect([node])
-    assert node.clock_subscription is None
+    assert node.clock_subscription is not None
     effort = np.array(ctrl.lm.u_ss)
     bus.step(measured(ctrl, 0), effort, TS_NS, ['front_left'])
-    ros.spin_until(lambda: node.get_clock().now().nanoseconds == TS_NS, 5.0, 'sim time')
+    ros.spin_until(lambda: node.gate.clock_ns == TS_NS, 5.0, 'sim time')
+    assert node.guard.pinned(ifc.TOPIC_CLOCK) == {
+        '/vehicle_sim': gid_hex(graph_gid(node, ifc.TOPIC_CLOCK, 'vehicle_sim'))}
     bus.publish(measured(ctrl, 1), effort, 50 * TS_NS, clock=False)      # from the future
     ros.spin_until(lambda: node.gate.future == 4, 5.0, 'future set ignored')
     bus.step(measured(ctrl, 1), effort, 2 * TS_NS, ['front_left'])

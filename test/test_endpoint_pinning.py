@@ -50,11 +50,36 @@ def wait_listed(ros, node, pubs, topic: str = TOPIC) -> None:
                             if n != sources.UNKNOWN_NODE]) >= len(pubs), 5.0, 'graph')
 
 
+def genuine_and_rogue(ros, consumer) -> tuple:
+    """Publishers on TOPIC of /sim (the legitimate writer) and of /rogue, both listed."""
+    sim, rogue = ros.node('sim'), ros.node('rogue')
+    ps = sim.create_publisher(Float64, TOPIC, PUBLISH_QOS)
+    pr = rogue.create_publisher(Float64, TOPIC, PUBLISH_QOS)
+    wait_listed(ros, consumer.node, [ps, pr])
+    return ps, pr
+
+
+def first_writer(ros, consumer) -> tuple:
+    """/sim with a publisher on TOPIC whose first message the consumer took (pinned)."""
+    node = ros.node('sim')
+    pub = node.create_publisher(Float64, TOPIC, PUBLISH_QOS)
+    wait_listed(ros, consumer.node, [pub])
+    pub.publish(Float64(data=1.0))
+    ros.spin_until(lambda: consumer.got == [1.0], 5.0, 'the first writer')
+    return node, pub
+
+
 class Consumer:
-    """A node with one guarded subscription on TOPIC whose legitimate writer is /sim."""
+    """A node with one guarded subscription on TOPIC whose legitimate writer is /sim. Each
+    has a name of its own: rcl keeps one /rosout publisher per logger name for the whole
+    process, and a node of the same name destroyed by an earlier test takes it away."""
+
+    made = 0
 
     def __init__(self, ros, writers=('sim',)):
-        self.node = ros.node('consumer')
+        Consumer.made += 1
+        self.name = f'consumer_{Consumer.made}'
+        self.node = ros.node(self.name)
         self.got: list[float] = []
         self.guard = SourceGuard(self.node)
         self.sub = self.guard.subscribe(Float64, TOPIC, lambda m: self.got.append(m.data),
@@ -108,10 +133,7 @@ def test_each_message_carries_the_graph_gid_of_its_writer(executor):
 
 def test_a_foreign_writer_is_refused_and_named_while_the_pinned_one_is_used(ros):
     c = Consumer(ros)
-    sim, rogue = ros.node('sim'), ros.node('rogue')
-    ps = sim.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    pr = rogue.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    wait_listed(ros, c.node, [ps, pr])
+    ps, pr = genuine_and_rogue(ros, c)
     for k in range(5):
         pr.publish(Float64(data=-1.0))      # first, every time
         ps.publish(Float64(data=float(k)))
@@ -148,7 +170,7 @@ def test_an_impostor_under_the_pinned_name_is_refused(ros, other):
     assert c.guard.pinned(TOPIC) == {'/sim': genuine}
     ((gid, (name, reason, count)),) = c.guard.refusals(TOPIC).items()
     assert gid != genuine and name == '/sim' and count == 4 and 'impersonation' in reason
-    line = log.wait_for('consumer', 'foreign publisher on /pinning/value', gid,
+    line = log.wait_for(c.name, 'foreign publisher on /pinning/value', gid,
                         level=40)    # ERROR
     assert 'impersonation' in line
 
@@ -178,11 +200,7 @@ def test_two_endpoints_under_a_writer_name_before_pinning_are_a_duplicate(ros, o
 def test_a_restarted_writer_is_re_pinned_once_the_old_endpoint_is_gone(ros):
     log = RosoutLog(ros)
     c = Consumer(ros)
-    old = ros.node('sim')
-    po = old.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    wait_listed(ros, c.node, [po])
-    po.publish(Float64(data=1.0))
-    ros.spin_until(lambda: c.got == [1.0], 5.0, 'the first writer')
+    old, po = first_writer(ros, c)
     old_gid = c.guard.pinned(TOPIC)['/sim']
     ros.remove(old)
     ros.spin_until(lambda: not graph_gids(c.node), 5.0, 'the old endpoint gone')
@@ -193,7 +211,7 @@ def test_a_restarted_writer_is_re_pinned_once_the_old_endpoint_is_gone(ros):
     ros.spin_until(lambda: c.got == [1.0, 2.0], 5.0, 'the restarted writer')
     new_gid = c.guard.pinned(TOPIC)['/sim']
     assert new_gid != old_gid and new_gid == gid_hex(next(iter(graph_gids(c.node))))
-    line = log.wait_for('consumer', 're-pinned', old_gid, new_gid)
+    line = log.wait_for(c.name, 're-pinned', old_gid, new_gid)
     assert 'gone from the graph' in line
 
 
@@ -203,11 +221,7 @@ def test_a_silent_pinned_writer_may_be_replaced_under_its_name(ros, other, monke
     monkeypatch.setattr(sources, 'REPIN_SILENCE_S', 0.5)
     monkeypatch.setattr(sources, 'RECHECK_S', 0.0)
     c = Consumer(ros)
-    old = ros.node('sim')
-    po = old.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    wait_listed(ros, c.node, [po])
-    po.publish(Float64(data=1.0))
-    ros.spin_until(lambda: c.got == [1.0], 5.0, 'the first writer')
+    old, po = first_writer(ros, c)
     new = other.node('sim')
     pn = new.create_publisher(Float64, TOPIC, PUBLISH_QOS)
     wait_listed(ros, c.node, [po, pn])
@@ -225,10 +239,7 @@ def test_a_flood_from_a_foreign_writer_loses_no_genuine_message(ros):
     """A burst of 200 foreign messages between each genuine one, taken only afterwards: the
     readers keep all (a shared keep-last depth would have kept only the flood's tail)."""
     c = Consumer(ros)
-    sim, rogue = ros.node('sim'), ros.node('rogue')
-    ps = sim.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    pr = rogue.create_publisher(Float64, TOPIC, PUBLISH_QOS)
-    wait_listed(ros, c.node, [ps, pr])
+    ps, pr = genuine_and_rogue(ros, c)
     for k in range(20):
         ps.publish(Float64(data=float(k)))
         for _ in range(200):

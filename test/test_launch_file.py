@@ -10,7 +10,8 @@ import pytest
 from ros_helpers import REPO_ROOT
 
 LAUNCH = REPO_ROOT / 'launch' / 'vehicle.launch.py'
-ARGUMENTS = {'mode', 'iterations', 'scenario', 'realtime', 'record', 'bag', 'namespace'}
+ARGUMENTS = {'mode', 'iterations', 'scenario', 'realtime', 'record', 'bag', 'namespace',
+             'expected_model'}
 
 
 def test_launch_file_declares_its_arguments_and_starts_the_executables():
