@@ -66,10 +66,12 @@ def test_relative_links_resolve(path):
 
 
 def test_the_link_check_finds_a_broken_link(tmp_path):
-    (tmp_path / 'other.md').write_text('## 11. The core (no ROS)\n```\n# not a heading\n```\n')
-    page = tmp_path / 'page.md'
-    page.write_text('# A title\n\n[ok](#a-title) [bad](#b-title) [gone](missing.md) '
-                    '[there](other.md#11-the-core-no-ros) [code](other.md#not-a-heading) '
-                    '[web](https://example.org/x)\n')
-    assert broken_links(page) == ['#b-title (no such heading)', 'missing.md (no such file)',
-                                  'other.md#not-a-heading (no such heading)']
+    """Pages made here, in tmp_path: a link to a page that does not exist, to a heading that
+    does not exist, and to one inside a code block must be reported; the rest not."""
+    other, page, absent = (tmp_path / f'{stem}.md' for stem in ('other', 'page', 'absent'))
+    other.write_text('## 11. The core (no ROS)\n```\n# not a heading\n```\n')
+    page.write_text(f'# A title\n\n[ok](#a-title) [bad](#b-title) [gone]({absent.name}) '
+                    f'[there]({other.name}#11-the-core-no-ros) '
+                    f'[code]({other.name}#not-a-heading) [web](https://example.org/x)\n')
+    assert broken_links(page) == ['#b-title (no such heading)', f'{absent.name} (no such file)',
+                                  f'{other.name}#not-a-heading (no such heading)']

@@ -480,11 +480,10 @@ class VehicleSimNode(Node):
                                    'holding the previous one',
                                    throttle_duration_sec=WARN_THROTTLE_S)
         elif result == CMD_CONFLICT and self.core.conflicts[wheel] > conflicts:
-            writer = ', '.join(f'{n} (gid {g})' for n, g in
-                               self.guard.pinned(self._cmd_subs[wheel].topic_name).items())
             self.get_logger().error(
                 f'{wheel}: integrity conflict at sample {k}: two different commands '
-                f'({earlier:g} and {value:g} N m) from {writer or "its writer"}; the sample '
+                f'({earlier:g} and {value:g} N m) from '
+                f'{self.guard.pinned_text(self._cmd_subs[wheel].topic_name)}; the sample '
                 'counts as missing: holding the previous torque')
             self.publish_diagnostics(force=True)
         elif result == CMD_CLAMPED:

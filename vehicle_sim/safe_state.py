@@ -13,6 +13,8 @@ computed.
 """
 from __future__ import annotations
 
+import copy
+
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
@@ -52,6 +54,13 @@ class SafeState:
         self.target = float('nan')   # the equal split, N m per wheel (while active)
         self._start = np.zeros(len(self.wheels))
         self._k = 0
+
+    def copy(self) -> 'SafeState':
+        """An independent copy (to step and keep only if the sample happens)."""
+        new = copy.copy(self)
+        new.missing_run = dict(self.missing_run)
+        new._start = self._start.copy()
+        return new
 
     def step(self, valid: Collection[str], u: np.ndarray, u_last: np.ndarray
              ) -> tuple[np.ndarray, str | None]:

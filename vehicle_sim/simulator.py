@@ -36,7 +36,7 @@ from vehicle_sim.driver import RadiusDriver, RadiusDriverState
 from vehicle_sim.linearize import LinearModel, linearize
 from vehicle_sim.model import TwoTrackModel
 from vehicle_sim.parameters import VehicleParameters, load_vehicle_parameters
-from vehicle_sim.plant import Plant, PlantError
+from vehicle_sim.plant import Plant
 from vehicle_sim.safe_state import SafeState, SafeStatePolicy
 from vehicle_sim.scenario import Scenario, load_scenario
 from vehicle_sim.steady_state import SteadyStateError, solve_steady_state
@@ -341,17 +341,11 @@ class SimulatorCore:
         missing = self.missing_commands()
         u = np.array([self._pending.get(w, self.held[i]) for i, w in enumerate(WHEELS)])
         valid = [w for w in self._given if w not in self._conflicted_now]
-        safe = self.safe_state
-        before = (safe.missing_run.copy(), safe.active, safe.entries, safe.samples,
-                  safe.target)
+        safe = self.safe_state.copy()
         u, safe_event = safe.step(valid, u, self.applied)
-        try:
-            x_next = self._integrate(u)
-        except PlantError:
-            # the sample did not happen: the safe state's count goes back with it
-            (safe.missing_run, safe.active, safe.entries, safe.samples, safe.target) = before
-            raise
-        # committed only after a successful integration
+        x_next = self._integrate(u)
+        # committed only after a successful integration (the safe state's counts too)
+        self.safe_state = safe
         for w in missing:
             self.timeouts[w] += 1
         self.last_events = StepEvents(

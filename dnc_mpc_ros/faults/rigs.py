@@ -359,9 +359,9 @@ class Rogue:
 def endpoint_gids(node, topic: str, name: str) -> set[str]:
     """The GIDs (dotted hex) of the publishers of ``topic`` that ``node``'s graph lists under
     the node name ``name``."""
-    from dnc_mpc_ros.ros_common.pinned_subscription import GID_SIZE, gid_hex
+    from dnc_mpc_ros.ros_common.pinned_subscription import gid_hex
     resolved = node.resolve_topic_name(topic)
-    return {gid_hex(bytes(i.endpoint_gid)[:GID_SIZE])
+    return {gid_hex(i.endpoint_gid)
             for i in node.get_publishers_info_by_topic(resolved) if i.node_name == name}
 
 

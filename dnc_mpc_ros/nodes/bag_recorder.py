@@ -223,7 +223,9 @@ class BagRecorderNode(Node):
         self._stable_since: float | None = None
         # wall time: with use_sim_time the node's clock stands at 0 until the first /clock,
         # which comes only after this timer has subscribed it
-        self._ack_timer = self.create_timer(ACK_WAIT_S, self._ack_late, clock=steady_clock())
+        if self.durable_ack:
+            self._ack_timer = self.create_timer(ACK_WAIT_S, self._ack_late,
+                                                clock=steady_clock())
         self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready,
                                               clock=steady_clock())
         self._check_ready()

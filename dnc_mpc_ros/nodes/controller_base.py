@@ -595,9 +595,9 @@ class ControllerNodeBase(LifecycleNode):
         ignored, rejected, conflicts = gate.ignored, gate.rejected_inputs, gate.conflicts
         sample = gate.offer(topic, stamp, value, reason)
         if gate.conflicts > conflicts:
-            writer = ', '.join(f'{n} (gid {g})' for n, g in self.guard.pinned(topic).items())
             self.get_logger().error(f'integrity conflict: {gate.last_conflict} from '
-                                    f'{writer or "its writer"}; the sample counts as missing',
+                                    f'{self.guard.pinned_text(topic)}; the sample counts as '
+                                    'missing',
                                     throttle_duration_sec=WARN_THROTTLE_S)
             self.publish_diagnostics(force=True, level=ERROR)
         elif gate.rejected_inputs > rejected:

@@ -11,13 +11,14 @@ SingleThreadedExecutor through the wait set, the EventsExecutor through its wait
 The GID is the 16 bytes of ``rmw_gid_t.data`` (``RMW_GID_STORAGE_SIZE`` in Jazzy), the same
 bytes the ROS graph gives as ``TopicEndpointInfo.endpoint_gid``: a message's writer is looked
 up in ``Node.get_publishers_info_by_topic`` by it. The layout of the C structures is that of
-rmw Jazzy; every take compares the GID's implementation identifier with the running RMW's, so
-a different layout raises at once instead of being misread.
+rmw Jazzy; the first take compares the GID's implementation identifier with the running
+RMW's, so a different layout raises at once instead of being misread.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import os
 import sys
 from collections.abc import Callable
@@ -98,14 +99,9 @@ class _Rcl:
         self.rmw_identifier = get_rmw_implementation_identifier().encode()
 
 
-_RCL: _Rcl | None = None
-
-
+@functools.cache
 def _rcl() -> _Rcl:
-    global _RCL
-    if _RCL is None:
-        _RCL = _Rcl()
-    return _RCL
+    return _Rcl()
 
 
 def gid_hex(gid: bytes | list[int]) -> str:
@@ -142,7 +138,6 @@ class GidSubscription(Waitable):
             raise MemoryError(f'{self.topic_name}: cannot allocate the take buffer')
         self._info = _MessageInfo()
         self._index: int | None = None
-        self._ready = False
         self._destroyed = False
         self._checked = False          # the message info's layout, at the first message
         self._args = (self.handle.pointer, ctypes.byref(self._buffer), ctypes.byref(self._info),
@@ -153,9 +148,7 @@ class GidSubscription(Waitable):
         self._index = wait_set.add_subscription(self.handle)
 
     def is_ready(self, wait_set) -> bool:
-        self._ready = self._index is not None and wait_set.is_ready('subscription',
-                                                                    self._index)
-        return self._ready
+        return self._index is not None and wait_set.is_ready('subscription', self._index)
 
     def get_num_entities(self) -> NumberOfEntities:
         return NumberOfEntities(num_subs=1)

@@ -71,6 +71,21 @@ def qualified(name: str, namespace: str) -> str:
     return f'{ns}/{name}'
 
 
+def _gid(info) -> bytes:
+    """The endpoint GID of a graph entry (``TopicEndpointInfo``), as messages carry it."""
+    return bytes(info.endpoint_gid)[:GID_SIZE]
+
+
+def _by_name(infos) -> dict[str, list[bytes]]:
+    """Qualified node name -> the GIDs of its endpoints, of the graph entries the graph names
+    (``_NODE_NAME_UNKNOWN_`` ones left out)."""
+    out: dict[str, list[bytes]] = {}
+    for i in infos:
+        if i.node_name != UNKNOWN_NODE:
+            out.setdefault(qualified(i.node_name, i.node_namespace), []).append(_gid(i))
+    return out
+
+
 @dataclass
 class _Refused:
     """A writer whose messages are refused on one topic."""
@@ -95,7 +110,6 @@ class _TopicState:
     present: dict[bytes, str] = field(default_factory=dict)   # foreign GIDs in the graph
     duplicates: tuple[str, ...] = ()                          # expected names twice, unpinned
     refused: int = 0
-    unverified: bool = False
     held: tuple | None = None        # (data, gid, subscription) of an unverified writer
     subs: list = field(default_factory=list)
 
@@ -177,7 +191,7 @@ class SourceGuard:
     def _judge(self, topic: str, state: _TopicState, gid: bytes, now: float,
                wait: bool = True) -> bool:
         infos = self._graph(topic, gid if wait else None)
-        info = next((i for i in infos if bytes(i.endpoint_gid)[:GID_SIZE] == gid), None)
+        info = next((i for i in infos if _gid(i) == gid), None)
         if info is None or info.node_name == UNKNOWN_NODE:
             seen = state.writers.get(gid)
             if seen is None or now - seen.first <= UNKNOWN_GRACE_S:
@@ -188,9 +202,7 @@ class SourceGuard:
         name = qualified(info.node_name, info.node_namespace)
         if name not in state.expected:
             return self._refuse(topic, state, gid, name, 'not a writer of this topic', now)
-        same = [bytes(i.endpoint_gid)[:GID_SIZE] for i in infos
-                if i.node_name != UNKNOWN_NODE
-                and qualified(i.node_name, i.node_namespace) == name]
+        same = _by_name(infos)[name]
         pinned = state.pins.get(name)
         if pinned is None:
             if len(same) > 1:
@@ -254,8 +266,8 @@ class SourceGuard:
         deadline = time.monotonic() + (GRAPH_LAG_S if gid is not None else 0.0)
         while True:
             infos = self._node.get_publishers_info_by_topic(topic)
-            if gid is None or any(bytes(i.endpoint_gid)[:GID_SIZE] == gid
-                                  and i.node_name != UNKNOWN_NODE for i in infos):
+            if gid is None or any(_gid(i) == gid and i.node_name != UNKNOWN_NODE
+                                  for i in infos):
                 return infos
             if time.monotonic() >= deadline:
                 return infos
@@ -282,11 +294,7 @@ class SourceGuard:
         now = time.monotonic()
         matched = max((s.get_publisher_count() for s in state.subs), default=0)
         unverified = (any(i.node_name == UNKNOWN_NODE for i in infos) or len(infos) < matched)
-        by_name: dict[str, list[bytes]] = {}
-        for i in infos:
-            if i.node_name != UNKNOWN_NODE:
-                by_name.setdefault(qualified(i.node_name, i.node_namespace), []).append(
-                    bytes(i.endpoint_gid)[:GID_SIZE])
+        by_name = _by_name(infos)
         pinned = set(state.pins.values())
         duplicates = []
         for name in sorted(state.expected):
@@ -331,14 +339,12 @@ class SourceGuard:
                             f'({state.refused} messages refused on this topic so far)')
             state.present = present
             self._changed(topic, state)
-        state.unverified = unverified
         if state.held is not None:
             data, gid, sub = state.held
             w = state.writers.get(gid)
             if w is None or w.reason != UNVERIFIED or now - w.first > UNKNOWN_GRACE_S:
                 state.held = None
-            elif any(bytes(i.endpoint_gid)[:GID_SIZE] == gid and i.node_name != UNKNOWN_NODE
-                     for i in infos):
+            elif any(gid in g for g in by_name.values()):
                 state.held = None
                 w.checked = -RECHECK_S
                 if self.accepts(state, topic, gid):
@@ -369,11 +375,6 @@ class SourceGuard:
 
     # ------------------------------------------------------------------ reporting
     @property
-    def unverified(self) -> tuple[str, ...]:
-        """Topics with a publisher the graph does not know by name yet (at the last survey)."""
-        return tuple(t for t, s in self._topics.items() if s.unverified)
-
-    @property
     def duplicates(self) -> dict[str, tuple[str, ...]]:
         """Topic -> expected writers with more than one endpoint and none pinned."""
         return {t: s.duplicates for t, s in self._topics.items() if s.duplicates}
@@ -382,6 +383,12 @@ class SourceGuard:
     def foreign(self) -> dict[str, tuple[str, ...]]:
         """Topic -> the foreign writers (``node (gid ...)``) there now or refused lately."""
         return {t: self._foreign_of(s) for t, s in self._topics.items() if s.present}
+
+    def pinned_text(self, topic: str) -> str:
+        """The pinned writers of ``topic`` as the log names them (``/vehicle_sim (gid ...)``),
+        or the expected ones, not pinned yet."""
+        state = self._state(topic)
+        return 'its writer' if state is None else self._pinned_text(state)
 
     def _state(self, topic: str) -> _TopicState | None:
         return self._topics.get(self._node.resolve_topic_name(topic))

@@ -108,8 +108,8 @@ def commands(spec: RunSpec, bag_dir: Path,
     py = sys.executable
     timing = 'realtime' if spec.realtime else 'lockstep'
     scheduled = {'envelope': str(spec.envelope)} if spec.envelope else {}
-    if model is not None:
-        scheduled['expected_model'] = str(model)
+    # every controller refuses a published linear model other than the run's
+    checked = {'expected_model': str(model)} if model is not None else {}
     # real time: the control path (simulator, controllers) ahead of the recorder and the rest
     priority = ({'realtime_priority': int(spec.rt_priority)}
                 if spec.realtime and spec.rt_priority > 0 else {})
@@ -121,21 +121,20 @@ def commands(spec: RunSpec, bag_dir: Path,
         controllers = [SPEED_CONTROLLER_NODE]
         cmds[SPEED_CONTROLLER_NODE] = [py, '-m', 'dnc_mpc_ros.nodes.speed_controller',
                                        *_ros_args({'timing': timing, 'use_sim_time': True,
-                                                   **RECORDED, **priority,
-                                                   **({'expected_model': str(model)}
-                                                      if model is not None else {})},
+                                                   **RECORDED, **priority, **checked},
                                                   spec.controller_params)]
     elif spec.mode == Mode.CENTRALIZED:
         controllers = [CENTRALIZED_NODE]
         cmds['centralized_controller'] = [py, '-m', 'dnc_mpc_ros.nodes.centralized_controller',
                                           *_ros_args({'timing': timing,
                                                       'use_sim_time': True,
-                                                      **RECORDED, **scheduled, **priority},
+                                                      **RECORDED, **scheduled, **priority,
+                                                      **checked},
                                                      spec.controller_params)]
     else:
         controllers = [wheel_node_name(w) for w in WHEELS]
         params = {'mode': str(spec.mode), 'timing': timing, 'use_sim_time': True,
-                  **RECORDED, **scheduled, **priority}
+                  **RECORDED, **scheduled, **priority, **checked}
         if Mode(spec.mode).iterative:
             params['iterations'] = spec.iterations   # the node refuses < 1
         for w in WHEELS:
