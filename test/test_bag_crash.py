@@ -38,7 +38,8 @@ from dnc_mpc_ros.recording import mcap_storage as bag_mcap
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.recording.metadata import jazzy_typestore
 from dnc_mpc_ros.recording.scan import scan_mcap
-from dnc_mpc_ros.recording.bags import BagWriter, read_bag, summarize_bag
+from dnc_mpc_ros.recording.bags import (BagNeedsRepairError, BagWriter, open_bag, read_bag,
+                                        summarize_bag)
 from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, wait_for_subscribers
 
 WRITER = str(Path(__file__).with_name('bag_crash_writer.py'))
@@ -246,7 +247,8 @@ def _recorded_velocities(bag_dir: Path) -> list[float]:
 
 @pytest.mark.ros
 def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
-    """The real bag_recorder, SIGKILLed while samples come in: its bag opens as it is and
+    """The real bag_recorder, SIGKILLed while samples come in: its bag opens as it is (or, if
+    the kill tore the checkpoint being written, after the repair) and
     holds every sample the recorder had checkpointed (it is read while the recorder runs)."""
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import TwistStamped
@@ -292,13 +294,22 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
         recorder.send_signal(signal.SIGKILL)
         assert recorder.stop(signal.SIGKILL) == -signal.SIGKILL
 
-    velocities = _recorded_velocities(bag_dir)
-    assert velocities == [float(k) for k in range(1, len(velocities) + 1)]
-    assert len(velocities) >= 20
-    assert all(entry['monotone'] for entry in summarize_bag(bag_dir).values())
+    try:
+        velocities = _recorded_velocities(bag_dir)
+    except BagNeedsRepairError:
+        # the kill landed in a checkpoint's write (microseconds of each of the recorder's
+        # checkpoints, one per sample with durable_ack): the repair must recover them all
+        velocities = None
+    else:
+        assert all(entry['monotone'] for entry in summarize_bag(bag_dir).values())
     code, out, err = run_repair(bag_dir)
     assert code == 0, err
-    assert _recorded_velocities(bag_dir)[:len(velocities)] == velocities
+    repaired = _recorded_velocities(bag_dir)
+    if velocities is None:
+        velocities = repaired
+    assert velocities == [float(k) for k in range(1, len(velocities) + 1)]
+    assert len(velocities) >= 20
+    assert repaired[:len(velocities)] == velocities
     assert run_repair(bag_dir)[1].count('nothing to repair') == 1
 
 
@@ -451,16 +462,20 @@ def test_truncated_at_many_offsets_repairs_to_a_prefix(tmp_path: Path) -> None:
 @pytest.mark.slow   # 6 to 30 s
 def test_torn_checkpoint_write_is_repaired(tmp_path: Path) -> None:
     """A kill during a checkpoint's pwrite leaves the new bytes up to some point over the old
-    tail: bag repair recovers at least everything of the previous checkpoint."""
+    tail: reading it as it is gives the previous checkpoint's messages or is refused with the
+    repair named (never rosbags' own failure, which can be a MemoryError), and bag repair
+    recovers at least everything of the previous checkpoint."""
     bag = BagWriter(tmp_path / 'bag', TOPICS, flush_interval=None)
     n, states = 0, []
     for k in range(6):
         n = _write(bag, n, 300 + 50 * k)
         bag.checkpoint()
-        states.append(((bag.path / 'bag.mcap').read_bytes(), n))
+        states.append(((bag.path / 'bag.mcap').read_bytes(),
+                       (bag.path / 'metadata.yaml').read_text(), n))
     bag.close()
     rng = random.Random(SEED)
-    for (old, old_count), (new, _) in zip(states, states[1:]):
+    refused = 0
+    for (old, meta, old_count), (new, _, _) in zip(states, states[1:]):
         tail_start = next(i for i, (a, b) in enumerate(zip(old, new)) if a != b)
         for written in sorted({1, 9, 100, len(new) - tail_start - 1,
                                *(rng.randrange(len(new) - tail_start) for _ in range(3))}):
@@ -468,8 +483,19 @@ def test_torn_checkpoint_write_is_repaired(tmp_path: Path) -> None:
             bag_dir = tmp_path / f'torn_{old_count}_{written}'
             bag_dir.mkdir()
             (bag_dir / 'bag.mcap').write_bytes(torn)
+            (bag_dir / 'metadata.yaml').write_text(meta)
+            try:
+                with open_bag(bag_dir) as reader:
+                    as_left = [index_of(c.topic, raw) for c, _, raw in reader.messages()]
+            except BagNeedsRepairError as exc:
+                refused += 1
+                assert str(exc).startswith(f'{bag_dir / "bag.mcap"}: does not open as it is')
+                assert f'`dnc-mpc bag repair {bag_dir}`' in str(exc), exc
+            else:
+                assert_prefix(as_left, old_count, f'torn after {written} bytes, as left')
             assert repair_and_check(bag_dir, old_count) >= old_count
             shutil.rmtree(bag_dir)
+    assert refused      # most tears do not open as they are
 
 
 def test_corrupted_chunk_ends_the_recovered_prefix(tmp_path: Path) -> None:

@@ -86,48 +86,58 @@ class Consumer:
                                         SAMPLE_QOS, writers)
 
 
+_GID_RUNS: list[str] = []
+
+
 @pytest.mark.parametrize('executor', ['single_threaded', 'events'])
 def test_each_message_carries_the_graph_gid_of_its_writer(executor):
     """Two writers: each message's GID is the one the graph lists for its publisher, under
     both of rclpy's executors; raw gives the serialized bytes."""
-    ctx = Context()
+    import time
+
     import rclpy
+    ctx = Context()
     rclpy.init(context=ctx)
+    _GID_RUNS.append(executor)
+    topic = f'{TOPIC}_{len(_GID_RUNS)}'     # no endpoint of an earlier run on it
+    nodes = []
     try:
         if executor == 'events':
             from rclpy.experimental import EventsExecutor
             ex = EventsExecutor(context=ctx)
         else:
             ex = SingleThreadedExecutor(context=ctx)
-        a, b, c = (rclpy.create_node(n, context=ctx) for n in ('a', 'b', 'c'))
+        nodes = [rclpy.create_node(n, context=ctx) for n in ('a', 'b', 'c')]
+        a, b, c = nodes
         got, raw = [], []
-        create_gid_subscription(c, Float64, TOPIC, lambda m, g: got.append((m.data, g)),
+        create_gid_subscription(c, Float64, topic, lambda m, g: got.append((m.data, g)),
                                 SAMPLE_QOS)
-        create_gid_subscription(c, Float64, TOPIC, lambda m, g: raw.append(m), SAMPLE_QOS,
+        create_gid_subscription(c, Float64, topic, lambda m, g: raw.append(m), SAMPLE_QOS,
                                 raw=True)
-        pa, pb = (n.create_publisher(Float64, TOPIC, PUBLISH_QOS) for n in (a, b))
+        pa, pb = (n.create_publisher(Float64, topic, PUBLISH_QOS) for n in (a, b))
         for n in (a, b, c):
             ex.add_node(n)
-        import time
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and not (pa.get_subscription_count() == 2
-                                                   and pb.get_subscription_count() == 2):
-            ex.spin_once(timeout_sec=0.05)
+
+        def spin_until(done, seconds: float = 10.0) -> None:   # a wait, not a timing check
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline and not done():
+                ex.spin_once(timeout_sec=0.05)
+
+        spin_until(lambda: pa.get_subscription_count() >= 2 and pb.get_subscription_count() >= 2)
         for k in range(5):
             pa.publish(Float64(data=float(k)))
             pb.publish(Float64(data=100.0 + k))
-        while time.monotonic() < deadline and len(got) < 10:
-            ex.spin_once(timeout_sec=0.05)
-        gids = {name: g for g, name in graph_gids(c).items()}
+        spin_until(lambda: len(got) >= 10 and len(raw) >= 10)
+        gids = {name: g for g, name in graph_gids(c, topic).items()}
         assert sorted(v for v, _ in got) == [0, 1, 2, 3, 4, 100, 101, 102, 103, 104]
         assert all(g == gids['a'] for v, g in got if v < 100)
         assert all(g == gids['b'] for v, g in got if v >= 100)
         assert gids['a'] != gids['b']
-        while time.monotonic() < deadline and len(raw) < 10:
-            ex.spin_once(timeout_sec=0.05)
         assert serialize_message(Float64(data=3.0)) in raw
         ex.shutdown()
     finally:
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
 

@@ -577,6 +577,8 @@ class BagReport:
     efforts: list[list[float]] = field(default_factory=list)
     stamps: list[int] = field(default_factory=list)      # wheel_states header stamps
     commands: dict[str, list[tuple[int, float]]] = field(default_factory=dict)  # wheel ->
+    #: it did not open because a kill tore the checkpoint being written (the repair's case)
+    torn: bool = False
 
 
 def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
@@ -584,21 +586,22 @@ def read_back(bag: Path, allow_undecodable: int = 0) -> BagReport:
     (:func:`~dnc_mpc_ros.recording.bags.summarize_bag`), every message deserialized by rclpy; the
     efforts of ``vehicle/wheel_states`` (the torques the simulator applied)."""
     from rclpy.serialization import deserialize_message
-    from rosbags.rosbag2 import Reader
 
-    from dnc_mpc_ros.recording.bags import message_class, summarize_bag
+    from dnc_mpc_ros.recording.bags import (BagNeedsRepairError, message_class, open_bag,
+                                            summarize_bag)
     from dnc_mpc_ros.ros_common.messages import stamp_to_ns
     try:
         summary = summarize_bag(bag)
     except Exception as exc:  # noqa: BLE001 - any failure to open is the finding
         return BagReport(False, f'bag does not open: {type(exc).__name__}: '
-                                f'{str(exc).splitlines()[0] if str(exc) else ""}'[:200])
+                                f'{str(exc).splitlines()[0] if str(exc) else ""}'[:200],
+                         torn=isinstance(exc, BagNeedsRepairError))
     counts = {t: s['count'] for t, s in summary.items()}
     efforts, stamps, undecodable = [], [], 0
     commands: dict[str, list[tuple[int, float]]] = {w: [] for w in ifc.WHEELS}
     cmd_topics = {'/' + ifc.torque_cmd_topic(w): w for w in ifc.WHEELS}
     try:
-        with Reader(bag) as reader:
+        with open_bag(bag) as reader:
             classes = {c.msgtype: message_class(c.msgtype) for c in reader.connections}
             for conn, _, raw in reader.messages():
                 try:

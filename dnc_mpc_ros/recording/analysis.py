@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.recording.bags import BagMessage, read_bag
+from dnc_mpc_ros.recording.bags import BagMessage, open_bag, read_bag
 from dnc_mpc_ros.recording.delivery import Gap, check_messages
 from dnc_mpc_ros.recording.fmvss import (BOS_THRESHOLD, DISPLACEMENT_LIMIT, SineWithDwellError,
                                          SineWithDwellResult, evaluate_sine_with_dwell)
@@ -136,9 +136,7 @@ def read_run(bag_dir: Path) -> RunRecording:
 
 def bag_topics(bag_dir: Path) -> list[str]:
     """The topics the bag was made of (those without a message too)."""
-    from rosbags.rosbag2 import Reader
-
-    with Reader(Path(bag_dir)) as reader:
+    with open_bag(bag_dir) as reader:
         return list(dict.fromkeys(c.topic for c in reader.connections))
 
 

@@ -16,7 +16,8 @@ case. SQLite3 bags are written by rosbags' writer in place (SQLite keeps its fil
 committed and described in ``metadata.yaml`` at the same checkpoints.
 
 This module holds no rclpy node code: :class:`BagWriter` is used by the ``bag_recorder``
-node, :func:`read_bag` and :func:`summarize_bag` by tests and reports.
+node, :func:`read_bag` and :func:`summarize_bag` by tests and reports; :func:`open_bag` is the
+package's one way to open a bag with rosbags' Reader.
 """
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from itertools import pairwise
 from pathlib import Path
 from types import TracebackType
@@ -46,6 +48,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 
 from dnc_mpc_ros import __version__
+from dnc_mpc_ros.errors import RecordingError
 from dnc_mpc_ros.recording.mcap_storage import Committed, McapWriter
 from dnc_mpc_ros.recording.metadata import (
     ROSBAG2_VERSION,
@@ -528,6 +531,51 @@ class BagMessage(NamedTuple):
     size: int = 0  # bytes of the serialized (CDR) payload
 
 
+class BagNeedsRepairError(RecordingError):
+    """A bag's storage does not open as it is: its recorder was killed in the middle of a
+    checkpoint's write (a window of microseconds per checkpoint) or the file was cut. One line
+    naming the file, what is wrong and ``dnc-mpc bag repair``, which recovers every complete
+    chunk (everything up to the checkpoint before the kill)."""
+
+
+@contextmanager
+def open_bag(path: str | Path) -> Iterator[Reader]:
+    """rosbags' Reader of the bag directory ``path``, opened.
+
+    Raises:
+        BagNeedsRepairError: The storage does not open as it is and a look at it (the scan of
+            ``dnc-mpc bag repair``) finds it torn or cut; rosbags' own error otherwise.
+    """
+    path = Path(path)
+    reader = Reader(path)
+    try:
+        reader.open()
+    except Exception as exc:  # noqa: BLE001 - rosbags fails on a torn tail in many ways
+        raise _unopened(path, exc) from exc
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def _unopened(path: Path, exc: BaseException) -> BaseException:
+    """The error for a bag rosbags did not open: :class:`BagNeedsRepairError` when the repair's
+    look at it finds a torn or cut storage file, else ``exc`` itself."""
+    from dnc_mpc_ros.recording.repair import BagRepairError, diagnose
+    try:
+        diagnosis = diagnose(path, live_ok=True)
+    except BagRepairError:
+        return exc
+    for storage_file in diagnosis.files:
+        if storage_file.problem and storage_file.scan is not None \
+                and not storage_file.scan.readable:
+            return BagNeedsRepairError(
+                f'{storage_file.path}: does not open as it is ({storage_file.problem}); '
+                f'`dnc-mpc bag repair {path}` recovers its '
+                f'{storage_file.stats.message_count} messages in complete chunks')
+    return exc
+
+
 def read_bag(path: str | Path) -> list[BagMessage]:
     """All messages of a rosbag2 directory, deserialized to rclpy messages, in stamp order.
 
@@ -537,7 +585,7 @@ def read_bag(path: str | Path) -> list[BagMessage]:
     from rclpy.serialization import deserialize_message
 
     out: list[BagMessage] = []
-    with Reader(Path(path)) as reader:
+    with open_bag(path) as reader:
         classes = {c.msgtype: message_class(c.msgtype) for c in reader.connections}
         for conn, stamp_ns, raw in reader.messages():
             try:
@@ -579,7 +627,7 @@ def summarize_bag(path: str | Path) -> dict[str, dict[str, Any]]:
     """
     path = Path(path)
     summary: dict[str, dict[str, Any]] = {}
-    with Reader(path) as reader:
+    with open_bag(path) as reader:
         for conn in reader.connections:
             summary[conn.topic] = {'type': conn.msgtype, 'count': 0, 'first_ns': None,
                                    'last_ns': None, 'monotone': True}

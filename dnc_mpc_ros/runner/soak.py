@@ -202,12 +202,11 @@ def iter_bag(path: Path, topics: Iterable[str]) -> Iterator[Any]:
     BagMessage` (deserialized with rclpy, like ``read_bag``), without holding the bag in
     memory."""
     from rclpy.serialization import deserialize_message
-    from rosbags.rosbag2 import Reader
 
-    from dnc_mpc_ros.recording.bags import BagMessage, message_class
+    from dnc_mpc_ros.recording.bags import BagMessage, message_class, open_bag
 
     wanted = set(topics)
-    with Reader(Path(path)) as reader:
+    with open_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
         classes = {c.msgtype: message_class(c.msgtype) for c in conns}
         for conn, stamp_ns, raw in reader.messages(connections=conns):

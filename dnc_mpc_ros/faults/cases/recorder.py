@@ -43,6 +43,18 @@ def _repair(ctx, ev, bag) -> None:
         ev.check(rep.ok, f'after repair: {rep.text}')
 
 
+def _as_left(ctx, ev, bag):
+    """The bag as the killed recorder left it; if the kill landed in a checkpoint's write
+    (a window of microseconds, see docs/recording.md) it is refused naming the repair: then
+    the report after ``dnc-mpc bag repair``, which must hold the same samples."""
+    rep = read_back(bag)
+    if rep.torn:
+        ev.note(f'the kill tore the checkpoint being written ({rep.text[:120]}); repaired')
+        _repair(ctx, ev, bag)
+        rep = read_back(bag)
+    return rep
+
+
 def _applied(rep) -> list[float]:
     """Every torque the simulator applied, from a bag read back."""
     return [e for row in rep.efforts for e in row]
@@ -50,7 +62,8 @@ def _applied(rep) -> list[float]:
 
 def _recorder_kill_body(point: str):
     """SIGKILL of the recorder before sample 0, mid-run or after the run; the bag as left
-    must open without repair; a restarted recorder records the rest."""
+    must open without repair (unless the kill tore a checkpoint's write: :func:`_as_left`);
+    a restarted recorder records the rest."""
     def body(ctx: CaseContext, ev: Evidence) -> None:
         realtime = point == 'mid_run'
         # mid-run: the restarted recorder starts about 5 s in (the kill at 3 s, the repair,
@@ -74,7 +87,7 @@ def _recorder_kill_body(point: str):
             rig.rec.kill()
             ev.note('SIGKILL bag_recorder after the run')
             at = rig.n
-        rep = read_back(bag1)
+        rep = _as_left(ctx, ev, bag1)
         ev.check(rep.ok, f'killed bag as left: {rep.text}')
         if rep.ok and point != 'before_start':
             n = len(set(rep.stamps))
@@ -114,7 +127,7 @@ def _lockstep_kill_body(at_sample: int, duration: float):
         rig.rec.kill()
         at = rig.probe.last_stamp // TS_NS
         ev.note(f'SIGKILL bag_recorder at sample {at} of {rig.n} (lock-step)')
-        rep = read_back(ctx.workdir / 'bag')
+        rep = _as_left(ctx, ev, ctx.workdir / 'bag')
         ev.check(rep.ok, f'killed bag as left: {rep.text}')
         if rep.ok:
             got = set(rep.stamps)
