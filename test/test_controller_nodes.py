@@ -397,6 +397,64 @@ def test_a_rejected_member_costs_its_own_sample_only(ros, bus, ctrl):
                    .get('rejected_inputs') == str(len(bad)), 5.0, 'rejections reported')
 
 
+def test_held_past_the_bound_ramps_to_the_equal_split_until_inputs_are_valid(ros, bus, ctrl):
+    """Rejected inputs sample after sample: held for max_hold_samples, then the commands ramp
+    from the last one sent to the mean of the torques applied at the last valid sample (ERROR,
+    diagnostics); the first valid sample is solved again as if nothing had happened."""
+    node = wheel_node(ros, ctrl, 'front_right', max_hold_samples=2, safe_ramp_samples=3)
+    bus.connect([node])
+    core = WheelControllerCore(ctrl, 'front_right', 'dnc')     # the in-process reference
+    effort = np.array(ctrl.lm.u_ss) + np.array([30.0, -20.0, 10.0, 40.0])
+    split = float(np.mean(effort))
+    x0 = measured(ctrl, 0)
+    (c0,) = bus.step(x0, effort, TS_NS, ['front_right'])
+    assert c0 == pytest.approx(core.step(sample_of(x0, effort, TS_NS)).commands[0], abs=1e-9)
+    nan_v = np.r_[math.nan, x0[1:]]
+    sent = []
+    for k in range(2, 8):
+        (c,) = bus.step(nan_v, effort, k * TS_NS, ['front_right'])
+        sent.append(c)
+    held = [core.hold(Sample(index=0, stamp_ns=k * TS_NS, rejected=('x',))).commands[0]
+            for k in range(2, 4)]
+    start = held[-1]
+    ramp = [start + min(1.0, i / 3) * (split - start) for i in range(1, 5)]
+    np.testing.assert_allclose(sent, held + ramp, rtol=0, atol=1e-9)
+    assert node.last_result.status.startswith('safe state: ramping to the equal split')
+    node.publish_diagnostics(force=True)
+    ros.spin_until(lambda: bus.diag.get('wheel_controller/front_right', {})
+                   .get('safe_state_samples') == '4', 5.0, 'safe state reported')
+    d = bus.diag['wheel_controller/front_right']
+    assert d['safe_state'] == 'true' and d['safe_state_entries'] == '1'
+    assert node.level() == ERROR
+    for k in range(8, 12):       # the reference holds as the node's core did
+        core.hold(Sample(index=0, stamp_ns=k * TS_NS, rejected=('x',)))
+    x2 = measured(ctrl, 2)
+    (c2,) = bus.step(x2, effort, 12 * TS_NS, ['front_right'])
+    assert not node.safety.active and node.level() != ERROR
+    assert c2 == pytest.approx(core.step(sample_of(x2, effort, 12 * TS_NS)).commands[0],
+                               abs=1e-9)
+
+
+def test_the_centralized_safe_state_commands_the_equal_split(ros, bus, ctrl):
+    node = ros.add(CentralizedControllerNode(
+        controller=ctrl, context=ros.context,
+        parameter_overrides=[Parameter('max_hold_samples', value=1),
+                             Parameter('safe_ramp_samples', value=1)]))
+    bus.connect([node])
+    effort = np.array(ctrl.lm.u_ss) + np.array([-30.0, 10.0, 0.0, -20.0])
+    bus.step(measured(ctrl, 0), effort, TS_NS)
+    bad = np.r_[measured(ctrl, 0)[:2], math.inf, measured(ctrl, 0)[3:]]
+    bus.step(bad, effort, 2 * TS_NS)                     # held
+    cmds = bus.step(bad, effort, 3 * TS_NS)              # past the bound: the split at once
+    np.testing.assert_allclose(cmds, [np.mean(effort)] * 4, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('name, value', [('max_hold_samples', 0), ('safe_ramp_samples', -3)])
+def test_a_bound_below_one_is_refused_naming_the_parameter(ros, ctrl, name, value):
+    with pytest.raises(ValueError, match=name.replace('safe_', '') + ' must be an integer'):
+        wheel_node(ros, ctrl, 'rear_right', **{name: value})
+
+
 def test_commands_stay_within_the_torque_limit(ros, bus, ctrl):
     nodes = [wheel_node(ros, ctrl, w) for w in ifc.WHEELS]
     bus.connect(nodes)

@@ -1,13 +1,18 @@
-"""The simulator's safe state (vehicle_sim/safe_state.py): hold a bounded number of samples,
-then ramp every wheel to the mean of the last torques; back to control on valid commands.
+"""The safe state (dnc_mpc_ros/ros_common/safe_state.py) of the simulator and of a controller
+node (dnc_mpc_ros/nodes/command_safety.py): hold a bounded number of samples, then ramp to
+the equal split of the last torques; back to control on valid commands.
 The expected torques are computed here from the rule, not taken from the code."""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
 from dnc_mpc_ros import interface as ifc
-from vehicle_sim.safe_state import ENTERED, LEFT, SafeState, SafeStatePolicy
+from dnc_mpc_ros.nodes.command_safety import CommandSafety
+from dnc_mpc_ros.nodes.sample_logic import CommandResult, Sample
+from dnc_mpc_ros.ros_common.safe_state import ENTERED, LEFT, SafeState, SafeStatePolicy
 from vehicle_sim.simulator import SimulatorCore
 
 W = ifc.WHEELS
@@ -85,3 +90,66 @@ def test_the_simulator_applies_the_safe_state_to_a_silent_wheel():
     assert core.last_events.safe_state == LEFT
     np.testing.assert_allclose(out.applied_torques, [1.0, 2.0, 3.0, 4.0])
     assert core.safe_state.entries == 1 and core.safe_state.samples == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# A controller node's bounded hold (dnc_mpc_ros/nodes/command_safety.py)
+
+def _result(cmds, held: bool) -> CommandResult:
+    return CommandResult(commands=np.array(cmds, dtype=float), status='x', held=held)
+
+
+def test_a_controller_ramps_to_the_split_of_its_last_valid_sample_after_the_bound():
+    u_ss = [-100.0, -120.0, 170.0, 180.0]
+    safety = CommandSafety(('rear_left',), SafeStatePolicy(max_hold_samples=2, ramp_samples=4),
+                           u_ss)
+    assert safety.split == pytest.approx(np.mean(u_ss))      # before any valid sample
+    efforts = (-150.0, -90.0, 210.0, 230.0)
+    safety.observe(Sample(index=0, stamp_ns=1, efforts=efforts))
+    split = float(np.mean(efforts))                          # 50 N m: the same total torque
+    bad = Sample(index=1, stamp_ns=2, efforts=(1e3,) * 4, rejected=('velocity: NaN',))
+    safety.observe(bad)                                      # a rejected sample: no new split
+    safety.observe(Sample(index=2, stamp_ns=3, efforts=(math.nan,) * 4))
+    assert safety.split == pytest.approx(split)
+    r = _result([212.0], held=False)
+    assert safety.apply(r) is None and r.commands[0] == 212.0 and r.status == 'x'
+    for held in (205.0, 201.0):                              # two holds: still the held torque
+        r = _result([held], held=True)
+        assert safety.apply(r) is None and r.commands[0] == held and not safety.active
+    start = 201.0                                            # the command sent last
+    got = []
+    for k in range(1, 7):
+        r = _result([199.0], held=True)
+        event = safety.apply(r)
+        assert event == (ENTERED if k == 1 else None)
+        got.append(r.commands[0])
+        assert r.held and r.status.startswith('safe state: ramping to the equal split 50.0 N m')
+    want = [start + min(1.0, k / 4) * (split - start) for k in range(1, 7)]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert safety.status_values() == {'safe_state': True, 'safe_state_entries': 1,
+                                      'safe_state_samples': 6}
+    r = _result([180.0], held=False)                        # a valid plan: back to control
+    assert safety.apply(r) == LEFT and r.commands[0] == 180.0 and not safety.active
+    safety.reset()                                           # a new run: the counts go on
+    assert safety.split == pytest.approx(np.mean(u_ss)) and not safety.active
+    assert safety.status_values()['safe_state_entries'] == 1
+
+
+def test_the_centralized_safe_state_gives_every_wheel_the_same_torque():
+    safety = CommandSafety(W, SafeStatePolicy(max_hold_samples=1, ramp_samples=1), [0.0] * 4)
+    safety.observe(Sample(index=0, stamp_ns=1, efforts=(-40.0, 0.0, 60.0, 100.0)))
+    safety.apply(_result([10.0, 20.0, 30.0, 40.0], held=False))
+    safety.apply(_result([10.0, 20.0, 30.0, 40.0], held=True))
+    r = _result([10.0, 20.0, 30.0, 40.0], held=True)
+    assert safety.apply(r) == ENTERED
+    np.testing.assert_allclose(r.commands, [30.0] * 4, rtol=0, atol=1e-12)
+
+
+def test_command_safety_refuses_a_wrong_number_of_commands_and_a_non_finite_split():
+    safety = CommandSafety(('front_left',), SafeStatePolicy(), [0.0] * 4)
+    with pytest.raises(ValueError, match=r'commands: 1 torques expected \(for front_left\)'):
+        safety.apply(_result([1.0, 2.0], held=False))
+    with pytest.raises(ValueError, match='u_ss: the torques of the equal split must be finite'):
+        CommandSafety(W, SafeStatePolicy(), [0.0, math.nan, 0.0, 0.0])
+    with pytest.raises(ValueError, match='safe state: no wheel to watch'):
+        SafeState((), SafeStatePolicy())

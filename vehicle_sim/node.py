@@ -101,10 +101,10 @@ from dnc_mpc_ros.ros_common.params import (
 )
 from dnc_mpc_ros.ros_common.ros_main import EXIT_OK, run_node
 from dnc_mpc_ros.ros_common.sources import SourceGuard
+from dnc_mpc_ros.ros_common.safe_state import ENTERED as SAFE_ENTERED
+from dnc_mpc_ros.ros_common.safe_state import LEFT as SAFE_LEFT
 
 from vehicle_sim.pacing import RecorderPacing
-from vehicle_sim.safe_state import ENTERED as SAFE_ENTERED
-from vehicle_sim.safe_state import LEFT as SAFE_LEFT
 from vehicle_sim.plant import STIFF_METHODS, PlantError
 from vehicle_sim.simulator import (
     CMD_CLAMPED,

@@ -29,6 +29,7 @@ import numpy as np
 
 from dnc_mpc_ros.errors import SimulationError
 from dnc_mpc_ros.interface import WHEELS, wheel_node_name
+from dnc_mpc_ros.ros_common.safe_state import SafeState, SafeStatePolicy
 from dnc_mpc_ros.settings import shipped_sample_time
 
 from vehicle_sim.driven_steady_state import equal_torque_steady_state, steer_for_radius
@@ -37,7 +38,6 @@ from vehicle_sim.linearize import LinearModel, linearize
 from vehicle_sim.model import TwoTrackModel
 from vehicle_sim.parameters import VehicleParameters, load_vehicle_parameters
 from vehicle_sim.plant import Plant
-from vehicle_sim.safe_state import SafeState, SafeStatePolicy
 from vehicle_sim.scenario import Scenario, load_scenario
 from vehicle_sim.steady_state import SteadyStateError, solve_steady_state
 
@@ -102,7 +102,7 @@ class StepEvents:
         conflicted: wheels that sent two different finite commands for the sample (their
             held torque was applied).
         safe_state: ``'entered'`` or ``'left'`` when the sample began or ended the safe
-            state (:mod:`vehicle_sim.safe_state`), else None.
+            state (:mod:`dnc_mpc_ros.ros_common.safe_state`), else None.
     """
 
     timed_out: tuple[str, ...] = ()
@@ -124,7 +124,7 @@ class SimulatorCore:
         method: plant integrator, ``'cvodes'`` or ``'idas'``.
         abstol, reltol: integrator tolerances.
         safe_state: when missing commands end in the safe state
-            (:mod:`vehicle_sim.safe_state`).
+            (:mod:`dnc_mpc_ros.ros_common.safe_state`).
 
     Raises:
         ValueError: for a non-positive Ts or torque_limit, or a bad integrator name;

@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -33,6 +32,8 @@ from dnc_mpc_ros.nodes.sample_logic import (
     same_model,
 )
 from dnc_mpc_ros.ros_common.clocks import steady_clock
+from dnc_mpc_ros.nodes.command_safety import ENTERED, LEFT, CommandSafety
+from dnc_mpc_ros.nodes.controller_parameters import TIMING_PARAMETERS
 from dnc_mpc_ros.nodes.deadline import deadline_after_tick
 from dnc_mpc_ros.ros_common import cpu_priority
 from dnc_mpc_ros.ros_common.diagnostics import (
@@ -58,10 +59,6 @@ from dnc_mpc_ros.ros_common.messages import (
     stamp_to_ns,
 )
 from dnc_mpc_ros.ros_common.params import (
-    BOOL,
-    DOUBLE,
-    INTEGER,
-    STRING,
     declare_parameters,
     descriptor,
     log_refused_parameter_changes,
@@ -69,6 +66,7 @@ from dnc_mpc_ros.ros_common.params import (
     parameter_type,
 )
 from dnc_mpc_ros.ros_common.sources import SourceGuard
+from dnc_mpc_ros.ros_common.safe_state import SafeStatePolicy
 from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearModelData,
                                                     VehicleController)
 from dnc_mpc_ros.vehicle_control.model_file import load_linear_model, model_differences
@@ -82,56 +80,6 @@ WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lin
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
 PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
 
-#: The timing parameters every controller node has: name -> (default, descriptor).
-TIMING_PARAMETERS: dict[str, tuple[object, ParameterDescriptor]] = {
-    'timing': ('lockstep', descriptor(
-        "'lockstep' (the simulator waits for the commands) or 'realtime' (a command must be "
-        'out by min(deadline_fraction * Ts, Ts - deadline_reserve) after its tick)', STRING)),
-    'deadline_fraction': (0.5, descriptor(
-        'realtime: fraction of Ts after the tick of a sample at which the best plan so far '
-        'is applied (at most Ts - deadline_reserve)', DOUBLE, low=0.05, high=1.0)),
-    'deadline_reserve': (0.014, descriptor(
-        'realtime: wall time kept before the next tick for the command to reach the plant, '
-        's: the deadline is min(deadline_fraction * Ts, Ts - deadline_reserve) after the '
-        'tick, and at once when that is <= 0 (the D&C plan)', DOUBLE, low=0.0, high=10.0)),
-    cpu_priority.PARAMETER: (0, descriptor(cpu_priority.DESCRIPTION, INTEGER)),
-    'linear_model_timeout': (60.0, descriptor(
-        'wall s to wait for the latched linear model before giving up (exit code 3)', DOUBLE,
-        low=0.1, high=3600.0)),
-    'activate_timeout': (5.0, descriptor(
-        'autostart: longest wall wait after configure for every topic of the node (and, '
-        'iterating, every peer) to match before activating anyway, with a warning, s', DOUBLE,
-        low=0.0, high=3600.0)),
-    'wait_for_subscribers': ('', descriptor(
-        'comma-separated node names (e.g. bag_recorder) that must subscribe to every '
-        'per-sample topic this node publishes (commands; plans when iterating) before it '
-        'activates: a restarted node that has not discovered the recorder yet would '
-        'otherwise command unrecorded', STRING)),
-    'plant_timeout': (2.0, descriptor(
-        'wall s without a state message, once running, after which the plant counts as lost',
-        DOUBLE, low=0.05, high=3600.0)),
-    'diagnostics_period': (1.0, descriptor('wall s between /diagnostics statuses', DOUBLE,
-                                           low=0.01, high=60.0)),
-    'autostart': (True, descriptor(
-        'configure and activate by itself once the linear model is in (else wait for a '
-        'lifecycle manager)', BOOL)),
-    'state_reliability': ('reliable', descriptor(
-        "QoS of the state subscriptions: 'reliable' (lock-step: every sample arrives, the run "
-        "is deterministic) or 'best_effort' (sensor-data QoS: also matches a best-effort "
-        'publisher such as a state estimator; a lost message costs its sample)', STRING)),
-    'envelope': ('', descriptor(
-        'a stored envelope (the manifest dnc-mpc design --envelope writes): the node is '
-        'scheduled over its certified points by the driver inputs vehicle/steering and '
-        'driver/speed_request of each sample; empty: the one design of the published linear '
-        'model', STRING)),
-    'expected_model': ('', descriptor(
-        'a linear model file (.npz, as dnc-mpc run writes it): a published model that differs '
-        'from it is refused (the node stays unconfigured, ERROR naming the difference); '
-        'empty: any plausible model from plant_node', STRING)),
-    'plant_node': (ifc.SIMULATOR_NODE, descriptor(
-        'the only node whose state and linear-model messages are accepted (a message on a '
-        'topic that another node also publishes on is refused)', STRING)),
-}
 
 
 class ControllerNodeBase(LifecycleNode):
@@ -148,6 +96,8 @@ class ControllerNodeBase(LifecycleNode):
     """
 
     diag_name: str = 'controller'
+    #: the wheels of a result's commands, in order (a wheel node: its own)
+    commanded_wheels: tuple[str, ...] = ifc.WHEELS
     #: the device the diagnostics status describes (the ROS convention: a hardware id)
     hardware_id: str = 'controller'
 
@@ -178,6 +128,8 @@ class ControllerNodeBase(LifecycleNode):
             raise ValueError("parameter 'state_reliability' must be reliable or "
                              f"best_effort; got {p['state_reliability']!r}")
         self.config = self.controller_config()  # refuse bad parameters now
+        self.safe_policy = SafeStatePolicy(max_hold_samples=p['max_hold_samples'],
+                                           ramp_samples=p['safe_ramp_samples'])
         return p
 
     def _take_parameters(self, p: dict) -> None:
@@ -214,6 +166,7 @@ class ControllerNodeBase(LifecycleNode):
         self.rejected_models = 0
         self.model_mismatch: set[str] = set()   # linear-model topics that differ from the design
         self.last_result: CommandResult | None = None
+        self.safety: CommandSafety | None = None     # the bounded hold, once configured
         self.plant_lost = False
         self.plant_losses = 0
         self._last_state_at: float | None = None
@@ -426,6 +379,7 @@ class ControllerNodeBase(LifecycleNode):
             self.gate = SampleGate(topics=self.input_topics, sample_time_ns=self.Ts_ns,
                                    plausibility=Plausibility(self.config))
             self._start(ctrl)
+            self.safety = CommandSafety(self.commanded_wheels, self.safe_policy, ctrl.lm.u_ss)
         except Exception as exc:  # noqa: BLE001 - a bad model or design must not crash spin
             self._undesignable = lm
             self._design_error = (f'cannot build the controller from vehicle/linear_model/*: '
@@ -570,8 +524,9 @@ class ControllerNodeBase(LifecycleNode):
             self.get_logger().warning('simulation time went backwards: a new run; forgetting '
                                       'the plans of the previous one')
             self.new_run()
+            self.safety.reset()
             for sample in samples:       # the new run's first sets, come before its /clock
-                self.guarded(self.on_sample, sample, time.monotonic())
+                self._dispatch(sample, time.monotonic())
 
     def new_run(self) -> None:
         """The simulator restarted: forget per-run state (subclasses add theirs)."""
@@ -607,7 +562,11 @@ class ControllerNodeBase(LifecycleNode):
             self.get_logger().warning(f'ignored: {gate.last_ignored}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
         if sample is not None:
-            self.guarded(self.on_sample, sample, now)
+            self._dispatch(sample, now)
+
+    def _dispatch(self, sample: Sample, arrived: float) -> None:
+        self.safety.observe(sample)
+        self.guarded(self.on_sample, sample, arrived)
 
     def guarded(self, fn, *args) -> None:
         """Run a per-sample callback; an unexpected exception (a bug, a solver raising)
@@ -638,11 +597,27 @@ class ControllerNodeBase(LifecycleNode):
                          arrived: float) -> None:
         """Each torque of ``result.commands`` on its publisher (its message of ``messages``
         refilled with the sample's stamp), counted for the delivery check, then the sample
-        recorded (``arrived``: monotonic s of its input)."""
+        recorded (``arrived``: monotonic s of its input). Past the bounded hold the commands
+        are the safe state's (:mod:`dnc_mpc_ros.nodes.command_safety`)."""
+        self._safe_state(result)
         for pub, msg, torque in zip(publishers, messages, result.commands, strict=True):
             pub.publish(msg.fill(result.stamp_ns, float(torque)))
             self._count(pub.topic_name)
         self._record(result, arrived)
+
+    def _safe_state(self, result: CommandResult) -> None:
+        why = result.status
+        event = self.safety.apply(result)
+        if event == ENTERED:
+            self.get_logger().error(
+                f'sample {result.stamp_ns * 1e-9:.3f} s: held for more than '
+                f'{self.safe_policy.max_hold_samples} samples in a row ({why}): safe '
+                f'state, commands ramp over {self.safe_policy.ramp_samples} samples to the equal '
+                f'split {self.safety.machine.target:.1f} N m per wheel')
+            self.publish_diagnostics(force=True, level=ERROR)
+        elif event == LEFT:
+            self.get_logger().warning(f'sample {result.stamp_ns * 1e-9:.3f} s: a valid plan '
+                                      'again: back to control, out of the safe state')
 
     def _record(self, result: CommandResult, arrived: float) -> None:
         if self.envelope is not None:
@@ -696,7 +671,8 @@ class ControllerNodeBase(LifecycleNode):
 
     # ------------------------------------------------------------------ diagnostics
     def level(self) -> bytes:
-        if self.exit_code or self.plant_lost or self.guard.foreign or self.model_mismatch:
+        if (self.exit_code or self.plant_lost or self.guard.foreign or self.model_mismatch
+                or (self.safety is not None and self.safety.active)):
             return ERROR
         if not self.commanding:
             return WARN
@@ -748,6 +724,7 @@ class ControllerNodeBase(LifecycleNode):
                 values.update(self.iteration_stats.summary())
             values.update(self.status_values())
             values.update(self.schedule_values())
+            values.update(self.safety.status_values() if self.safety else {})
         if r is not None:
             values['last_sample_stamp'] = r.stamp_ns * 1e-9
         self._status.publish(self.diag_name, self.hardware_id, level, message, values,

@@ -128,6 +128,7 @@ class WheelControllerNode(ControllerNodeBase):
                                                         STRING)).value)
         self.diag_name = f'{NODE_PREFIX}/{self.wheel}'
         self.hardware_id = f'{self.wheel}_wheel_motor'
+        self.commanded_wheels = (self.wheel,)
         self.mode = Mode.parse(self.declare_parameter('mode', Mode.DNC.value, descriptor(
             "'dnc' (no iterations), 'dnc_iter' (iterations from the D&C plan) or 'coop' "
             '(iterations from the shifted plan)', STRING)).value, "parameter 'mode'", NODE_MODES)

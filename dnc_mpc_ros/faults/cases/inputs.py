@@ -65,6 +65,39 @@ def _bad_inputs_body(faults, centralized: bool = False):
     return body
 
 
+#: the controller's defaults (max_hold_samples, safe_ramp_samples)
+HOLD_BOUND, RAMP = 10, 10
+
+
+def _sustained_body(ctx: CaseContext, ev: Evidence) -> None:
+    """V = NaN from sample 2 on for HOLD_BOUND + RAMP + 5 samples, valid ones after: held for
+    HOLD_BOUND samples, then the commands ramp linearly from the last one to the equal split
+    of the torques applied at sample 1 (the last valid one), ERROR; back to control after."""
+    rig = controller_rig(ctx)
+    bad = range(2, 2 + HOLD_BOUND + RAMP + 5)
+    n = bad.stop + 4
+    nan_v = _set(ifc.TOPIC_VELOCITY, '', NAN)
+    got = {k: rig.sim.step(k, (W,), mutate=nan_v if k in bad else None, timeout=10.0)[W]
+           for k in range(n)}
+    ev.note(f'{len(bad)} samples in a row with V = NaN (samples {bad.start}-{bad.stop - 1})')
+    answered_safely(ev, rig.sim, (W,), range(n))
+    split = float(np.mean(rig.sim.inputs[1][1]))
+    first = bad.start + HOLD_BOUND          # the first sample past the bound
+    start = got[first - 1]
+    want = [start + min(1.0, i / RAMP) * (split - start) for i in range(1, bad.stop - first + 1)]
+    ramp = [got[k] for k in range(first, bad.stop)]
+    worst = float(np.max(np.abs(np.subtract(ramp, want))))
+    ev.check(worst < 1e-6, f'held {HOLD_BOUND} samples, then a {RAMP}-sample ramp to the equal '
+             f'split {split:.2f} N m (worst {worst:.1e} N m off the rule)' if worst < 1e-6 else
+             f'not the ramp to {split:.2f} N m: {np.round(ramp, 2).tolist()}')
+    rig.probe.wait_value(rig.diag, 'safe_state_entries', 1, 3.0)
+    entries = rig.probe.value(rig.diag, 'safe_state_entries')
+    ev.check(entries == 1, f'safe_state_entries {entries:g}')
+    log_has(ev, rig.ctrl, 'safe state, commands ramp')
+    log_has(ev, rig.ctrl, 'back to control')
+    finish_controller(ctx, ev, rig)
+
+
 VELOCITY_FAULTS = [_set(ifc.TOPIC_VELOCITY, '', v) for v in (NAN, INF, -INF, 1e300, -3.0)]
 SIDESLIP_FAULTS = [_set(ifc.TOPIC_SIDESLIP, '', v) for v in (NAN, INF, -INF, 1e300, 2.0)]
 YAW_FAULTS = [_set(ifc.TOPIC_YAW_RATE, '', v) for v in (NAN, INF, -INF, -1e300, 50.0)]
@@ -285,6 +318,10 @@ INPUT_EXPECT = ('rejected and counted, the sample answered with the shifted plan
 CASES: list[Case] = [
     Case('state_velocity', 'vehicle/velocity V = NaN, +inf, -inf, 1e300, -3 m/s',
          INPUT_EXPECT, _bad_inputs_body(VELOCITY_FAULTS), quick=True),
+    Case('state_velocity_sustained', 'vehicle/velocity V = NaN for 25 samples in a row',
+         'held for max_hold_samples (10), then the commands ramp over safe_ramp_samples (10) '
+         'to the equal split of the torques applied at the last valid sample, ERROR, counted '
+         '(safe_state_entries); back to control on valid samples', _sustained_body, quick=True),
     Case('state_sideslip', 'vehicle/sideslip beta = NaN, +inf, -inf, 1e300, 2 rad',
          INPUT_EXPECT, _bad_inputs_body(SIDESLIP_FAULTS)),
     Case('state_yaw_rate', 'vehicle/yaw_rate = NaN, +inf, -inf, -1e300, 50 rad/s',

@@ -1,20 +1,26 @@
-"""The simulator's safe state: where a wheel's commands stay missing, hold for a bounded
-number of samples, then ramp every wheel to the equal torque split (no torque vectoring).
+"""The safe state both sides of the loop share: where commands stay missing, hold for a
+bounded number of samples, then ramp to the equal torque split (no torque vectoring).
 
-A wheel without a valid command for a sample (none by the tick or the lock-step timeout, a
-non-finite one, an integrity conflict) has its previous torque held, as before. Once some
-wheel has gone without one for more than ``max_hold_samples`` samples in a row, the car is
-taken out of the controllers' hands: every wheel ramps linearly, over ``ramp_samples``, from
-the torques applied last to their mean (the same total drive torque, no yaw moment of its
-own). It returns to control at the first sample in which every wheel sent a valid command.
-Why all four wheels and not the silent one only: holding one wheel's torque while the
-others follow a controller that no longer coordinates with it is torque vectoring nobody
-computed.
+The simulator (``vehicle_sim``) runs one machine over the four wheels: a wheel without a
+valid command for a sample (none by the tick or the lock-step timeout, a non-finite one, an
+integrity conflict) has its previous torque held, as before. Once some wheel has gone without
+one for more than ``max_hold_samples`` samples in a row, the car is taken out of the
+controllers' hands: every wheel ramps linearly, over ``ramp_samples``, from the torques
+applied last to their mean (the same total drive torque, no yaw moment of its own). It
+returns to control at the first sample in which every wheel sent a valid command. Why all four
+wheels and not the silent one only: holding one wheel's torque while the others follow a
+controller that no longer coordinates with it is torque vectoring nobody computed.
+
+A controller node runs one over the torques it commands (one wheel, or all four for the
+centralized node): a sample it can only answer by holding (rejected or conflicting inputs, a
+non-finite plan, an internal error) counts as missing, and past the bound its commands ramp
+to the equal split of the torques applied at its last valid sample (``target``). Both sides
+thus head for the same torques. This module holds no ROS code.
 """
 from __future__ import annotations
 
 import copy
-
+import math
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
@@ -44,6 +50,8 @@ class SafeState:
     """The safe-state machine of one run (see the module docstring)."""
 
     def __init__(self, wheels: Sequence[str], policy: SafeStatePolicy | None = None):
+        if not wheels:
+            raise ValueError('safe state: no wheel to watch')
         self.wheels = tuple(wheels)
         self.policy = policy or SafeStatePolicy()
         #: per wheel: samples in a row without a valid command
@@ -62,12 +70,13 @@ class SafeState:
         new._start = self._start.copy()
         return new
 
-    def step(self, valid: Collection[str], u: np.ndarray, u_last: np.ndarray
-             ) -> tuple[np.ndarray, str | None]:
+    def step(self, valid: Collection[str], u: np.ndarray, u_last: np.ndarray,
+             target: float | None = None) -> tuple[np.ndarray, str | None]:
         """The torques to apply for a sample whose valid commands came from ``valid``;
         ``u``: the commands with the held ones filled in, ``u_last``: the torques applied over
-        the previous sample. Returns ``(torques, event)``, ``event`` :data:`ENTERED`,
-        :data:`LEFT` or None."""
+        the previous sample; ``target``: the equal split to ramp to when the safe state is
+        entered now (default: the mean of ``u_last``). Returns ``(torques, event)``,
+        ``event`` :data:`ENTERED`, :data:`LEFT` or None."""
         for w in self.wheels:
             self.missing_run[w] = 0 if w in valid else self.missing_run[w] + 1
         event = None
@@ -78,7 +87,9 @@ class SafeState:
             self.active = True
             self.entries += 1
             self._start = np.asarray(u_last, dtype=float).copy()
-            self.target = float(np.mean(self._start))
+            self.target = float(np.mean(self._start) if target is None else target)
+            if not math.isfinite(self.target):
+                raise ValueError(f'safe state: the equal split must be finite, got {target!r}')
             self._k = 0
             event = ENTERED
         if not self.active:
