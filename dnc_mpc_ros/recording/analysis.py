@@ -35,6 +35,9 @@ class RunRecording:
     Attributes:
         V, beta, yaw_rate: per sample, the state topics' values (m/s, rad, rad/s).
         t: per sample, the stamp of ``vehicle/wheel_states``, s.
+        sample_ns: the same stamps in integer ns. A sample is in the recording when its
+            ``vehicle/wheel_states`` is: the simulator publishes it last of a sample, and the
+            recorder acknowledges a sample by it.
         delta, V_ref: per sample of ``t`` (paired by stamp), the driver's inputs:
             ``vehicle/steering`` ``position[0]`` (front road-wheel angle, rad, left positive)
             and ``driver/speed_request`` ``twist.linear.x`` (m/s); NaN at a sample without
@@ -54,6 +57,7 @@ class RunRecording:
     beta: list[float] = field(default_factory=list)
     yaw_rate: list[float] = field(default_factory=list)
     t: list[float] = field(default_factory=list)
+    sample_ns: list[int] = field(default_factory=list)
     torques: list[list[float]] = field(default_factory=list)
     wheel_speeds: list[list[float]] = field(default_factory=list)
     x_ss: np.ndarray | None = None
@@ -88,7 +92,7 @@ def recording_of(messages: Iterable[BagMessage]) -> RunRecording:
                    if m.topic.endswith(suffix)), '/')
     plans = {ifc.plan_topic(w) for w in ifc.WHEELS}
     rec = RunRecording()
-    sample_ns: list[int] = []
+    sample_ns = rec.sample_ns
     delta: dict[int, float] = {}
     V_ref: dict[int, float] = {}
     for m in messages:

@@ -597,6 +597,24 @@ def read_bag(path: str | Path) -> list[BagMessage]:
     return out
 
 
+def read_bag_as_left(path: str | Path) -> tuple[list[BagMessage], list[str]]:
+    """:func:`read_bag` of a bag as its recorder left it (killed, crashed); one that the kill
+    tore (:class:`BagNeedsRepairError`) is repaired first, as ``dnc-mpc bag repair`` does it
+    (the old files kept as ``<name>.bak``). The messages, and the repair's lines (none when
+    the bag opened as it was).
+
+    Raises:
+        BagRepairError: The bag is torn and the repair recovers nothing of it; rosbags' own
+            error for a directory that is no bag (:func:`open_bag`).
+    """
+    try:
+        return read_bag(path), []
+    except BagNeedsRepairError:
+        from dnc_mpc_ros.recording.repair import diagnose, repair
+        lines = repair(diagnose(path))
+        return read_bag(path), lines
+
+
 def _storage_order_stamps(path: Path) -> dict[str, list[int]] | None:
     """Per-topic stamps in the order they are stored in the MCAP files, or None if not MCAP.
 

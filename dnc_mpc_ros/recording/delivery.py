@@ -18,6 +18,10 @@ recorded every per-sample message of its new life: the recorder was running befo
 began, and a node publishes those only once it has matched its subscribers, so one sent before
 the recorder had matched it is a gap, not an excuse.
 
+What no publisher's count can show, a run's samples that never reached the recording at all
+(its recorder was killed, or frozen until the plant had gone), :func:`missing_samples` finds
+against the run's own sample count.
+
 This module holds no ROS code: the recorder feeds a :class:`DeliveryLedger` as messages come
 in, :func:`check_messages` feeds one from a bag read back.
 """
@@ -55,6 +59,45 @@ class Gap:
         """One line for the log and the run table."""
         return (f'{self.topic}: recorded {self.recorded} of {self.published} published by '
                 f'{self.source} ({self.lost} lost)')
+
+
+@dataclass(frozen=True)
+class MissingSamples:
+    """Samples of a run that its recording does not hold, against the run's sample count."""
+
+    expected: int        # samples 0 .. expected - 1 of a complete run
+    held: int            # of those, the samples the recording holds
+    first: int           # the first sample it does not hold
+    sample_time_ns: int  # Ts, ns: sample k is stamped k Ts
+
+    @property
+    def missing(self) -> int:
+        return self.expected - self.held
+
+    def line(self) -> str:
+        """One line for the run's report."""
+        return (f'the bag holds {self.held} of the {self.expected} samples of the run; '
+                f'{self.missing} missing, the first of them sample {self.first} '
+                f'(t = {self.first * self.sample_time_ns / 1e9:g} s)')
+
+    def as_dict(self) -> dict[str, float]:
+        """The numbers, for a run's JSON summary."""
+        return {'expected_samples': self.expected, 'samples_recorded': self.held,
+                'samples_missing': self.missing, 'first_missing_sample': self.first,
+                'first_missing_t_s': self.first * self.sample_time_ns / 1e9}
+
+
+def missing_samples(sample_stamps_ns: Iterable[int], expected: int,
+                    sample_time_ns: int) -> MissingSamples | None:
+    """The samples 0 .. ``expected`` - 1 (sample k stamped k ``sample_time_ns``) that are not
+    among ``sample_stamps_ns`` (the stamps of the samples a recording holds), or None when it
+    holds them all. Stamps off the grid or beyond the run are ignored."""
+    held = {k for k, rest in (divmod(int(ns), sample_time_ns) for ns in sample_stamps_ns)
+            if rest == 0 and 0 <= k < expected}
+    if len(held) == expected:
+        return None
+    first = next(k for k in range(expected) if k not in held)
+    return MissingSamples(expected, len(held), first, sample_time_ns)
 
 
 class DeliveryLedger:

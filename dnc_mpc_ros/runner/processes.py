@@ -76,6 +76,8 @@ class Child:
         argv: the command line; a new one takes effect at the next :meth:`start`.
         runs: how often it was started.
         stopped: SIGSTOPped through :meth:`send` (continued before it is stopped).
+        killed: its current (or last) run was SIGKILLed by :meth:`kill` (a stop whose grace
+            ran out among them), not by anyone else.
         log_path: this run's log file.
     """
 
@@ -88,6 +90,7 @@ class Child:
         self.cwd = cwd
         self.runs = 0
         self.stopped = False
+        self.killed = False
         self.popen: subprocess.Popen | None = None
         self.log_path = self._log_file(1)
         self._log = None
@@ -108,6 +111,7 @@ class Child:
                                       stderr=subprocess.STDOUT, start_new_session=True,
                                       preexec_fn=die_with_parent)
         self.stopped = False
+        self.killed = False
         return self
 
     @property
@@ -209,6 +213,7 @@ class Child:
     def kill(self) -> int | None:
         """SIGKILL it and its process group now; wait for it to be gone."""
         if self.alive:
+            self.killed = True
             # its own session: the group id is its pid, and it is not reaped yet, so the
             # group is still this child's
             with contextlib.suppress(ProcessLookupError, PermissionError):
