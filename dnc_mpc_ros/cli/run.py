@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from dnc_mpc_ros.runner.run import DEFAULT_STRATEGIES, RunSpec, run_one
+    from dnc_mpc_ros.runner.run import DEFAULT_STRATEGIES, RunFailed, RunSpec, run_one
 
     if args.mode:
         iterative = Mode(args.mode).iterative
@@ -146,6 +146,8 @@ def _run(args: argparse.Namespace) -> int:
                     # one strategy failed (a node died, a timeout): the others still run
                     r = {'name': name, 'mode': mode, 'iterations': it,
                          'failed': str(exc), 'logs': str(where / name)}
+                    if isinstance(exc, RunFailed) and exc.details:
+                        r['failure'] = exc.details     # e.g. the samples the bag misses
                 if k is not None:
                     r['amplitude_factor'] = k
                 results.append(r)

@@ -6,10 +6,15 @@ processes (:mod:`.processes`) with the caller's ``ROS_DOMAIN_ID`` and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``. The run ends when the simulator finishes its
 scenario; the others get SIGINT, the bag is closed and read back once, checked for lost
 messages and scored (:mod:`dnc_mpc_ros.recording.analysis`).
+
+A recorder that ends before it is stopped (SIGKILL, a crash) stops the run: every child is
+stopped, and the run fails with the recorder's exit and what its bag holds as the recorder left
+it, against the run's samples (:func:`recorder_lost`). It is not restarted.
 """
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -19,8 +24,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dnc_mpc_ros.interface import (CENTRALIZED_NODE, SPEED_CONTROLLER_NODE, WHEELS,
-                                   wheel_node_name)
+from dnc_mpc_ros.interface import (CENTRALIZED_NODE, RECORDER_NODE, SPEED_CONTROLLER_NODE,
+                                   WHEELS, wheel_node_name)
 from dnc_mpc_ros.modes import RUN_STRATEGIES as DEFAULT_STRATEGY_SPECS
 from dnc_mpc_ros.modes import Mode
 from dnc_mpc_ros.runner.output_dir import RUNS_DIR
@@ -32,6 +37,15 @@ if TYPE_CHECKING:
 
 #: name -> (mode, iterations)
 DEFAULT_STRATEGIES: dict[str, tuple[Mode, int]] = {s.label: s for s in DEFAULT_STRATEGY_SPECS}
+
+
+class RunFailed(RuntimeError):
+    """A run that failed: one line naming why and the log to read (``str``), and the numbers
+    behind it (``details``, for the run's JSON summary: e.g. the samples its bag holds)."""
+
+    def __init__(self, message: str, details: dict | None = None) -> None:
+        super().__init__(message)
+        self.details = dict(details or {})
 
 
 @dataclass
@@ -115,7 +129,7 @@ def commands(spec: RunSpec, bag_dir: Path,
                 if spec.realtime and spec.rt_priority > 0 else {})
     # the recorder subscribes /clock (which the simulator waits for) only once it has matched
     # the command publishers: the bag holds every command from sample 0 on
-    cmds = {'bag_recorder': [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
+    cmds = {RECORDER_NODE: [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
                              *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
     if spec.mode == Mode.EQUAL_TORQUE:
         controllers = [SPEED_CONTROLLER_NODE]
@@ -226,6 +240,7 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
     from dnc_mpc_ros.recording.analysis import (delivery_gaps, recording_of, run_metrics,
                                                 timing_metrics)
     from dnc_mpc_ros.recording.bags import read_bag
+    from dnc_mpc_ros.recording.delivery import missing_samples
 
     run_dir = spec.out_dir / spec.name
     bag_dir = run_dir / 'bag'
@@ -253,31 +268,34 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
             bridge_bytes = lab.bridge_bytes()
             lab.remove()
     sup.children.pop('cpu_hog', None)
-    recorder = sup['bag_recorder']
-    if recorder.returncode != 0:
-        from dnc_mpc_ros.nodes.bag_recorder import EXIT_INCOMPLETE
-        why = ('the bag misses messages its publishers reported'
-               if recorder.returncode == EXIT_INCOMPLETE else
-               f'bag_recorder exited with {recorder.returncode}')
-        raise RuntimeError(f'{spec.name}: {why}; see {run_dir}/bag_recorder.log')
+    recorder = sup[RECORDER_NODE]
+    from dnc_mpc_ros.nodes.bag_recorder import EXIT_INCOMPLETE
+    if wall is None or recorder.returncode not in (0, EXIT_INCOMPLETE):
+        # every child is stopped (the supervisor's exit): the bag is as the recorder left it
+        raise recorder_lost(spec, recorder.returncode, during_run=wall is None,
+                            killed_on_stop=recorder.killed)
+    if recorder.returncode == EXIT_INCOMPLETE:
+        raise RuntimeError(f'{spec.name}: the bag misses messages its publishers reported; '
+                           f'see {run_dir}/{RECORDER_NODE}.log')
     messages = read_bag(bag_dir)
     gaps = delivery_gaps(bag_dir, messages)
     if gaps:
         raise RuntimeError(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
     scenario = load_scenario(spec.scenario)
     rec = recording_of(messages)
+    # what no publisher's own count can show: a recorder that was frozen until the simulator
+    # had gone never received its last status
+    short = missing_samples(rec.sample_ns, expected_samples(spec, scenario),
+                            sample_time_ns(spec))
+    if short is not None:
+        raise RunFailed(f'{spec.name}: {short.line()}; see {run_dir}/{RECORDER_NODE}.log',
+                        short.as_dict())
     metrics = run_metrics(rec, spec.stage_cost(),
                           settle_window=first_disturbance(scenario), source=str(bag_dir))
     if scenario.driven:
         from dnc_mpc_ros.vehicle_control.controller import load_controller_config
         metrics.update(driven_metrics(rec, scenario,
                                       load_controller_config(spec.controller_params)))
-    expected = expected_samples(spec, scenario)
-    if metrics['samples'] < expected:
-        # what no publisher's own count can show: a recorder that was frozen until the
-        # simulator had gone never received its last status
-        raise RuntimeError(f'{spec.name}: the bag holds {metrics["samples"]} of the '
-                           f'{expected} samples of the run; see {run_dir}/bag_recorder.log')
     metrics.update(timing_metrics(metrics['diagnostics']))
     metrics.update({'name': spec.name, 'mode': spec.mode, 'iterations': spec.iterations,
                     'bag': str(bag_dir), 'wall_time_s': wall, 'netns_bridge_bytes': bridge_bytes,
@@ -286,15 +304,17 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
 
 
 def _wait_for_the_simulator(spec: RunSpec, sup: Supervisor, run_dir: Path, timeout: float,
-                            monitor: Monitor | None) -> float:
+                            monitor: Monitor | None) -> float | None:
     """Wait for ``vehicle_sim`` to end (every other child still running, ``monitor`` called
-    every 0.2 s); the wall time of the run, s."""
+    every 0.2 s); the wall time of the run, s, or None when the recorder ended first."""
     sim = sup['vehicle_sim']
     t0 = time.monotonic()
     while sim.poll() is None:
         if monitor is not None:
             monitor(sup.children)
         dead = sup.ended(besides=('vehicle_sim',))
+        if RECORDER_NODE in dead:
+            return None
         if dead:
             raise RuntimeError(f'{spec.name}: {dead} exited early; see {run_dir}/*.log')
         if time.monotonic() - t0 > timeout:
@@ -305,3 +325,64 @@ def _wait_for_the_simulator(spec: RunSpec, sup: Supervisor, run_dir: Path, timeo
         raise RuntimeError(f'{spec.name}: vehicle_sim exited with {sim.returncode}; see '
                            f'{run_dir}/vehicle_sim.log')
     return wall
+
+
+def sample_time_ns(spec: RunSpec) -> int:
+    """Ts of the run in integer ns, as the simulator stamps sample k: k times this."""
+    return round(float(spec.sample_time) * 1e9)
+
+
+def recorder_lost(spec: RunSpec, code: int | None, during_run: bool,
+                  killed_on_stop: bool = False) -> RunFailed:
+    """The error of a run whose recorder ended before it was stopped (``during_run``: the run
+    was stopped then), or after the simulator had finished but not as asked (SIGINT: exit 0, or
+    :data:`~dnc_mpc_ros.nodes.bag_recorder.EXIT_INCOMPLETE`); ``code``: its exit code
+    (negative: the signal that ended it), ``killed_on_stop``: it outlived the grace after
+    SIGINT and the supervisor SIGKILLed it. One line: the recorder's exit, what its bag holds as
+    the recorder left it against the run's samples (a bag the kill tore is repaired first, as
+    ``dnc-mpc bag repair`` does, its old files kept as ``.bak``) and the recorder's log."""
+    from dnc_mpc_ros.recording.analysis import recording_of
+    from dnc_mpc_ros.recording.bags import read_bag_as_left
+    from dnc_mpc_ros.recording.delivery import missing_samples
+
+    run_dir = spec.out_dir / spec.name
+    bag_dir = run_dir / 'bag'
+    how = f'exited with {code}'
+    if code is not None and code < 0:
+        try:
+            how = f'was killed by {signal.Signals(-code).name}'
+        except ValueError:
+            how = f'was killed by signal {-code}'
+    if during_run:
+        how += ' during the run, which was stopped'
+    elif killed_on_stop:
+        how = 'did not end within the grace after SIGINT and was SIGKILLed by the runner'
+    else:
+        how += ' after the simulator had finished'
+    parts = [f'{RECORDER_NODE} {how}']
+    details: dict = {'recorder_exit': code, 'recorder_during_run': during_run,
+                     'recorder_killed_on_stop': killed_on_stop}
+    stamps: list[int] = []
+    if not bag_dir.is_dir():
+        parts.append('it left no bag')
+    else:
+        try:
+            messages, repaired = read_bag_as_left(bag_dir)
+        except Exception as exc:  # noqa: BLE001 - a repair's error or rosbags' own: the finding
+            parts.append(f'its bag does not open ({" ".join(str(exc).split())})')
+        else:
+            if repaired:
+                backups = ', '.join(sorted(p.name for p in bag_dir.glob('*.bak*')))
+                parts.append(f'its bag did not open as left (torn by the kill) and was '
+                             f'repaired as by dnc-mpc bag repair (the old files kept: {backups})')
+                details['bag_repair'] = repaired
+            stamps = recording_of(messages).sample_ns
+    expected = expected_samples(spec)
+    short = missing_samples(stamps, expected, sample_time_ns(spec))
+    if short is None:
+        parts.append(f'the bag holds all {expected} samples of the run')
+    else:
+        parts.append(short.line())
+        details.update(short.as_dict())
+    log = run_dir / f'{RECORDER_NODE}.log'
+    return RunFailed(f'{spec.name}: ' + '; '.join(parts) + f'; see {log}', details)
