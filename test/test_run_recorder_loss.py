@@ -114,6 +114,7 @@ def test_a_recorder_killed_mid_run_stops_the_run_and_the_missing_samples_are_rep
         'samples_recorded': held, 'samples_missing': 601 - held, 'first_missing_sample': held,
         'first_missing_t_s': pytest.approx(held * 0.1),
         **({'bag_repair': row['failure'].get('bag_repair')} if match['repair'] else {})}
+    print(failed[0])
     print(f'killed after the ack of sample {killer.acked_at_kill}; the bag holds {held}; '
           'run_one returned '
           f'{ended[0] - killer.killed_at:.2f} s after the kill; the command took '
