@@ -38,8 +38,8 @@ from dnc_mpc_ros.recording import mcap_storage as bag_mcap
 from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.recording.metadata import jazzy_typestore
 from dnc_mpc_ros.recording.scan import scan_mcap
-from dnc_mpc_ros.recording.bags import (BagNeedsRepairError, BagWriter, open_bag, read_bag,
-                                        summarize_bag)
+from dnc_mpc_ros.recording.bags import (BagBeingWrittenError, BagNeedsRepairError, BagWriter,
+                                        open_bag, read_bag, summarize_bag)
 from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, wait_for_subscribers
 
 WRITER = str(Path(__file__).with_name('bag_crash_writer.py'))
@@ -580,3 +580,22 @@ def test_dry_run_and_info_change_nothing(tmp_path: Path) -> None:
                           cwd=REPO_ROOT)
     assert proc.returncode == 0 and 'needs repair' in proc.stdout, proc.stderr
     assert sorted((p.name, p.stat().st_size) for p in path.parent.iterdir()) == before
+
+
+def test_a_bag_being_written_that_does_not_open_is_named_so(tmp_path: Path) -> None:
+    """A reader that meets a tail being rewritten (the lock held by the writer) is told the
+    bag is being written, not rosbags' own error and not the repair."""
+    with BagWriter(tmp_path / 'bag', TOPICS, flush_interval=None) as bag:
+        _write(bag, 0, 30)
+        bag.checkpoint()
+        mcap = bag.path / 'bag.mcap'
+        data = mcap.read_bytes()
+        cut = mcap.stat().st_size - 40
+        with open(mcap, 'r+b') as fh:     # a tail in the middle of its rewrite
+            fh.seek(cut)
+            fh.write(b'\xff' * 40)
+        with pytest.raises(BagBeingWrittenError, match='a running recorder rewrote it'):
+            read_bag(bag.path)
+        with open(mcap, 'r+b') as fh:
+            fh.write(data)
+    assert read_indices(bag.path) == list(range(30))

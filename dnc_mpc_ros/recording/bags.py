@@ -538,6 +538,12 @@ class BagNeedsRepairError(RecordingError):
     chunk (everything up to the checkpoint before the kill)."""
 
 
+class BagBeingWrittenError(RecordingError):
+    """A bag did not open because a running recorder (it holds the file's lock) rewrote its
+    tail while it was read: with ``durable_ack`` that is every sample. One line naming the file;
+    read it again, or once the recorder has stopped."""
+
+
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[Reader]:
     """rosbags' Reader of the bag directory ``path``, opened.
@@ -545,6 +551,7 @@ def open_bag(path: str | Path) -> Iterator[Reader]:
     Raises:
         BagNeedsRepairError: The storage does not open as it is and a look at it (the scan of
             ``dnc-mpc bag repair``) finds it torn or cut; rosbags' own error otherwise.
+        BagBeingWrittenError: It did not open and a running recorder is writing it.
     """
     path = Path(path)
     reader = Reader(path)
@@ -559,11 +566,17 @@ def open_bag(path: str | Path) -> Iterator[Reader]:
 
 
 def _unopened(path: Path, exc: BaseException) -> BaseException:
-    """The error for a bag rosbags did not open: :class:`BagNeedsRepairError` when the repair's
-    look at it finds a torn or cut storage file, else ``exc`` itself."""
+    """The error for a bag rosbags did not open: :class:`BagBeingWrittenError` for a file a
+    running recorder holds, :class:`BagNeedsRepairError` when the repair's look at it finds a
+    torn or cut storage file, else ``exc`` itself."""
     from dnc_mpc_ros.recording.repair import BagRepairError, diagnose
+    from dnc_mpc_ros.recording.scan import is_locked
+    for live in (p for p in sorted(path.glob('*.mcap')) if is_locked(p)):
+        return BagBeingWrittenError(
+            f'{live}: did not open ({type(exc).__name__}): a running recorder rewrote it '
+            'while it was read; read it again, or after the recorder stopped')
     try:
-        diagnosis = diagnose(path, live_ok=True)
+        diagnosis = diagnose(path)
     except BagRepairError:
         return exc
     for storage_file in diagnosis.files:
