@@ -30,6 +30,8 @@ from dnc_mpc_ros.faults.rigs import (
 
 NEW_RECORDING = 'recording without silent loss'
 NEW_CRASH_SAFE = 'crash-safe bags and dnc-mpc bag repair'
+#: the most a recorder SIGKILL may lose in real time, s of samples
+REALTIME_LOSS_S = 0.5
 
 
 def _repair(ctx, ev, bag) -> None:
@@ -91,8 +93,9 @@ def _recorder_kill_body(point: str):
         ev.check(rep.ok, f'killed bag as left: {rep.text}')
         if rep.ok and point != 'before_start':
             n = len(set(rep.stamps))
-            # crash-safe: everything up to the last checkpoint (flush_interval, 1 s wall)
-            want = rig.n + 1 if point == 'after_run' else at - 20
+            # issue bound: at most 0.5 s lost in real time (durable_ack checkpoints every
+            # acknowledged sample; flush_interval 0.5 s bounds the rest)
+            want = rig.n + 1 if point == 'after_run' else at - round(REALTIME_LOSS_S * 1e9 / TS_NS)
             ev.check(n >= want, f'it holds {n} samples (>= {want})')
         _repair(ctx, ev, bag1)
         if point != 'after_run':
@@ -250,9 +253,9 @@ CASES: list[Case] = [
          'restarted recorder gets the whole run', _recorder_kill_body('before_start'),
          timeout=150.0, needs=NEW_CRASH_SAFE),
     Case('sigkill_recorder_mid_run', 'SIGKILL bag_recorder at sample 30 (real time); restart',
-         'the bag opens as left with the samples up to the kill; bag repair; the run goes on, '
-         'the restarted recorder records its end', _recorder_kill_body('mid_run'),
-         quick=True, timeout=150.0, needs=NEW_CRASH_SAFE),
+         'the bag opens as left with the samples up to the kill, at most 0.5 s lost; bag '
+         'repair; the run goes on, the restarted recorder records its end',
+         _recorder_kill_body('mid_run'), quick=True, timeout=150.0, needs=NEW_CRASH_SAFE),
     Case('sigkill_recorder_after_run', 'SIGKILL bag_recorder after the run, before SIGINT',
          'the bag opens as left with every sample; bag repair',
          _recorder_kill_body('after_run'), timeout=120.0, needs=NEW_CRASH_SAFE),
