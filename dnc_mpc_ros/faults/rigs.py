@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +30,8 @@ from dnc_mpc_ros.faults.actors import FakePeers, FakeSim, FakeWheels, matched, s
 from dnc_mpc_ros.faults.harness import (
     PROBE_NODE,
     TS_NS,
+    Case,
+    CaseAbort,
     CaseContext,
     CaseTimeout,
     Evidence,
@@ -37,6 +40,7 @@ from dnc_mpc_ros.faults.harness import (
     check_bag,
     designed_controller,
     no_traceback,
+    read_back,
     ros_args,
     torques_ok,
     write_scenario,
@@ -57,15 +61,28 @@ NAN, INF = math.nan, math.inf
 
 
 # ====================================================================== processes
+def run_spec(ctx: CaseContext, *, mode: str = 'dnc', iterations: int = 0,
+             duration: float = 3.0, realtime: bool = False):
+    """The :class:`~dnc_mpc_ros.runner.run.RunSpec` of a case's processes: ``dnc-mpc run``'s,
+    for a scenario of ``duration`` s (:func:`write_scenario`) in the case directory."""
+    from dnc_mpc_ros.runner.run import RunSpec
+    scen = write_scenario(ctx, duration)
+    return RunSpec(name=ctx.case.name, mode=mode, iterations=iterations, scenario=str(scen),
+                   realtime=realtime, tolerate_timeouts=realtime, out_dir=ctx.workdir)
+
+
 def run_commands(ctx: CaseContext, *, mode: str = 'dnc', iterations: int = 0,
                  duration: float = 3.0, realtime: bool = False, bag: str = 'bag') -> dict:
     """The command lines of the processes exactly as ``dnc-mpc run`` starts them
-    (:func:`dnc_mpc_ros.runner.run.commands`), for a scenario of ``duration`` s, keyed by
-    node name; cases append their own ``-p`` (the last one given wins)."""
-    from dnc_mpc_ros.runner.run import RunSpec, commands
-    scen = write_scenario(ctx, duration)
-    spec = RunSpec(name=ctx.case.name, mode=mode, iterations=iterations, scenario=str(scen),
-                   realtime=realtime, tolerate_timeouts=realtime, out_dir=ctx.workdir)
+    (:func:`dnc_mpc_ros.runner.run.commands` of :func:`run_spec`), keyed by node name; cases
+    append their own ``-p`` (the last one given wins)."""
+    return spec_commands(ctx, run_spec(ctx, mode=mode, iterations=iterations,
+                                       duration=duration, realtime=realtime), bag)
+
+
+def spec_commands(ctx: CaseContext, spec, bag: str = 'bag') -> dict:
+    """:func:`run_commands` of a :func:`run_spec` made already."""
+    from dnc_mpc_ros.runner.run import commands
     out = {}
     for key, argv in commands(spec, ctx.workdir / bag).items():
         name = ifc.wheel_node_name(key[len('wheel_'):]) if key.startswith('wheel_') else key
@@ -293,7 +310,8 @@ def legit_command(u_ss: float, k: int) -> float:
 @dataclass
 class SystemRig:
     """What :func:`system_rig` made: the probe and the processes (controllers by wheel, or
-    ``'centralized'``)."""
+    ``'centralized'``), and the run's :class:`~dnc_mpc_ros.runner.run.RunSpec` (its stage
+    cost scores the run)."""
 
     probe: Probe
     sim: object
@@ -301,16 +319,20 @@ class SystemRig:
     ctrls: dict
     n: int
     names: list
+    spec: object = None
 
 
-def system_rig(ctx: CaseContext, *, centralized: bool = False, duration: float = 30.0,
-               realtime: bool = False, wait_start: bool = True,
-               sim_params: dict | None = None) -> SystemRig:
-    """The real system as ``dnc-mpc run`` starts it (D&C wheel controllers or the
-    centralized one), a scenario of ``duration`` s, command_timeout 0.2 s."""
+def system_rig(ctx: CaseContext, *, centralized: bool = False, mode: str = 'dnc',
+               iterations: int = 0, duration: float = 30.0, realtime: bool = False,
+               wait_start: bool = True, sim_params: dict | None = None) -> SystemRig:
+    """The real system as ``dnc-mpc run`` starts it (wheel controllers in ``mode``, with
+    ``iterations``, or the centralized controller), a scenario of ``duration`` s,
+    command_timeout 0.2 s."""
     probe = Probe(ctx, wheel_states=True, commands=True, every_topic=True)
-    cmds = run_commands(ctx, mode='centralized' if centralized else 'dnc', duration=duration,
-                        realtime=realtime)
+    mode = 'centralized' if centralized else mode
+    spec = run_spec(ctx, mode=mode, iterations=iterations, duration=duration,
+                    realtime=realtime)
+    cmds = spec_commands(ctx, spec)
     rec = ctx.start_argv('bag_recorder', cmds.pop('bag_recorder'))
     sim_argv = cmds.pop('vehicle_sim') + extra_params(
         command_timeout=0.2, wait_for_subscribers=WAIT_FOR, **(sim_params or {}))
@@ -322,7 +344,7 @@ def system_rig(ctx: CaseContext, *, centralized: bool = False, duration: float =
     sim = ctx.start_argv('vehicle_sim', sim_argv)
     if wait_start:
         ctx.wait(lambda: probe.states, 60.0, 'sample 0 from vehicle_sim')
-    return SystemRig(probe, sim, rec, ctrls, round(duration / 0.1), names)
+    return SystemRig(probe, sim, rec, ctrls, round(duration / 0.1), names, spec)
 
 
 def wait_sample(ctx, rig: SystemRig, k: int, timeout: float = 30.0) -> int:
@@ -336,6 +358,106 @@ def stop_others(ctx, rig: SystemRig) -> None:
     for p in [*rig.ctrls.values(), rig.sim]:
         p.stop()
 
+
+# ====================================================================== the closed-loop cost
+def scored_bag(ev: Evidence, rig: SystemRig, bag: Path,
+               leave_out: Callable[[object], bool] | None = None) -> float:
+    """The run's bag read back, checked and scored as ``dnc-mpc run`` does: it opens as left
+    (:func:`read_back`), it holds what the publishers say they published
+    (:func:`~dnc_mpc_ros.recording.analysis.delivery_gaps`) and each sample 0 .. n once on
+    every state topic, the torques in ``vehicle/wheel_states`` are within the limit, and its
+    closed-loop stage cost (:func:`~dnc_mpc_ros.recording.analysis.recording_of`,
+    :func:`~dnc_mpc_ros.recording.analysis.run_metrics` with the run's
+    :meth:`~dnc_mpc_ros.runner.run.RunSpec.stage_cost`). ``leave_out(message)``: the messages
+    (:class:`~dnc_mpc_ros.recording.bags.BagMessage`) that are not the run's own (an
+    impostor's: the recorder records every writer), left out of all this, and counted.
+    Returns the cost (NaN if the bag could not be scored)."""
+    from dnc_mpc_ros.recording.analysis import delivery_gaps, recording_of, run_metrics
+    from dnc_mpc_ros.recording.bags import read_bag
+    from dnc_mpc_ros.recording.delivery import missing_samples
+    rep = read_back(bag)
+    if not ev.check(rep.ok, rep.text):
+        return math.nan
+    messages = read_bag(bag)
+    own = [m for m in messages if leave_out is None or not leave_out(m)]
+    if leave_out is not None:
+        ev.note(f"the bag holds {len(messages) - len(own)} of the impostor's messages, left "
+                'out of the checks and the cost')
+    gaps = delivery_gaps(bag, own)
+    ev.check(not gaps, 'the bag holds what every publisher says it published' if not gaps
+             else 'incomplete bag: ' + '; '.join(g.line() for g in gaps[:2]))
+    rec = recording_of(own)
+    ok, text = torques_ok([e for row in rec.torques for e in row])
+    ev.check(ok, f'applied (bag): {text}')
+    short = missing_samples(rec.sample_ns, rig.n + 1, TS_NS)
+    counts = sorted({len(v) for v in (rec.V, rec.beta, rec.yaw_rate, rec.sample_ns)})
+    ev.check(short is None and counts == [rig.n + 1],
+             f'the bag holds each of the {rig.n + 1} samples once on every state topic'
+             if short is None and counts == [rig.n + 1] else
+             (short.line() if short is not None else
+              f'the bag holds {counts} messages per state topic for {rig.n + 1} samples'))
+    metrics = run_metrics(rec, rig.spec.stage_cost(), source=str(bag))
+    return float(metrics.get('closed_loop_cost', math.nan))
+
+
+@dataclass
+class Reference:
+    """An undisturbed run of a rig (:func:`undisturbed_reference`): its closed-loop cost, its
+    wall time, where it ran (a directory beside the cases'), whether it was reused."""
+
+    cost: float
+    seconds: float
+    directory: Path
+    reused: bool = False
+
+    @property
+    def text(self) -> str:
+        return (f'{self.directory.name}, {"reused, " if self.reused else ""}run once for this '
+                f'suite run in {self.seconds:.0f} s')
+
+
+#: the undisturbed references measured by this process (one suite run, one pytest session):
+#: rig configuration -> Reference
+_REFERENCES: dict[tuple, Reference] = {}
+
+
+def undisturbed_reference(ctx: CaseContext, **rig_kw) -> Reference:
+    """The closed-loop cost of :func:`system_rig` (``rig_kw``; lock-step) run undisturbed to
+    the end of its scenario, scored by :func:`scored_bag`: measured once per process and rig
+    configuration, in ``reference_<mode>_<duration>s...`` beside the case's directory, and
+    reused after (a lock-step run is deterministic). Raises CaseAbort, saying why, when the
+    reference run fails."""
+    from dnc_mpc_ros.modes import Mode
+    key = tuple(sorted((k, tuple(sorted(v.items())) if isinstance(v, dict) else v)
+                       for k, v in rig_kw.items()))
+    ref = _REFERENCES.get(key)
+    if ref is not None:
+        ref.reused = True
+        return ref
+    label = Mode(rig_kw.get('mode', 'dnc')).label(rig_kw.get('iterations', 0))
+    extra = ''.join(f'_{k}{v:g}' for k, v in sorted((rig_kw.get('sim_params') or {}).items()))
+    name = f'reference_{label}_{rig_kw.get("duration", 30.0):g}s{extra}'
+    where = ctx.workdir.parent / name
+    if where.exists():                # a run before this one with the same --out
+        import shutil
+        shutil.rmtree(where)
+    rctx = CaseContext(Case(name, 'none', 'the undisturbed run', lambda c, e: None,
+                            timeout=ctx.remaining()), ctx.domain, where)
+    rev = Evidence()
+    t0 = time.monotonic()
+    try:
+        rig = system_rig(rctx, **rig_kw)
+        code = rctx.wait_exit(rig.sim, 120.0)
+        rev.check(code == 0, f'vehicle_sim exit {code}')
+        stop_others(rctx, rig)
+        stop_recorder(rctx, rev, rig.rec)
+        cost = scored_bag(rev, rig, where / 'bag')
+    finally:
+        rctx.close()
+    if not rev.passed or not math.isfinite(cost):
+        raise CaseAbort(f'the undisturbed reference ({name}) failed: {rev.observed()}')
+    ref = _REFERENCES[key] = Reference(cost, time.monotonic() - t0, where)
+    return ref
 
 
 # ====================================================================== rogue writers
