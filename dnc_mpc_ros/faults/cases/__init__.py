@@ -14,6 +14,8 @@ one module per family:
 - :mod:`.impersonation`: nodes under a legitimate node's own name (the simulator's states,
   after and before the controller pinned them; a wheel controller's command; a peer's
   plans), and a foreign writer flooding a state topic;
+- :mod:`.closed_loop`: the same impostors (the simulator's states, a wheel's command, a peer's
+  plans) against the whole system, judged by the closed-loop cost against the undisturbed run;
 - :mod:`.processes`: SIGKILL and SIGSTOP of every node kind during a run, with restart;
 - :mod:`.recorder`: SIGKILL of the recorder before, during and after a run (the bag read back
   as left, then repaired), SIGSTOP of it, a truncated bag repaired;
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 from dnc_mpc_ros.faults.cases import (
     bad_input,
+    closed_loop,
     commands,
     impersonation,
     inputs,
@@ -42,7 +45,7 @@ from dnc_mpc_ros.faults.harness import Case
 
 #: every case, in the order ``dnc-mpc faults`` runs and lists them
 CASES: list[Case] = [*inputs.CASES, *plans.CASES, *commands.CASES, *rogues.CASES,
-                     *impersonation.CASES, *processes.CASES, *recorder.CASES,
+                     *impersonation.CASES, *closed_loop.CASES, *processes.CASES, *recorder.CASES,
                      *bad_input.CASES]
 
 #: name -> case
