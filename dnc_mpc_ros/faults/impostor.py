@@ -12,9 +12,9 @@ printed once each has matched them. Then, in each sample k from 1 to ``--last`` 
 writer has sent by then, so the impostor is one beside it, not a restart), ahead of the
 genuine message:
 
-- ``states``: once the four torque commands of sample k are heard, the states of k + 1 (k + 1
-  up to ``--last``): the genuine states of k + ``--offset`` (V, beta, yaw rate, the four
-  wheel speeds), the genuine efforts;
+- ``states``: once the four genuine states of sample k are heard (the controllers are
+  computing k, the simulator has k + 1 to integrate), the states of k + 1 (up to ``--last``):
+  those of k + ``--offset`` (V, beta, yaw rate, the four wheel speeds), the same efforts;
 - ``command``: at the simulator's ``/clock`` of k (before its states), a command of wheel
   ``--wheel`` for k: the torque last applied to it + ``--offset``, within ``--limit``;
 - ``plans``: at the simulator's ``/clock`` of k, a plan of wheel ``--wheel`` for each round
@@ -59,7 +59,6 @@ class Forging:
     """The reactions of ``--forge`` (module docstring) and the record of what was sent."""
 
     def __init__(self, node, args, publish) -> None:
-        from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
@@ -70,16 +69,12 @@ class Forging:
         self.sent: list[tuple[str, object]] = []
         self.mine: dict[tuple, object] = {}
         self.states: dict[str, dict[int, object]] = {t: {} for t in ifc.STATE_TOPICS}
-        self.heard: dict[int, set] = {}
-        self.due: int | None = None      # states: the sample whose four commands are in
+        self.done: set[int] = set()      # states: the samples forged after
         self.applied: list[float] | None = None
         sub = node.create_subscription
         if args.forge == 'states':
             for t, typ in zip(ifc.STATE_TOPICS, self._state_types()):
                 sub(typ, t, lambda m, t=t: self._on_state(t, m), SAMPLE_QOS)
-            for w in ifc.WHEELS:
-                sub(WrenchStamped, ifc.torque_cmd_topic(w), lambda m, w=w: self._on_cmd(w, m),
-                    SAMPLE_QOS)
         else:
             sub(JointState, ifc.TOPIC_WHEEL_STATES, self._on_wheel_states, SAMPLE_QOS)
             sub(Clock, ifc.TOPIC_CLOCK, self._on_clock, SAMPLE_QOS)
@@ -103,6 +98,7 @@ class Forging:
 
     # ---------------------------------------------------------------- states
     def _on_state(self, topic: str, msg) -> None:
+        from dnc_mpc_ros import interface as ifc
         st = msg.header.stamp
         if self.mine.get((topic, st.sec, st.nanosec)) == msg:
             return                          # its own forgery, heard back
@@ -110,30 +106,16 @@ class Forging:
         self.states[topic][k] = msg
         for old in [j for j in self.states[topic] if j < k - 5]:
             del self.states[topic][old]
-        if self.due == k:                   # its commands came first (other writers)
-            self._forge_states(k)
-
-    def _on_cmd(self, wheel: str, msg) -> None:
-        from dnc_mpc_ros import interface as ifc
-        k = self._k(msg.header.stamp)
-        got = self.heard.setdefault(k, set())
-        if wheel in got:
+        genuine = [self.states[t].get(k) for t in ifc.STATE_TOPICS]
+        if any(m is None for m in genuine) or k in self.done or not 1 <= k + 1 <= self.args.last:
             return
-        got.add(wheel)
-        if len(got) < len(ifc.WHEELS) or not 1 <= k + 1 <= self.args.last:
-            return
-        self.heard = {j: w for j, w in self.heard.items() if j >= k - 5}
-        self.due = k
-        self._forge_states(k)
+        self.done = {j for j in self.done if j >= k - 5} | {k}
+        self._forge_states(k, genuine)
 
-    def _forge_states(self, k: int) -> None:
-        """The states of k + 1 from the genuine ones of k, once all four are heard."""
+    def _forge_states(self, k: int, genuine: list) -> None:
+        """The states of k + 1 from the genuine ones of k."""
         from dnc_mpc_ros import interface as ifc
         from dnc_mpc_ros.ros_common.messages import StateMessages
-        genuine = [self.states[t].get(k) for t in ifc.STATE_TOPICS]
-        if any(m is None for m in genuine):
-            return
-        self.due = None
         vel, side, yaw, ws = genuine
         x = [vel.twist.linear.x, side.vector.z, yaw.twist.angular.z, *ws.velocity]
         x = [v + d for v, d in zip(x, self.offset)]

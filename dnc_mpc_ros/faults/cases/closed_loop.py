@@ -269,20 +269,22 @@ EXPECTED = (f'closed-loop cost within {COST_TOLERANCE * 100:g} % of the undistur
             'same rig (measured once per suite run); the impostor refused and reported at '
             'ERROR with its gid by every node it attacked; applied torques within the limit; '
             'the bag complete')
-#: the cases of this family, in the order of ``dnc-mpc faults --list``
+#: the cases of this family, in the order of ``dnc-mpc faults --list``; quick: the two dnc cases
+#: (their pair of runs, the reference and the attacked one, about 31 s here; the dnc_iter
+#: pair 35 to 38 s)
 CASES: list[Case] = [
     Case('closed_loop_impersonated_simulator', 'the whole system, lock-step, 15 s: a second '
          'node named vehicle_sim, there before sample 0, sends a plausible forged set of '
          'states (those of sample k + (1.5 m/s, 0.01 rad, 0.05 rad/s, 2 rad/s)) stamped for '
-         'sample k + 1 as soon as the four commands of k are out, every sample',
-         EXPECTED + ' (the four controllers)', _closed_loop_body('states'), timeout=150.0,
-         needs=PINNED_WRITER),
+         'sample k + 1 as soon as the states of k are out, every sample',
+         EXPECTED + ' (the four controllers)', _closed_loop_body('states'), quick=True,
+         timeout=150.0, needs=PINNED_WRITER),
     Case('closed_loop_impersonated_wheel_controller', 'the whole system, lock-step, 15 s: a '
          'second node named wheel_controller_front_left, there before sample 0, sends the '
          'torque last applied to front_left + 40 N m for sample k at the /clock of k, before '
          "the states and the controller's command, every sample",
          EXPECTED + ' (vehicle_sim, refused_commands.front_left)',
-         _closed_loop_body('command'), timeout=150.0, needs=PINNED_WRITER),
+         _closed_loop_body('command'), quick=True, timeout=150.0, needs=PINNED_WRITER),
     Case('closed_loop_impersonated_peer_plans', 'the whole system in dnc_iter (2 iterations), '
          'lock-step, 15 s: a second node named wheel_controller_front_right, there before '
          'sample 0, sends a plan for each round of sample k at the /clock of k (the torque '
