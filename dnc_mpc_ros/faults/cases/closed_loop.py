@@ -260,8 +260,8 @@ def _closed_loop_body(kind: str):
         cost = scored_bag(ev, rig, ctx.workdir / 'bag', leave_out=forged.leave_out)
         rel = (cost - ref.cost) / ref.cost if ref.cost else math.nan
         ev.check(abs(rel) <= COST_TOLERANCE,
-                 f'closed-loop cost {cost:.6g}, undisturbed {ref.cost:.6g} ({ref.text}): '
-                 f'{rel * 100:+.4f} % (tolerance +-{COST_TOLERANCE * 100:g} %)')
+                 f'closed-loop cost {cost:.10g}, undisturbed {ref.cost:.10g} ({ref.text}): '
+                 f'relative difference {rel:+.3e} (tolerance +-{COST_TOLERANCE * 100:g} %)')
     return body
 
 
@@ -270,8 +270,8 @@ EXPECTED = (f'closed-loop cost within {COST_TOLERANCE * 100:g} % of the undistur
             'ERROR with its gid by every node it attacked; applied torques within the limit; '
             'the bag complete')
 #: the cases of this family, in the order of ``dnc-mpc faults --list``; quick: the two dnc cases
-#: (their pair of runs, the reference and the attacked one, about 31 s here; the dnc_iter
-#: pair 35 to 38 s)
+#: (their pair of runs, the reference and the attacked one, 31 to 34 s here; the dnc_iter
+#: pair 34 to 38 s)
 CASES: list[Case] = [
     Case('closed_loop_impersonated_simulator', 'the whole system, lock-step, 15 s: a second '
          'node named vehicle_sim, there before sample 0, sends a plausible forged set of '
