@@ -6,9 +6,10 @@ taken is skipped), on loopback, every wait bounded by the case's timeout, every 
 stopped (SIGINT, then SIGKILL) when the case ends. What each case injects and expects, and
 the table of a full run, are in docs/faults.md and ``dnc-mpc faults --list``.
 
-By default the representative subset runs (the cases marked ``quick``, about 3 minutes; the
-same set as ``dnc-mpc faults --quick``); ``DNC_MPC_FAULTS=all`` runs every case (as
-``dnc-mpc faults`` does).
+By default the representative subset runs (the cases marked ``quick``, the same set as
+``dnc-mpc faults --quick``); ``DNC_MPC_FAULTS=all`` runs every case (as ``dnc-mpc faults``
+does). The closed-loop cases measure their undisturbed reference once per session and rig
+configuration (:func:`~dnc_mpc_ros.faults.rigs.undisturbed_reference`).
 """
 from __future__ import annotations
 
