@@ -5,7 +5,9 @@ checks.
   its peers), a probe of ``/diagnostics``, the real recorder;
 - :func:`sim_rig`: the real simulator and recorder, the harness as the four wheel
   controllers;
-- :func:`system_rig`: the real system as ``dnc-mpc run`` starts it, for the process faults;
+- :func:`system_rig`: the real system as ``dnc-mpc run`` starts it, for the process faults
+  and the closed-loop ones, whose runs :func:`scored_bag` checks and scores against the same
+  rig run undisturbed (:func:`undisturbed_reference`);
 - :func:`rogue_node`: a harness node (any name, a legitimate one too) publishing on the
   topics of a legitimate writer, and the checks of its refusal (:func:`check_rogue_reported`,
   :func:`check_rogue_gone`) and of the genuine writer's values being used
