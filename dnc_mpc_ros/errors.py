@@ -14,6 +14,7 @@ class                       also a          raised for
 :class:`DesignError`        ``RuntimeError`` a terminal design that failed or was refused
 :class:`SolverError`        ``RuntimeError`` a QP that could not be set up or solved
 :class:`SimulationError`    ``RuntimeError`` the plant, its steady state or the simulator's order
+:class:`RunError`           ``RuntimeError`` a run of the processes that failed (a child died)
 :class:`BadInput`           ``ValueError``  a command's argument or input file (a
                                             :class:`ConfigError`: one line on stderr, exit 2)
 ==========================  ==============  ====================================================
@@ -72,6 +73,11 @@ class SolverError(DncMpcError, RuntimeError):
 class SimulationError(DncMpcError, RuntimeError):
     """The plant was given a bad input or its integrator failed, no steady state was found, or
     the simulator was used out of order."""
+
+
+class RunError(DncMpcError, RuntimeError):
+    """A run of the processes (``dnc-mpc run``) that failed: a child died or its recording is
+    short; the message names why and the log to read."""
 
 
 class BadInput(ConfigError):

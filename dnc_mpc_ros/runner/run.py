@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dnc_mpc_ros.errors import RunError
 from dnc_mpc_ros.interface import (CENTRALIZED_NODE, RECORDER_NODE, SPEED_CONTROLLER_NODE,
                                    WHEELS, wheel_node_name)
 from dnc_mpc_ros.modes import RUN_STRATEGIES as DEFAULT_STRATEGY_SPECS
@@ -39,7 +40,7 @@ if TYPE_CHECKING:
 DEFAULT_STRATEGIES: dict[str, tuple[Mode, int]] = {s.label: s for s in DEFAULT_STRATEGY_SPECS}
 
 
-class RunFailed(RuntimeError):
+class RunFailed(RunError):
     """A run that failed: one line naming why and the log to read (``str``), and the numbers
     behind it (``details``, for the run's JSON summary: e.g. the samples its bag holds)."""
 
@@ -275,12 +276,12 @@ def run_one(spec: RunSpec, timeout: float = 600.0, monitor: Monitor | None = Non
         raise recorder_lost(spec, recorder.returncode, during_run=wall is None,
                             killed_on_stop=recorder.killed)
     if recorder.returncode == EXIT_INCOMPLETE:
-        raise RuntimeError(f'{spec.name}: the bag misses messages its publishers reported; '
-                           f'see {run_dir}/{RECORDER_NODE}.log')
+        raise RunFailed(f'{spec.name}: the bag misses messages its publishers reported; '
+                        f'see {run_dir}/{RECORDER_NODE}.log')
     messages = read_bag(bag_dir)
     gaps = delivery_gaps(bag_dir, messages)
     if gaps:
-        raise RuntimeError(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
+        raise RunFailed(f'{spec.name}: incomplete bag: ' + '; '.join(g.line() for g in gaps))
     scenario = load_scenario(spec.scenario)
     rec = recording_of(messages)
     # what no publisher's own count can show: a recorder that was frozen until the simulator
@@ -316,14 +317,14 @@ def _wait_for_the_simulator(spec: RunSpec, sup: Supervisor, run_dir: Path, timeo
         if RECORDER_NODE in dead:
             return None
         if dead:
-            raise RuntimeError(f'{spec.name}: {dead} exited early; see {run_dir}/*.log')
+            raise RunFailed(f'{spec.name}: {dead} exited early; see {run_dir}/*.log')
         if time.monotonic() - t0 > timeout:
             raise TimeoutError(f'{spec.name}: the simulator did not finish in {timeout} s')
         time.sleep(0.2)
     wall = time.monotonic() - t0
     if sim.returncode != 0:
-        raise RuntimeError(f'{spec.name}: vehicle_sim exited with {sim.returncode}; see '
-                           f'{run_dir}/vehicle_sim.log')
+        raise RunFailed(f'{spec.name}: vehicle_sim exited with {sim.returncode}; see '
+                        f'{run_dir}/vehicle_sim.log')
     return wall
 
 
