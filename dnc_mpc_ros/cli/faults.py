@@ -50,10 +50,11 @@ def run(args: argparse.Namespace) -> int:
         print(f'dnc-mpc faults: error: {exc}', file=sys.stderr)
         return 2
     if args.list:
+        width = max(len(c.name) for c in cases)
         for c in cases:
             flags = ' '.join(f for f, on in (('[quick]', c.quick), (f'[needs {c.needs}]',
                                                                    bool(c.needs))) if on)
-            print(f'{c.name:<32} {c.fault} {flags}')
+            print(f'{c.name:<{width}} {c.fault} {flags}')
         return 0
     from dnc_mpc_ros.runner.output_dir import new_output_dir
     out = Path(args.out) if args.out else new_output_dir('faults_')
