@@ -6,11 +6,21 @@ deserialized and reserialized. Each message is stamped with the latest simulatio
 flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_process_exit`, after a short
 drain of what is already queued. Topic names in the bag are fully qualified (``/vehicle/...``).
 
+``/clock`` is taken only from its pinned writer (``clock_writer``, the simulator): the
+subscription is a :class:`~dnc_mpc_ros.ros_common.sources.SourceGuard` one, as the controllers'
+is, so the stamps and the acknowledgements on ``recording/progress`` come from that endpoint
+alone. A /clock message of any other endpoint, whatever its node's name, is refused before it
+is deserialized: it does not move the stamp, is not acknowledged and is not written to the bag
+(the bag's ``/clock`` is the run's time base; see docs/reliability.md). The guard logs it once
+at ERROR with its GID; the close logs what was refused. The other topics are recorded from
+any writer.
+
 Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
 before its sample's ``/clock`` tick is stamped with the previous tick (one Ts early). When both
-are waiting, the executor serves ``/clock`` first (it is subscribed first), so with the lock-step
-simulator this shows only if a tick is delayed in transit. Messages with a header
-(``vehicle/wheel_states``, ``/diagnostics``) also carry their own sim-time stamp.
+are waiting, the SingleThreadedExecutor serves the guarded ``/clock`` (a waitable) before the
+subscriptions, so with the lock-step simulator this shows only if a tick is delayed in transit.
+Messages with a header (``vehicle/wheel_states``, ``/diagnostics``) also carry their own sim-time
+stamp.
 
 Parameters:
     output (string): bag directory to create; default ``runs/bag_<UTC timestamp>``.
@@ -18,6 +28,8 @@ Parameters:
     clock_best_effort (bool): subscribe to ``/clock`` best effort, to match best-effort clock
         publishers (``rclcpp::ClockQoS``, ``ros2 bag play --clock``); default False: reliable,
         like vehicle_sim's SAMPLE_QOS publisher, so no tick (and no stamp) is lost.
+    clock_writer (string): the node whose /clock is taken (its endpoint pinned, every other
+        writer refused); default ``vehicle_sim``.
 
 Run: ``python -m dnc_mpc_ros.nodes.bag_recorder --ros-args -p output:=runs/my_bag``.
 """
@@ -45,10 +57,13 @@ from dnc_mpc_ros.recording.bags import BagWriter, message_class
 from dnc_mpc_ros.ros_common.clocks import steady_clock
 from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, qos_profile
 from dnc_mpc_ros.ros_common.params import (
+    STRING,
     descriptor,
     log_refused_parameter_changes,
 )
+from dnc_mpc_ros.ros_common.pinned_subscription import GidSubscription
 from dnc_mpc_ros.ros_common.ros_main import run_node
+from dnc_mpc_ros.ros_common.sources import SourceGuard
 
 NODE_NAME = 'bag_recorder'
 #: readiness: poll period, how long the matching must hold, and the longest wait, s
@@ -58,6 +73,9 @@ READY_STABLE_S = 0.3
 #: sample is acknowledged without them
 ACK_WAIT_S = 0.05
 READY_WAIT_S = 10.0
+#: the guarded /clock: wall s between graph surveys (a foreign writer reported before it
+#: sends, a tick that came before the graph named its writer delivered)
+GUARD_REFRESH_S = 0.1
 NS_PER_S = 1_000_000_000
 
 LATCHED_TOPICS: tuple[str, ...] = ifc.LINEAR_MODEL_TOPICS
@@ -126,6 +144,8 @@ class BagRecorderNode(Node):
         log_refused_parameter_changes(self)
         output, names, clock_best_effort, flush_interval = self._declare_parameters()
         self._init_state()
+        #: /clock only from the pinned endpoint of clock_writer (see ros_common/sources.py)
+        self.guard = SourceGuard(self, on_change=self._on_foreign_clock)
         # Contract name -> fully qualified name (namespace and remapping applied).
         resolved = {name: self.resolve_topic_name(name) for name in names}
         self._clock_topic = self.resolve_topic_name(ifc.TOPIC_CLOCK)
@@ -149,6 +169,11 @@ class BagRecorderNode(Node):
         output = self.declare_parameter('output', default_output()).value
         topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
         clock_best_effort = self.declare_parameter('clock_best_effort', False).value
+        self.clock_writer = str(self.declare_parameter(
+            'clock_writer', ifc.SIMULATOR_NODE, descriptor(
+                'the node whose /clock gives the stamps and the acknowledgements: its endpoint '
+                'is pinned, any other writer (whatever its name) refused; relative names are '
+                "resolved in this node's namespace", STRING)).value).strip()
         self.wait_for_commands = bool(self.declare_parameter('wait_for_commands', False).value)
         flush_interval = self.declare_parameter('flush_interval', 0.5, descriptor(
             'wall-clock seconds between checkpoints: a recorded message is on disk, in a bag '
@@ -162,6 +187,8 @@ class BagRecorderNode(Node):
             ParameterType.PARAMETER_BOOL)).value)
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
+        if not self.clock_writer:
+            raise ValueError("parameter 'clock_writer' must name the /clock publisher's node")
         if not topics:
             raise ValueError("parameter 'topics' must name at least one topic")
         names = list(dict.fromkeys(_contract_name(t) for t in topics))
@@ -175,6 +202,8 @@ class BagRecorderNode(Node):
         self.gaps: list = []           # filled at close: what the publishers sent, not here
         self._counts: dict[str, int] = {}
         self._clock_backwards_warned = False
+        #: every foreign /clock writer reported, as the guard names it (``node (gid ...)``)
+        self.foreign_clock_writers: set[str] = set()
 
     def _open_bag(self, path: Path, names: list[str], resolved: dict[str, str],
                   flush_interval: float) -> None:
@@ -200,13 +229,13 @@ class BagRecorderNode(Node):
                           clock_best_effort: bool) -> None:
         """A raw subscription per recorded topic but /clock (see
         :meth:`_subscribe_clock_when_ready`)."""
-        # /clock is always followed: it gives the stamps, recorded or not. It is subscribed
-        # first so that, when a /clock and a data message are ready in the same executor wait,
-        # the executor (which serves ready subscriptions in creation order) advances the stamp
-        # before recording the data of that sample.
+        # /clock is always followed: it gives the stamps, recorded or not. It is a guarded
+        # subscription (a waitable), which the SingleThreadedExecutor serves before the
+        # subscriptions when both are ready in one wait: the stamp advances before the data
+        # of that sample is recorded.
         self._clock_qos = CLOCK_BEST_EFFORT_QOS if clock_best_effort else RECORD_QOS
-        #: topic -> its (raw) subscription, /clock included once subscribed
-        self.subscriptions_by_topic: dict[str, Subscription] = {}
+        #: topic -> its (raw) subscription, /clock (guarded) included once subscribed
+        self.subscriptions_by_topic: dict[str, Subscription | GidSubscription] = {}
         for name in names:
             if name == ifc.TOPIC_CLOCK:
                 continue
@@ -257,10 +286,26 @@ class BagRecorderNode(Node):
             self.get_logger().warning(f'subscribing /clock although not every publisher '
                                       f'matched within {READY_WAIT_S:g} s: the bag may miss '
                                       'the first messages of a topic')
-        self.subscriptions_by_topic[self._clock_topic] = self.create_subscription(
-            Clock, ifc.TOPIC_CLOCK, self.on_clock, self._clock_qos, raw=True,
-            event_callbacks=self._match_logger(self._clock_topic))
+        self._subscribe_clock()
         self._ready_timer.cancel()
+
+    def _subscribe_clock(self) -> None:
+        """The guarded /clock: raw, only the pinned endpoint of ``clock_writer``. It is
+        pinned now if the graph lists it alone (the recorder started after the simulator),
+        else at its first message (started before it: ``dnc-mpc run``, the launch file). A
+        tick that comes before the graph names its writer is kept and delivered by the next
+        survey."""
+        self.subscriptions_by_topic[self._clock_topic] = self.guard.subscribe(
+            Clock, ifc.TOPIC_CLOCK, self.on_clock, self._clock_qos, [self.clock_writer],
+            raw=True, keep_unverified=True)
+        self.guard.settled()
+        self._guard_timer = self.create_timer(GUARD_REFRESH_S, self.guard.refresh,
+                                              clock=steady_clock())
+
+    def _on_foreign_clock(self, topic: str, foreign: tuple[str, ...]) -> None:
+        """The guard's set of foreign /clock writers changed (it logged them): remember each
+        for the summary at the close."""
+        self.foreign_clock_writers.update(foreign)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -280,7 +325,8 @@ class BagRecorderNode(Node):
         return callback
 
     def on_clock(self, raw: bytes) -> None:
-        """Advance the stamp from a /clock message (never backwards), then record it."""
+        """Advance the stamp from a /clock message of the pinned writer (never backwards),
+        record it and acknowledge it (the guard refused any other writer's)."""
         try:
             now_ns = clock_to_ns(deserialize_message(raw, Clock))
         except Exception as exc:  # noqa: BLE001 - a bad message must not stop the recorder
@@ -390,15 +436,35 @@ class BagRecorderNode(Node):
         total = sum(self.bag.counts.values())
         self.get_logger().info(f'wrote {total} messages on {len(self.bag.counts)} topics to '
                                f'{self.bag_path}')
+        self._log_refused_clock()
         if not self.check_delivery():
             reported = sorted(self.ledger.reported)
             self.get_logger().info(
                 'complete: every topic holds what its publishers reported'
                 + (f' ({", ".join(reported)})' if reported else ' (no publisher reported)'))
 
+    def _log_refused_clock(self) -> None:
+        """WARN at the close naming every foreign /clock writer refused during the recording
+        (each was logged at ERROR when it came): the bag holds none of their messages."""
+        refused = self.guard.refused_on(self._clock_topic)
+        if not refused and not self.foreign_clock_writers:
+            return
+        self.get_logger().warning(
+            f'{self._clock_topic}: refused {refused} messages of writers other than '
+            f'{self.guard.pinned_text(self._clock_topic)}'
+            + (f' ({", ".join(sorted(self.foreign_clock_writers))})'
+               if self.foreign_clock_writers else '')
+            + ': the stamps and acknowledgements are the pinned writer\'s only, and the bag '
+            'holds none of the refused messages')
+
     def destroy_node(self) -> None:
-        """Close the bag before the node goes, even when ``on_process_exit`` was not called."""
+        """Close the bag before the node goes, even when ``on_process_exit`` was not called;
+        the guarded /clock subscription (a waitable, which rclpy does not destroy with the
+        node) goes first."""
         self.on_process_exit()
+        guard = getattr(self, 'guard', None)
+        if guard is not None:
+            guard.destroy()
         super().destroy_node()
 
 
