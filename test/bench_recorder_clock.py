@@ -9,6 +9,8 @@ into a callback that only counts them. The cost of a message is this process's C
 (``time.process_time``: every thread, DDS's included) from the first message to the last,
 over the messages between. Each round measures both, in turns, under both of rclpy's
 executors (the recorder runs under the EventsExecutor); the median of the rounds is printed.
+With the guarded one it also times the guard's survey of the graph (``SourceGuard.refresh``,
+which the recorder runs every ``GUARD_REFRESH_S``), in CPU time per call over 1000 calls.
 
 Run: ``python test/bench_recorder_clock.py [--messages 3000] [--rate 1000] [--rounds 5]``.
 """
@@ -50,8 +52,10 @@ rclpy.shutdown()
 '''
 
 
-def measure(executor_name: str, kind: str, messages: int, rate: float, index: int) -> float:
-    """CPU us per message of one reader, fed by a writer process of its own."""
+def measure(executor_name: str, kind: str, messages: int, rate: float,
+            index: int) -> tuple[float, float | None]:
+    """CPU us per message of one reader, fed by a writer process of its own, and (guarded)
+    CPU us per survey of the graph."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -88,15 +92,21 @@ def measure(executor_name: str, kind: str, messages: int, rate: float, index: in
             if time.monotonic() > deadline:
                 raise RuntimeError(f'{executor_name}, {kind}: {len(got)} of {messages} '
                                    'messages taken')
-        if kind == 'guarded' and not guard.pinned(ifc.TOPIC_CLOCK):
-            raise RuntimeError('the writer was not pinned')
+        survey = None
+        if kind == 'guarded':
+            if not guard.pinned(ifc.TOPIC_CLOCK):
+                raise RuntimeError('the writer was not pinned')
+            start = time.process_time()
+            for _ in range(1000):
+                guard.refresh()
+            survey = (time.process_time() - start) / 1000 * 1e6
     finally:
         writer.wait(timeout=30.0)
         executor.shutdown()
         guard.destroy()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    return (got[-1] - got[0]) / (messages - 1) * 1e6
+    return (got[-1] - got[0]) / (messages - 1) * 1e6, survey
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,17 +117,22 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     results: dict[str, list[float]] = {}
+    surveys: list[float] = []
     index = 0
     for _ in range(args.rounds):
         for executor_name in ('SingleThreadedExecutor', 'EventsExecutor'):
             for kind in ('plain', 'guarded'):
                 index += 1
-                results.setdefault(f'{executor_name}, {kind}', []).append(
-                    measure(executor_name, kind, args.messages, args.rate, index))
+                us, survey = measure(executor_name, kind, args.messages, args.rate, index)
+                results.setdefault(f'{executor_name}, {kind}', []).append(us)
+                if survey is not None:
+                    surveys.append(survey)
     print(f'{args.messages} /clock messages at {args.rate:g}/s, {args.rounds} rounds: CPU us '
           'per message (median; min - max)')
     for name, us in results.items():
         print(f'  {name:32s} {statistics.median(us):6.1f}  ({min(us):.1f} - {max(us):.1f})')
+    print(f'  {"a survey of the graph (refresh)":32s} {statistics.median(surveys):6.1f}  '
+          f'({min(surveys):.1f} - {max(surveys):.1f})')
     return 0
 
 

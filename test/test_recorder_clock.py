@@ -143,10 +143,10 @@ def other():
 
 
 def test_a_foreign_clock_writer_before_and_after_the_genuine_one_is_refused(ros, tmp_path):
-    """The recorder starts first (as under dnc-mpc run), before any /clock writer. A rogue
-    sends a forged tick before the simulator exists, and one before and after each genuine
-    tick: the bag's stamps and the acknowledgements are the genuine ticks only, the rogue is
-    logged once at ERROR with its GID, and the close names it."""
+    """The recorder is ready before any /clock writer exists (the simulator is pinned at its
+    first tick). A rogue sends a forged tick before the simulator exists, and one before and
+    after each genuine tick: the bag's stamps and the acknowledgements are the genuine ticks
+    only, the rogue is logged once at ERROR with its GID, and the close names it."""
     rig = Rig(ros, tmp_path)
     rogue = ros.node('rogue_clock').create_publisher(Clock, CLOCK, SAMPLE_QOS)
     rig.listed(rogue)

@@ -291,10 +291,10 @@ class BagRecorderNode(Node):
 
     def _subscribe_clock(self) -> None:
         """The guarded /clock: raw, only the pinned endpoint of ``clock_writer``. It is
-        pinned now if the graph lists it alone (the recorder started after the simulator),
-        else at its first message (started before it: ``dnc-mpc run``, the launch file). A
-        tick that comes before the graph names its writer is kept and delivered by the next
-        survey."""
+        pinned now if the graph lists it alone (under ``dnc-mpc run`` and the launch file,
+        whose simulator exists once the command publishers matched), else at its first
+        message (a recorder ready before any /clock writer exists). A tick that comes before
+        the graph names its writer is kept and delivered by the next survey."""
         self.subscriptions_by_topic[self._clock_topic] = self.guard.subscribe(
             Clock, ifc.TOPIC_CLOCK, self.on_clock, self._clock_qos, [self.clock_writer],
             raw=True, keep_unverified=True)
