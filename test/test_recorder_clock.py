@@ -278,3 +278,29 @@ def test_a_restarted_simulator_is_re_pinned(ros, tmp_path):
                                         (held, held), (held, TS_NS), (held, 2 * TS_NS)])
     assert sorted(velocities) == sorted([(TS_NS, 1.0), (2 * TS_NS, 2.0), (held, 3.0),
                                          (held, 1.0), (held, 2.0)])
+
+
+def test_a_tick_before_the_graph_names_its_writer_is_kept_and_acknowledged(ros, tmp_path,
+                                                                          monkeypatch):
+    """The simulator's first tick comes while the recorder's graph does not list its writer
+    yet (the graph is hidden from the recorder here): refused without an alarm and kept, then
+    delivered, recorded and acknowledged by the survey once the graph names the writer, with
+    no second tick to carry it."""
+    rig = Rig(ros, tmp_path)
+    sim = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    rig.listed(sim)
+    (genuine,) = clock_gids(rig.recorder, ifc.SIMULATOR_NODE)
+    graph = rig.recorder.get_publishers_info_by_topic
+    hidden = [True]
+    monkeypatch.setattr(rig.recorder, 'get_publishers_info_by_topic',
+                        lambda topic: [] if hidden[0] else graph(topic))
+    rig.refuse(sim, 1 * TS_NS)
+    ros.spin_for(0.3)                     # three surveys
+    assert rig.acks == [] and rig.recorder.guard.pinned(CLOCK) == {}
+    hidden[0] = False
+    ros.spin_until(lambda: rig.acks == [TS_NS], 5.0, 'the kept tick acknowledged')
+    assert rig.recorder.guard.pinned(CLOCK) == {'/vehicle_sim': genuine}
+    assert rig.recorder.stamp_ns == TS_NS
+    assert not rig.errors(genuine)
+    bag_clock, _ = rig.close()
+    assert bag_clock == [(TS_NS, TS_NS)]
