@@ -177,7 +177,7 @@ def test_a_foreign_clock_writer_before_and_after_the_genuine_one_is_refused(ros,
     assert len([t for t in lines if 'not a writer of this topic' in t]) == 1
     assert len(lines) <= 2
     summary = rig.log.wait_for(rig.name, 'refused 11 messages', level=Log.WARN)
-    assert f'/rogue_clock (gid {forger})' in summary and genuine in summary
+    assert f'of /rogue_clock (gid {forger}); only /vehicle_sim (gid {genuine})' in summary
 
 
 def test_an_impostor_named_vehicle_sim_after_the_genuine_one_is_refused(ros, other, tmp_path):
@@ -304,3 +304,5 @@ def test_a_tick_before_the_graph_names_its_writer_is_kept_and_acknowledged(ros, 
     assert not rig.errors(genuine)
     bag_clock, _ = rig.close()
     assert bag_clock == [(TS_NS, TS_NS)]
+    ros.spin_for(0.2)
+    assert not [t for t in rig.log.texts(rig.name) if 'refused' in t]   # no writer to name

@@ -11,9 +11,9 @@ subscription is a :class:`~dnc_mpc_ros.ros_common.sources.SourceGuard` one, as t
 is, so the stamps and the acknowledgements on ``recording/progress`` come from that endpoint
 alone. A /clock message of any other endpoint, whatever its node's name, is refused before it
 is deserialized: it does not move the stamp, is not acknowledged and is not written to the bag
-(the bag's ``/clock`` is the run's time base; see docs/reliability.md). The guard logs it once
-at ERROR with its GID; the close logs what was refused. The other topics are recorded from
-any writer.
+(the bag's ``/clock`` is the run's time base; see docs/reliability.md). The guard logs it at
+ERROR with its GID (not per message); the close names every writer refused. The other topics
+are recorded from any writer.
 
 Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
 before its sample's ``/clock`` tick is stamped with the previous tick (one Ts early). When both
@@ -444,18 +444,16 @@ class BagRecorderNode(Node):
                 + (f' ({", ".join(reported)})' if reported else ' (no publisher reported)'))
 
     def _log_refused_clock(self) -> None:
-        """WARN at the close naming every foreign /clock writer refused during the recording
-        (each was logged at ERROR when it came): the bag holds none of their messages."""
-        refused = self.guard.refused_on(self._clock_topic)
-        if not refused and not self.foreign_clock_writers:
+        """WARN at the close naming every /clock writer the guard reported during the
+        recording (each was logged at ERROR when it came) and the messages refused on arrival
+        (a tick kept until the graph named the pinned writer is counted, and recorded)."""
+        if not self.foreign_clock_writers:
             return
         self.get_logger().warning(
-            f'{self._clock_topic}: refused {refused} messages of writers other than '
-            f'{self.guard.pinned_text(self._clock_topic)}'
-            + (f' ({", ".join(sorted(self.foreign_clock_writers))})'
-               if self.foreign_clock_writers else '')
-            + ': the stamps and acknowledgements are the pinned writer\'s only, and the bag '
-            'holds none of the refused messages')
+            f'{self._clock_topic}: refused {self.guard.refused_on(self._clock_topic)} messages '
+            f'on arrival, of {", ".join(sorted(self.foreign_clock_writers))}; only '
+            f'{self.guard.pinned_text(self._clock_topic)} gave the stamps and the '
+            'acknowledgements, and the bag holds no refused message')
 
     def destroy_node(self) -> None:
         """Close the bag before the node goes, even when ``on_process_exit`` was not called;
