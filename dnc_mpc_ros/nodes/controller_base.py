@@ -79,6 +79,11 @@ TIMINGS = ('lockstep', 'realtime')
 WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lines
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
 PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
+#: wall s the graph must stay complete (:meth:`ControllerNodeBase.connected`) before the node
+#: pins its writers and activates: participants that already exist are discovered meanwhile,
+#: so a duplicate of a legitimate writer's name among them refuses the activation instead of
+#: the one discovered first being pinned
+ACTIVATE_SETTLE_S = 0.3
 
 
 
@@ -266,6 +271,7 @@ class ControllerNodeBase(LifecycleNode):
             self.trigger_configure()
             if self.ctrl is not None:   # activate once connected (see _try_activate)
                 self._configured_at = time.monotonic()
+                self._connected_since: float | None = None
                 self._activate_timer = self.create_timer(0.02, self._try_activate,
                                                          clock=self._wall)
 
@@ -304,7 +310,7 @@ class ControllerNodeBase(LifecycleNode):
                 return False
         # every input's publisher known by name, and (iterating) every peer's plan publisher
         # matched: sample 0's round-0 plans must not be lost or refused
-        return self.peers_connected() and self.guard.settled()
+        return self.peers_connected() and self.guard.settled(pin=False)
 
     def missing_subscribers(self) -> list[str]:
         """The nodes of ``wait_for_subscribers`` that the graph does not list yet as
@@ -317,9 +323,18 @@ class ControllerNodeBase(LifecycleNode):
         return True
 
     def _try_activate(self) -> None:
-        waited = time.monotonic() - self._configured_at
-        if not self.connected() and waited < self.activate_timeout:
+        now = time.monotonic()
+        waited = now - self._configured_at
+        connected = self.connected()
+        if not connected:
+            self._connected_since = None
+        elif self._connected_since is None:
+            self._connected_since = now
+        settled = (self._connected_since is not None
+                   and now - self._connected_since >= ACTIVATE_SETTLE_S)
+        if not settled and waited < self.activate_timeout:
             return
+        self.guard.settled()     # pin every legitimate writer the graph lists alone
         duplicates = self.guard.duplicates
         if duplicates:
             # two endpoints under a legitimate writer's name: never activate on a timeout
@@ -331,7 +346,7 @@ class ControllerNodeBase(LifecycleNode):
             return
         self._problem = ''
         self._activate_timer.cancel()
-        if waited >= self.activate_timeout:
+        if not connected:
             missing = self.missing_subscribers()
             self.get_logger().warning(f'activating although not every topic (or peer) '
                                       f'matched within {self.activate_timeout:g} s'

@@ -59,6 +59,9 @@ REPIN_SILENCE_S = 2.0
 UNVERIFIED = 'unverified'
 #: a refused writer's GID is looked up in the graph again at most this often (s)
 RECHECK_S = 0.5
+#: ... and one the graph does not name yet at most this often (s): a look-up per message of
+#: a flood that comes before its writer is named cost as much again as the take
+UNVERIFIED_RECHECK_S = 0.001
 #: a refused writer that left the graph stays reported this long after its last message (s)
 FOREIGN_MEMORY_S = 2.0
 
@@ -181,8 +184,11 @@ class SourceGuard:
             return True
         known = state.writers.get(gid)
         if known is None or known.reason == UNVERIFIED:
-            # asked again at every message, waiting only for the first: the graph names a
-            # legitimate writer a moment after its first messages (a restart mid-run)
+            # asked again (at most every UNVERIFIED_RECHECK_S), waiting only for the first:
+            # the graph names a legitimate writer a moment after its first messages (a restart)
+            if known is not None and now - known.checked < UNVERIFIED_RECHECK_S:
+                return self._refuse(topic, state, gid, known.name, UNVERIFIED, now,
+                                    alarm=False)
             return self._judge(topic, state, gid, now, wait=known is None)
         if now - known.checked < RECHECK_S:
             return self._refuse(topic, state, gid, known.name, known.reason, now)
@@ -195,8 +201,10 @@ class SourceGuard:
         if info is None or info.node_name == UNKNOWN_NODE:
             seen = state.writers.get(gid)
             if seen is None or now - seen.first <= UNKNOWN_GRACE_S:
-                return self._refuse(topic, state, gid, '<a writer the graph does not name '
-                                    'yet>', UNVERIFIED, now, alarm=False)
+                refused = self._refuse(topic, state, gid, '<a writer the graph does not name '
+                                       'yet>', UNVERIFIED, now, alarm=False)
+                state.writers[gid].checked = now
+                return refused
             return self._refuse(topic, state, gid, '<a writer the graph never named>',
                                 'not a ROS node the graph knows', now)
         name = qualified(info.node_name, info.node_namespace)
@@ -274,13 +282,16 @@ class SourceGuard:
             time.sleep(GRAPH_POLL_S)
 
     # ------------------------------------------------------------------ the graph
-    def settled(self) -> bool:
+    def settled(self, pin: bool = True) -> bool:
         """Every watched topic's publishers are known by name, no expected writer has two
-        endpoints unpinned, and each expected writer the graph lists is pinned (read now;
-        foreign writers are refused, not waited for)."""
+        endpoints unpinned, and (``pin``) each expected writer the graph lists is pinned
+        (read now; foreign writers are refused, not waited for). ``pin=False`` only looks: a
+        node that waits for the graph to stay complete pins once it has (a duplicate that is
+        discovered a moment later is then seen as one, not refused as an impostor of the
+        writer that happened to be discovered first)."""
         ok = True
         for topic, state in list(self._topics.items()):   # a delivery may subscribe more
-            ok &= self._survey(topic, state, pin=True)
+            ok &= self._survey(topic, state, pin=pin)
         return ok
 
     def refresh(self) -> None:

@@ -199,20 +199,40 @@ def _sim_at_start_body(ctx: CaseContext, ev: Evidence) -> None:
     t_conf = time.monotonic()
     early = ctx.wait(lambda: 'active: ' in ctrl.log(), AT_START_HOLD_S,
                      'activation while both are there', fail=False)
-    ev.check(not early, f'not active while both were there ({AT_START_HOLD_S:g} s after '
-             'configure)' if not early else f'active {time.monotonic() - t_conf:.1f} s '
-             'after configure with both endpoints named vehicle_sim there'
-             + (" ('activating although not every topic (or peer) matched within 5 s')"
-                if 'activating although' in ctrl.log() else ''))
-    worst = rig.probe.worst_level(DIAG_W)
-    lines = [ln for ln in ctrl.all_logs().splitlines() if ln.startswith('[ERROR]')
-             and 'more than one endpoint' in ln and f'/{ifc.SIMULATOR_NODE} ' in ln]
-    values = [s.values.get('foreign_publishers', '') for s in rig.probe.of(DIAG_W)]
-    named = all(any(f'(gid {g})' in v for v in values) for g in imp.values())
-    ev.check(len(lines) == len(imp) and worst >= 2 and named,
-             f"{rig.name} ERROR '/vehicle_sim has more than one endpoint (a duplicate node "
-             f"name)' on {len(lines)} of {len(imp)} topics, status level {worst}, "
-             f'foreign_publishers {"names" if named else "does not name"} the impostor gids')
+    before = ctrl.log().split('active: ')[0]
+    seen = [ln for ln in before.splitlines() if 'more than one endpoint' in ln]
+    if early and not seen:
+        # it pinned and activated before its graph listed the impostor (a participant that
+        # exists is discovered within DDS's announcement period, which can exceed the
+        # activation's settle time): then the impostor must be refused once discovered
+        ev.note(f'active {time.monotonic() - t_conf:.1f} s after configure: its graph did '
+                'not list the impostor yet (late discovery)')
+
+        def reported() -> list[str]:
+            return [t for t, g in imp.items() if any(
+                ln.startswith('[ERROR]') and 'foreign publisher on' in ln and f'(gid {g})' in ln
+                for ln in ctrl.log().splitlines())]
+        ctx.wait(lambda: len(reported()) == len(imp), 15.0, 'the impostor reported',
+                 fail=False)
+        got = reported()
+        ev.check(len(got) == len(imp), f'the impostor refused as foreign once discovered, on '
+                 f'{len(got)} of {len(imp)} topics (ERROR with its gid)')
+    else:
+        ev.check(not early, f'not active while both were there ({AT_START_HOLD_S:g} s after '
+                 'configure)' if not early else f'active {time.monotonic() - t_conf:.1f} s '
+                 'after configure with both endpoints named vehicle_sim there'
+                 + (" ('activating although not every topic (or peer) matched within 5 s')"
+                    if 'activating although' in ctrl.log() else ''))
+        worst = rig.probe.worst_level(DIAG_W)
+        lines = [ln for ln in ctrl.all_logs().splitlines() if ln.startswith('[ERROR]')
+                 and 'more than one endpoint' in ln and f'/{ifc.SIMULATOR_NODE} ' in ln]
+        values = [s.values.get('foreign_publishers', '') for s in rig.probe.of(DIAG_W)]
+        named = all(any(f'(gid {g})' in v for v in values) for g in imp.values())
+        ev.check(len(lines) == len(imp) and worst >= 2 and named,
+                 f"{rig.name} ERROR '/vehicle_sim has more than one endpoint (a duplicate "
+                 f"node name)' on {len(lines)} of {len(imp)} topics, status level {worst}, "
+                 f'foreign_publishers {"names" if named else "does not name"} the impostor '
+                 'gids')
     proc.stop()
     t_gone = time.monotonic()
     if not early:
@@ -319,8 +339,9 @@ CASES: list[Case] = [
     Case('impersonated_simulator_at_start', 'a second process named vehicle_sim on the state '
          'topics before front_left starts, for 7 s after it configured',
          "a duplicate: ERROR 'more than one endpoint', the node does not activate while both "
-         'are there; it activates once the impostor is gone, pins the genuine endpoints and '
-         'answers with the genuine-state commands', _sim_at_start_body, needs=PINNED_WRITER),
+         'are there (or, if its graph lists the impostor only after it pinned, the impostor '
+         'refused as foreign); the genuine endpoints pinned, the genuine-state commands',
+         _sim_at_start_body, needs=PINNED_WRITER),
     Case('foreign_state_flood', 'node rogue_state_flooder floods vehicle/velocity (plausible '
          'V stamped for this and the next sample, 10000/s asked) for 10 samples',
          'no sample lost: every sample answered once with the genuine-state command, none '
