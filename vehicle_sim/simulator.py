@@ -21,14 +21,14 @@ computed once, in the constructor; per sample the work is one plant integration.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from dnc_mpc_ros.errors import SimulationError
-from dnc_mpc_ros.interface import WHEELS, wheel_node_name
+from dnc_mpc_ros.interface import WHEELS
 from dnc_mpc_ros.ros_common.safe_state import SafeState, SafeStatePolicy
 from dnc_mpc_ros.settings import shipped_sample_time
 
@@ -403,30 +403,3 @@ def core_from_parameters(p: Mapping) -> SimulatorCore:
         raise ValueError(f"parameter 'scenario': {exc}") from exc
     except SteadyStateError as exc:
         raise ValueError(f"parameters 'torque_limit'/'vehicle_config': {exc}") from exc
-
-
-def command_sources(controllers: Sequence[str], wheel: str) -> list[str]:
-    """The nodes of ``controllers`` that may publish ``wheel``'s torque command: its own
-    wheel controller, and any node that is not a wheel controller (the centralized one, or a
-    test playing the controllers)."""
-    wheel_nodes = {wheel_node_name(w) for w in WHEELS}
-    names = [c for c in controllers
-             if c.rsplit('/', 1)[-1] == wheel_node_name(wheel)
-             or c.rsplit('/', 1)[-1] not in wheel_nodes]
-    if not names:
-        raise ValueError(f"parameter 'controllers': no node may command {wheel} (expected "
-                         f'{wheel_node_name(wheel)} or a centralized controller)')
-    return names
-
-
-def command_writers(spec: str, controllers: Sequence[str]) -> dict[str, list[str]]:
-    """Per wheel, the nodes that may publish its torque command: the one ``spec`` (the
-    ``command_sources`` parameter: comma-separated, one node per wheel in WHEELS order) names,
-    or, for an empty ``spec``, :func:`command_sources` of ``controllers``."""
-    sources = [n.strip() for n in str(spec).split(',')] if str(spec).strip() else []
-    if sources and (len(sources) != len(WHEELS) or not all(sources)):
-        raise ValueError(f"parameter 'command_sources' must name {len(WHEELS)} nodes, "
-                         f'one per wheel ({", ".join(WHEELS)}), or be empty; got '
-                         f'{spec!r}')
-    return {wheel: [sources[i]] if sources else command_sources(controllers, wheel)
-            for i, wheel in enumerate(WHEELS)}
