@@ -262,7 +262,8 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
     recorder = NodeProcess.module('dnc_mpc_ros.nodes.bag_recorder', tmp_path / 'logs',
                                   ros_args=['-p', f'output:={bag_dir}',
                                             '-p', 'flush_interval:=0.2',
-                                            '-p', 'clock_writer:=probe'])
+                                            '-p', 'plant_writer:=probe',
+                                            '-p', 'controllers:=[probe]'])
 
     def publish(pubs, k: int) -> None:
         clock, velocity = pubs

@@ -80,7 +80,8 @@ def test_in_process_recording(tmp_path: Path) -> None:
         a_d = array_to_msg([[1.0, 0.01], [0.0, 0.99]], labels=('rows', 'cols'))
         latched.publish(a_d)
 
-        recorder = _recorder(ros, bag_dir, clock_writer='probe')   # /clock only from probe
+        # every topic (/clock too) only from probe
+        recorder = _recorder(ros, bag_dir, plant_writer='probe', controllers=['probe'])
         clock_pub = probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10)
         pubs = {t: probe.create_publisher(type(m), t, SAMPLE_QOS) for t, m in _samples(0).items()}
         wait_for_subscribers(ros, [clock_pub, latched, *pubs.values()])
@@ -184,7 +185,7 @@ def test_clock_qos_parameter(tmp_path: Path, best_effort: bool, reliability) -> 
 @pytest.mark.parametrize(('params', 'match'), [
     ({'topics': ['vehicle/velocity', 'vehicle/nope']}, r"'topics'.*'vehicle/nope'"),
     ({'output': ''}, r"'output'"),
-    ({'clock_writer': ' '}, r"'clock_writer'"),
+    ({'plant_writer': ' '}, r"'plant_writer'"),
 ])
 def test_bad_parameters_name_the_parameter(tmp_path: Path, params, match) -> None:
     with RosHarness() as ros:
@@ -226,7 +227,8 @@ def test_recorder_process_closes_bag_on_signal(tmp_path: Path, stop_signal: int)
     bag_dir = tmp_path / 'bag'
     recorder = NodeProcess.module('dnc_mpc_ros.nodes.bag_recorder', tmp_path / 'logs',
                                   ros_args=['-p', f'output:={bag_dir}',
-                                            '-p', 'clock_writer:=probe'])
+                                            '-p', 'plant_writer:=probe',
+                                            '-p', 'controllers:=[probe]'])
     with RosHarness() as ros, recorder:
         _record_five_samples(ros, recorder, stop_signal)
 
@@ -332,7 +334,8 @@ def test_recorder_process_compares_counts_with_what_publishers_reported(
     with RosHarness() as ros, NodeProcess.module(
             'dnc_mpc_ros.nodes.bag_recorder', tmp_path,
             ros_args=['-p', f'output:={tmp_path / "bag"}',
-                      '-p', 'clock_writer:=probe']) as recorder:
+                      '-p', 'plant_writer:=probe',
+                      '-p', 'controllers:=[probe]']) as recorder:
         recorder.wait_for_output(f'recording {len(TOPIC_TYPES)} topics')
         probe = ros.node('probe')
         progress: list[Clock] = []

@@ -60,6 +60,22 @@ def clock_gids(node, name: str) -> list[str]:
             if i.node_name == name]
 
 
+class Sim:
+    """A simulator's /clock and velocity publishers on one node (the recorder takes both only
+    from its ``plant_writer``, ``vehicle_sim``)."""
+
+    def __init__(self, node) -> None:
+        self.clock = node.create_publisher(Clock, CLOCK, SAMPLE_QOS)
+        self.velocity = node.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+
+    def publish(self, msg: Clock) -> None:
+        self.clock.publish(msg)
+
+    def get_subscription_count(self) -> int:
+        return min(self.clock.get_subscription_count(),
+                   self.velocity.get_subscription_count())
+
+
 class Rig:
     """An in-process recorder of /clock and the velocity (acknowledging each /clock at once:
     no wheel states recorded) with a node name of its own, its /rosout lines and what it
@@ -82,10 +98,8 @@ class Rig:
         self.ack_sub = probe.create_subscription(
             Clock, ifc.TOPIC_RECORDER_PROGRESS, lambda m: self.acks.append(clock_ns(m)),
             SAMPLE_QOS)
-        self.velocity = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
         ros.spin_until(lambda: CLOCK in self.recorder.subscriptions_by_topic
-                       and self.ack_sub.get_publisher_count() >= 1
-                       and self.velocity.get_subscription_count() >= 1, 10.0,
+                       and self.ack_sub.get_publisher_count() >= 1, 10.0,
                        'the recorder subscribed /clock')
 
     @property
@@ -106,13 +120,14 @@ class Rig:
         pub.publish(clock(ns))
         self.ros.spin_until(lambda: self.refused == n + 1, 5.0, f'the tick {ns} refused')
 
-    def genuine(self, pub, k: int) -> None:
-        """Sample k: ``pub``'s tick, acknowledged, then a velocity k (recorded at its stamp)."""
+    def genuine(self, pub: Sim, k: int) -> None:
+        """Sample k: ``pub``'s tick, acknowledged, then its velocity k (recorded at its
+        stamp)."""
         acked = len(self.acks)
         pub.publish(clock(k * TS_NS))
         self.ros.spin_until(lambda: len(self.acks) == acked + 1, 5.0, f'tick {k} acknowledged')
         recorded = self.recorder.counts[VELOCITY]
-        self.velocity.publish(velocity(k))
+        pub.velocity.publish(velocity(k))
         self.ros.spin_until(lambda: self.recorder.counts[VELOCITY] == recorded + 1, 5.0,
                             f'velocity {k} recorded')
 
@@ -153,7 +168,7 @@ def test_a_foreign_clock_writer_before_and_after_the_genuine_one_is_refused(ros,
     rig.refuse(rogue, FORGED_NS)
     ros.spin_for(0.2)
     assert rig.acks == [] and rig.recorder.stamp_ns == 0
-    sim = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    sim = Sim(ros.node(ifc.SIMULATOR_NODE))
     rig.listed(rogue, sim)
     for k in range(1, 6):
         rig.refuse(rogue, FORGED_NS + k)
@@ -185,7 +200,7 @@ def test_an_impostor_named_vehicle_sim_after_the_genuine_one_is_refused(ros, oth
     /clock); an impostor of its name in a participant of its own then sends a forged tick
     before and after each genuine one: refused as an impersonation (ERROR with its GID),
     the stamps and acknowledgements are the genuine ones."""
-    sim = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    sim = Sim(ros.node(ifc.SIMULATOR_NODE))
     rig = Rig(ros, tmp_path)
     rig.listed(sim)
     (genuine,) = clock_gids(rig.recorder, ifc.SIMULATOR_NODE)
@@ -224,7 +239,7 @@ def test_an_impostor_process_before_the_genuine_one_is_a_duplicate(ros, tmp_path
         ros.spin_until(lambda: clock_gids(rig.recorder, ifc.SIMULATOR_NODE), 10.0,
                        'the impostor listed')
         (forger,) = clock_gids(rig.recorder, ifc.SIMULATOR_NODE)
-        sim = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+        sim = Sim(ros.node(ifc.SIMULATOR_NODE))
         ros.spin_until(lambda: len(clock_gids(rig.recorder, ifc.SIMULATOR_NODE)) == 2
                        and sim.get_subscription_count() >= 1, 10.0, 'both listed')
         (genuine,) = [g for g in clock_gids(rig.recorder, ifc.SIMULATOR_NODE) if g != forger]
@@ -254,7 +269,7 @@ def test_a_restarted_simulator_is_re_pinned(ros, tmp_path):
     stamps hold at the old run's latest (the bag stays monotone)."""
     rig = Rig(ros, tmp_path)
     first = ros.node(ifc.SIMULATOR_NODE)
-    sim = first.create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    sim = Sim(first)
     rig.listed(sim)
     for k in (1, 2, 3):
         rig.genuine(sim, k)
@@ -262,7 +277,7 @@ def test_a_restarted_simulator_is_re_pinned(ros, tmp_path):
     ros.remove(first)
     ros.spin_until(lambda: not rig.recorder.get_publishers_info_by_topic(CLOCK), 10.0,
                    'the old endpoint gone')
-    restarted = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    restarted = Sim(ros.node(ifc.SIMULATOR_NODE))
     rig.listed(restarted)
     (new,) = clock_gids(rig.recorder, ifc.SIMULATOR_NODE)
     for k in (1, 2):                      # the new run's sim time starts again
@@ -287,7 +302,7 @@ def test_a_tick_before_the_graph_names_its_writer_is_kept_and_acknowledged(ros, 
     delivered, recorded and acknowledged by the survey once the graph names the writer, with
     no second tick to carry it."""
     rig = Rig(ros, tmp_path)
-    sim = ros.node(ifc.SIMULATOR_NODE).create_publisher(Clock, CLOCK, SAMPLE_QOS)
+    sim = Sim(ros.node(ifc.SIMULATOR_NODE))
     rig.listed(sim)
     (genuine,) = clock_gids(rig.recorder, ifc.SIMULATOR_NODE)
     graph = rig.recorder.get_publishers_info_by_topic

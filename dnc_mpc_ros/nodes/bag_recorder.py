@@ -6,14 +6,20 @@ deserialized and reserialized. Each message is stamped with the latest simulatio
 flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_process_exit`, after a short
 drain of what is already queued. Topic names in the bag are fully qualified (``/vehicle/...``).
 
-``/clock`` is taken only from its pinned writer (``clock_writer``, the simulator): the
-subscription is a :class:`~dnc_mpc_ros.ros_common.sources.SourceGuard` one, as the controllers'
-is, so the stamps and the acknowledgements on ``recording/progress`` come from that endpoint
-alone. A /clock message of any other endpoint, whatever its node's name, is refused before it
-is deserialized: it does not move the stamp, is not acknowledged and is not written to the bag
-(the bag's ``/clock`` is the run's time base; see docs/reliability.md). The guard logs it at
-ERROR with its GID (not per message); the close names every writer refused. The other topics
-are recorded from any writer.
+Every single-writer topic is recorded only from its pinned writer
+(:func:`dnc_mpc_ros.writers.topic_writers`): ``/clock``, the states, the driver's inputs and
+the linear model from ``plant_writer`` (the simulator), each wheel's torque command and plan
+from its writer among ``controllers`` / ``command_sources`` (the simulator's parameters of the
+same names and meaning). The subscriptions are
+:class:`~dnc_mpc_ros.ros_common.sources.SourceGuard` ones, as the controllers' and the
+simulator's are, so the stamps and the acknowledgements on ``recording/progress`` come from the
+simulator's endpoint alone and the bag's run topics hold the legitimate writers' messages only.
+A message of any other endpoint, whatever its node's name, is dropped before it is
+deserialized: it does not move the stamp, is not acknowledged, not written to the bag and not
+counted as recorded; the guard logs its writer once at ERROR with its GID, and the close names
+every writer refused per topic with the count of its messages dropped (:attr:`refused_counts`;
+see docs/reliability.md). ``/diagnostics``, which every node publishes, is recorded from any
+writer.
 
 Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
 before its sample's ``/clock`` tick is stamped with the previous tick (one Ts early). When both
@@ -28,8 +34,12 @@ Parameters:
     clock_best_effort (bool): subscribe to ``/clock`` best effort, to match best-effort clock
         publishers (``rclcpp::ClockQoS``, ``ros2 bag play --clock``); default False: reliable,
         like vehicle_sim's SAMPLE_QOS publisher, so no tick (and no stamp) is lost.
-    clock_writer (string): the node whose /clock is taken (its endpoint pinned, every other
-        writer refused); default ``vehicle_sim``.
+    plant_writer (string): the node whose /clock, states, driver inputs and linear model are
+        recorded (its endpoint pinned, every other writer refused); default ``vehicle_sim``.
+    controllers (string[]): the command (and plan) writers, as the simulator's parameter:
+        ``wheel_controller_<w>`` for wheel w, any other name for every wheel; default the
+        four wheel controllers.
+    command_sources (string): '' (from ``controllers``) or one node per wheel, comma-separated.
 
 Run: ``python -m dnc_mpc_ros.nodes.bag_recorder --ros-args -p output:=runs/my_bag``.
 """
@@ -51,6 +61,7 @@ from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
+from dnc_mpc_ros.writers import topic_writers
 from dnc_mpc_ros.paths import new_output_dir
 from dnc_mpc_ros.recording.delivery import DeliveryLedger
 from dnc_mpc_ros.recording.bags import BagWriter, message_class
@@ -58,6 +69,7 @@ from dnc_mpc_ros.ros_common.clocks import steady_clock
 from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, qos_profile
 from dnc_mpc_ros.ros_common.params import (
     STRING,
+    STRING_ARRAY,
     descriptor,
     log_refused_parameter_changes,
 )
@@ -144,8 +156,8 @@ class BagRecorderNode(Node):
         log_refused_parameter_changes(self)
         output, names, clock_best_effort, flush_interval = self._declare_parameters()
         self._init_state()
-        #: /clock only from the pinned endpoint of clock_writer (see ros_common/sources.py)
-        self.guard = SourceGuard(self, on_change=self._on_foreign_clock)
+        #: each single-writer topic only from its pinned writer (see ros_common/sources.py)
+        self.guard = SourceGuard(self, on_change=self._on_foreign)
         # Contract name -> fully qualified name (namespace and remapping applied).
         resolved = {name: self.resolve_topic_name(name) for name in names}
         self._clock_topic = self.resolve_topic_name(ifc.TOPIC_CLOCK)
@@ -169,11 +181,22 @@ class BagRecorderNode(Node):
         output = self.declare_parameter('output', default_output()).value
         topics = self.declare_parameter('topics', list(TOPIC_TYPES)).value
         clock_best_effort = self.declare_parameter('clock_best_effort', False).value
-        self.clock_writer = str(self.declare_parameter(
-            'clock_writer', ifc.SIMULATOR_NODE, descriptor(
-                'the node whose /clock gives the stamps and the acknowledgements: its endpoint '
-                'is pinned, any other writer (whatever its name) refused; relative names are '
-                "resolved in this node's namespace", STRING)).value).strip()
+        plant = str(self.declare_parameter(
+            'plant_writer', ifc.SIMULATOR_NODE, descriptor(
+                'the node whose /clock (the stamps and the acknowledgements), states, driver '
+                'inputs and linear model are recorded: its endpoint is pinned, any other writer '
+                "(whatever its name) refused; relative names are resolved in this node's "
+                'namespace', STRING)).value).strip()
+        controllers = [str(n) for n in self.declare_parameter(
+            'controllers', [ifc.wheel_node_name(w) for w in ifc.WHEELS], descriptor(
+                'the legitimate torque command and plan writers: wheel_controller_<w> for '
+                'wheel w, any other name (centralized_controller, speed_controller) for every '
+                'wheel; each pinned by endpoint, any other writer refused',
+                STRING_ARRAY)).value]
+        sources = str(self.declare_parameter('command_sources', '', descriptor(
+            'comma-separated: the node allowed to command (and plan) each wheel, in the order '
+            + ', '.join(ifc.WHEELS) + " (for renamed controller nodes); '' = from controllers",
+            STRING)).value)
         self.wait_for_commands = bool(self.declare_parameter('wait_for_commands', False).value)
         flush_interval = self.declare_parameter('flush_interval', 0.5, descriptor(
             'wall-clock seconds between checkpoints: a recorded message is on disk, in a bag '
@@ -187,8 +210,9 @@ class BagRecorderNode(Node):
             ParameterType.PARAMETER_BOOL)).value)
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
-        if not self.clock_writer:
-            raise ValueError("parameter 'clock_writer' must name the /clock publisher's node")
+        #: contract topic -> its legitimate writers (None: every writer's, /diagnostics)
+        self.writers = topic_writers(plant, controllers, sources)
+        self.plant_writer = plant
         if not topics:
             raise ValueError("parameter 'topics' must name at least one topic")
         names = list(dict.fromkeys(_contract_name(t) for t in topics))
@@ -202,8 +226,8 @@ class BagRecorderNode(Node):
         self.gaps: list = []           # filled at close: what the publishers sent, not here
         self._counts: dict[str, int] = {}
         self._clock_backwards_warned = False
-        #: every foreign /clock writer reported, as the guard names it (``node (gid ...)``)
-        self.foreign_clock_writers: set[str] = set()
+        #: topic -> every foreign writer reported, as the guard names it (``node (gid ...)``)
+        self.foreign_writers: dict[str, set[str]] = {}
 
     def _open_bag(self, path: Path, names: list[str], resolved: dict[str, str],
                   flush_interval: float) -> None:
@@ -228,7 +252,8 @@ class BagRecorderNode(Node):
     def _subscribe_topics(self, names: list[str], resolved: dict[str, str],
                           clock_best_effort: bool) -> None:
         """A raw subscription per recorded topic but /clock (see
-        :meth:`_subscribe_clock_when_ready`)."""
+        :meth:`_subscribe_clock_when_ready`): a guarded one (the pinned writer's messages
+        only) per single-writer topic, a plain one for /diagnostics."""
         # /clock is always followed: it gives the stamps, recorded or not. It is a guarded
         # subscription (a waitable), which the SingleThreadedExecutor serves before the
         # subscriptions when both are ready in one wait: the stamp advances before the data
@@ -240,10 +265,22 @@ class BagRecorderNode(Node):
             if name == ifc.TOPIC_CLOCK:
                 continue
             topic = resolved[name]
-            qos = LATCHED_QOS if name in LATCHED_TOPICS else RECORD_QOS
-            self.subscriptions_by_topic[topic] = self.create_subscription(
-                message_class(TOPIC_TYPES[name]), name, self._make_callback(topic), qos,
-                raw=True, event_callbacks=self._match_logger(topic))
+            latched = name in LATCHED_TOPICS
+            qos = LATCHED_QOS if latched else RECORD_QOS
+            msg_type = message_class(TOPIC_TYPES[name])
+            writers = self.writers[name]
+            if writers is None:
+                self.subscriptions_by_topic[topic] = self.create_subscription(
+                    msg_type, name, self._make_callback(topic), qos, raw=True,
+                    event_callbacks=self._match_logger(topic))
+                continue
+            # keep_unverified: a latched message sent once (the linear model, republished
+            # only until sample 0) may come before the graph names its writer
+            self.subscriptions_by_topic[topic] = self.guard.subscribe(
+                msg_type, name, self._make_callback(topic), qos, writers, raw=True,
+                keep_unverified=latched)
+        self._guard_timer = self.create_timer(GUARD_REFRESH_S, self.guard.refresh,
+                                              clock=steady_clock())
 
     def _subscribe_clock_when_ready(self) -> None:
         # /clock last, once connected: a simulator waiting for this recorder starts only when
@@ -290,22 +327,36 @@ class BagRecorderNode(Node):
         self._ready_timer.cancel()
 
     def _subscribe_clock(self) -> None:
-        """The guarded /clock: raw, only the pinned endpoint of ``clock_writer``. It is
-        pinned now if the graph lists it alone (under ``dnc-mpc run`` and the launch file,
-        whose simulator exists once the command publishers matched), else at its first
-        message (a recorder ready before any /clock writer exists). A tick that comes before
-        the graph names its writer is kept and delivered by the next survey."""
-        self.subscriptions_by_topic[self._clock_topic] = self.guard.subscribe(
-            Clock, ifc.TOPIC_CLOCK, self.on_clock, self._clock_qos, [self.clock_writer],
-            raw=True, keep_unverified=True)
+        """The guarded /clock: raw, only the pinned endpoint of ``plant_writer``. Every
+        expected writer the graph lists alone is pinned now (under ``dnc-mpc run`` and the
+        launch file, whose simulator and controllers exist once the command publishers
+        matched), any other at its first message (a recorder ready before its writers exist).
+        A tick that comes before the graph names its writer is kept and delivered by the next
+        survey."""
+        clock = self.guard.subscribe(Clock, ifc.TOPIC_CLOCK, self.on_clock, self._clock_qos,
+                                     self.writers[ifc.TOPIC_CLOCK], raw=True,
+                                     keep_unverified=True)
+        # the executor serves ready waitables in the node's order: /clock goes before the
+        # guarded data subscriptions (made earlier), so a sample's tick moves the stamp before
+        # its data, ready in the same wait, are recorded (and its states acknowledge it)
+        for sub in self.subscriptions_by_topic.values():
+            if isinstance(sub, GidSubscription):
+                self.remove_waitable(sub)
+                self.add_waitable(sub)
+        self.subscriptions_by_topic[self._clock_topic] = clock
         self.guard.settled()
-        self._guard_timer = self.create_timer(GUARD_REFRESH_S, self.guard.refresh,
-                                              clock=steady_clock())
 
-    def _on_foreign_clock(self, topic: str, foreign: tuple[str, ...]) -> None:
-        """The guard's set of foreign /clock writers changed (it logged them): remember each
-        for the summary at the close."""
-        self.foreign_clock_writers.update(foreign)
+    def _on_foreign(self, topic: str, foreign: tuple[str, ...]) -> None:
+        """The guard's set of foreign writers of ``topic`` changed (it logged them): remember
+        each for the summary at the close."""
+        if foreign:
+            self.foreign_writers.setdefault(topic, set()).update(foreign)
+
+    @property
+    def refused_counts(self) -> dict[str, int]:
+        """Topic (fully qualified) -> messages of foreign writers dropped on arrival, of the
+        topics with a foreign writer reported."""
+        return {t: self.guard.refused_on(t) for t in sorted(self.foreign_writers)}
 
     @property
     def counts(self) -> dict[str, int]:
@@ -436,24 +487,25 @@ class BagRecorderNode(Node):
         total = sum(self.bag.counts.values())
         self.get_logger().info(f'wrote {total} messages on {len(self.bag.counts)} topics to '
                                f'{self.bag_path}')
-        self._log_refused_clock()
+        self._log_refused()
         if not self.check_delivery():
             reported = sorted(self.ledger.reported)
             self.get_logger().info(
                 'complete: every topic holds what its publishers reported'
                 + (f' ({", ".join(reported)})' if reported else ' (no publisher reported)'))
 
-    def _log_refused_clock(self) -> None:
-        """WARN at the close naming every /clock writer the guard reported during the
+    def _log_refused(self) -> None:
+        """WARN at the close, per topic, naming every writer the guard reported during the
         recording (each was logged at ERROR when it came) and the messages refused on arrival
-        (a tick kept until the graph named the pinned writer is counted, and recorded)."""
-        if not self.foreign_clock_writers:
-            return
-        self.get_logger().warning(
-            f'{self._clock_topic}: refused {self.guard.refused_on(self._clock_topic)} messages '
-            f'on arrival, of {", ".join(sorted(self.foreign_clock_writers))}; only '
-            f'{self.guard.pinned_text(self._clock_topic)} gave the stamps and the '
-            'acknowledgements, and the bag holds no refused message')
+        (a latched message or tick kept until the graph named the pinned writer is counted,
+        and recorded)."""
+        for topic, foreign in sorted(self.foreign_writers.items()):
+            role = (' gave the stamps and the acknowledgements' if topic == self._clock_topic
+                    else ' was recorded')
+            self.get_logger().warning(
+                f'{topic}: refused {self.guard.refused_on(topic)} messages on arrival, of '
+                f'{", ".join(sorted(foreign))}; only {self.guard.pinned_text(topic)}{role}, '
+                'and the bag holds no refused message')
 
     def destroy_node(self) -> None:
         """Close the bag before the node goes, even when ``on_process_exit`` was not called;
