@@ -76,8 +76,10 @@ def _nodes(context):
                                 parameters=[controller_yaml, {'wheel': w, **params}],
                                 output='screen'))
     if record:
-        recorder = {'wait_for_commands': True, **({'output': arg['bag']} if arg['bag']
-                                                   else {})}
+        # the recorder records each command and plan only from the simulator's controllers
+        recorder = {'wait_for_commands': True, 'plant_writer': 'vehicle_sim',
+                    'controllers': controllers,
+                    **({'output': arg['bag']} if arg['bag'] else {})}
         actions.append(Node(package=PACKAGE, executable='bag_recorder', parameters=[recorder],
                             output='screen'))
     sim = Node(package=PACKAGE, executable='vehicle_sim',

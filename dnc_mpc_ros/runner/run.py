@@ -25,8 +25,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dnc_mpc_ros.errors import RunError
-from dnc_mpc_ros.interface import (CENTRALIZED_NODE, RECORDER_NODE, SPEED_CONTROLLER_NODE,
-                                   WHEELS, wheel_node_name)
+from dnc_mpc_ros.interface import (CENTRALIZED_NODE, RECORDER_NODE, SIMULATOR_NODE,
+                                   SPEED_CONTROLLER_NODE, WHEELS, wheel_node_name)
 from dnc_mpc_ros.modes import RUN_STRATEGIES as DEFAULT_STRATEGY_SPECS
 from dnc_mpc_ros.modes import Mode
 from dnc_mpc_ros.runner.output_dir import RUNS_DIR
@@ -128,10 +128,7 @@ def commands(spec: RunSpec, bag_dir: Path,
     # real time: the control path (simulator, controllers) ahead of the recorder and the rest
     priority = ({'realtime_priority': int(spec.rt_priority)}
                 if spec.realtime and spec.rt_priority > 0 else {})
-    # the recorder subscribes /clock (which the simulator waits for) only once it has matched
-    # the command publishers: the bag holds every command from sample 0 on
-    cmds = {RECORDER_NODE: [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
-                             *_ros_args({'output': str(bag_dir), 'wait_for_commands': True})]}
+    cmds: dict[str, list[str]] = {}
     if spec.mode == Mode.EQUAL_TORQUE:
         controllers = [SPEED_CONTROLLER_NODE]
         cmds[SPEED_CONTROLLER_NODE] = [py, '-m', 'dnc_mpc_ros.nodes.speed_controller',
@@ -155,6 +152,14 @@ def commands(spec: RunSpec, bag_dir: Path,
         for w in WHEELS:
             cmds[f'wheel_{w}'] = [py, '-m', 'dnc_mpc_ros.nodes.wheel_controller',
                                   *_ros_args({'wheel': w, **params}, spec.controller_params)]
+    # the recorder subscribes /clock (which the simulator waits for) only once it has matched
+    # the command publishers: the bag holds every command from sample 0 on; it records each
+    # command and plan only from the controllers the simulator takes commands from
+    cmds = {RECORDER_NODE: [py, '-m', 'dnc_mpc_ros.nodes.bag_recorder',
+                            *_ros_args({'output': str(bag_dir), 'wait_for_commands': True,
+                                        'plant_writer': SIMULATOR_NODE,
+                                        'controllers': '[' + ','.join(controllers) + ']'})],
+            **cmds}
     cmds['vehicle_sim'] = [py, '-m', 'vehicle_sim.node',
                            *_ros_args({'scenario': spec.scenario, 'mode': timing,
                                        'sample_time': float(spec.sample_time),
