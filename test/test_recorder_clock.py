@@ -1,4 +1,4 @@
-"""The recorder takes /clock only from its pinned writer (``clock_writer``, ``vehicle_sim``).
+"""The recorder takes /clock only from its pinned writer (``plant_writer``, ``vehicle_sim``).
 
 /clock gives the bag its stamps and, echoed on ``recording/progress``, the acknowledgements a
 paced lock-step simulator waits for. Here a rogue /clock writer under a foreign name, an

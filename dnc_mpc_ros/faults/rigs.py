@@ -362,29 +362,23 @@ def stop_others(ctx, rig: SystemRig) -> None:
 
 
 # ====================================================================== the closed-loop cost
-def scored_bag(ev: Evidence, rig: SystemRig, bag: Path,
-               leave_out: Callable[[object], bool] | None = None) -> float:
+def scored_bag(ev: Evidence, rig: SystemRig, bag: Path) -> float:
     """The run's bag read back, checked and scored as ``dnc-mpc run`` does: it opens as left
     (:func:`read_back`), it holds what the publishers say they published
     (:func:`~dnc_mpc_ros.recording.analysis.delivery_gaps`) and each sample 0 .. n once on
     every state topic, the torques in ``vehicle/wheel_states`` are within the limit, and its
     closed-loop stage cost (:func:`~dnc_mpc_ros.recording.analysis.recording_of`,
     :func:`~dnc_mpc_ros.recording.analysis.run_metrics` with the run's
-    :meth:`~dnc_mpc_ros.runner.run.RunSpec.stage_cost`). ``leave_out(message)``: the messages
-    (:class:`~dnc_mpc_ros.recording.bags.BagMessage`) that are not the run's own (an
-    impostor's: the recorder records every writer), left out of all this, and counted.
-    Returns the cost (NaN if the bag could not be scored)."""
+    :meth:`~dnc_mpc_ros.runner.run.RunSpec.stage_cost`), the bag as it is: the recorder
+    holds only the pinned writers' messages on the run's topics. Returns the cost (NaN if
+    the bag could not be scored)."""
     from dnc_mpc_ros.recording.analysis import delivery_gaps, recording_of, run_metrics
     from dnc_mpc_ros.recording.bags import read_bag
     from dnc_mpc_ros.recording.delivery import missing_samples
     rep = read_back(bag)
     if not ev.check(rep.ok, rep.text):
         return math.nan
-    messages = read_bag(bag)
-    own = [m for m in messages if leave_out is None or not leave_out(m)]
-    if leave_out is not None:
-        ev.note(f"the bag holds {len(messages) - len(own)} of the impostor's messages, left "
-                'out of the checks and the cost')
+    own = read_bag(bag)
     gaps = delivery_gaps(bag, own)
     ev.check(not gaps, 'the bag holds what every publisher says it published' if not gaps
              else 'incomplete bag: ' + '; '.join(g.line() for g in gaps[:2]))

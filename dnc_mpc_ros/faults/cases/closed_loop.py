@@ -10,8 +10,10 @@ The verdict is the closed loop's: the run's stage cost, computed from its bag th
 run`` scores a run, within :data:`COST_TOLERANCE` of the same rig run undisturbed
 (:func:`~dnc_mpc_ros.faults.rigs.undisturbed_reference`, measured once per suite run); the
 impostor reported at ERROR with its GID by every node it attacked; no applied torque beyond the
-limit; the bag complete. The recorder records every writer, so the bag holds the impostor's
-messages too: the impostor records each one it sent, and exactly those are left out.
+limit; the bag complete. The recorder pins the writer of each topic as the controllers and the
+simulator do: it refuses the impostor (ERROR with its GID, the count at its close) and the bag
+holds none of the messages the impostor recorded sending, which is checked, so the bag is
+scored as it is.
 """
 from __future__ import annotations
 
@@ -204,6 +206,29 @@ def _join(ctx: CaseContext, rig: SystemRig, attack: Attack, proc) -> Rogue:
     return Rogue(attack.name, None, {}, gids)
 
 
+def _check_recorder_refused(ev: Evidence, rig: SystemRig, bag, attack: Attack, rogue: Rogue,
+                            forged: Forgeries) -> None:
+    """The recorder refused the impostor on each topic it forged (ERROR naming its GID, the
+    close's count of its messages) and the bag holds none of what the impostor sent."""
+    from dnc_mpc_ros.recording.bags import read_bag
+    log = rig.rec.log()
+    for t in attack.topics:
+        gid = rogue.gids[t]
+        sent = sum(len(v) for k, v in forged.by_key.items() if k[0] == t)
+        named = [ln for ln in log.splitlines()
+                 if f'foreign publisher on /{t}: /{attack.name}' in ln and gid in ln]
+        counted = f'/{t}: refused {sent} messages on arrival' in log
+        ev.check(bool(named) and counted,
+                 f'the recorder refused the impostor on /{t} (ERROR with gid {gid}), and its '
+                 f'close counts the {sent} it sent there' if named and counted else
+                 f'the recorder on /{t}: ERROR naming gid {gid} '
+                 f'{"logged" if named else "missing"}; a close count of {sent} refused '
+                 f'{"logged" if counted else "missing"}')
+    held = sum(forged.leave_out(m) for m in read_bag(bag))
+    ev.check(held == 0, "the bag holds none of the impostor's messages" if held == 0 else
+             f"the bag holds {held} of the impostor's messages")
+
+
 def _closed_loop_body(kind: str):
     """The undisturbed reference (measured once), then the same rig with the impostor of
     ``kind`` (:func:`_attacks`)."""
@@ -219,6 +244,8 @@ def _closed_loop_body(kind: str):
         attacked = [procs[n] for n in attack.attacked]
         for p in attacked:
             ctx.wait_log(p, attack.pinned, 60.0)
+        for t in attack.topics:     # the recorder too has pinned the genuine writer
+            ctx.wait_log(rig.rec, f'/{t}: writer /{attack.name} pinned', 60.0)
         diags = {p.name: attack.diag(p.name) for p in attacked}
         since = time.monotonic()
         ctx.wait(lambda: all(rig.probe.of(d, since) for d in diags.values()), 3.0,
@@ -257,7 +284,8 @@ def _closed_loop_body(kind: str):
         no_traceback(ev, *procs.values())
         stop_others(ctx, rig)
         stop_recorder(ctx, ev, rig.rec)
-        cost = scored_bag(ev, rig, ctx.workdir / 'bag', leave_out=forged.leave_out)
+        _check_recorder_refused(ev, rig, ctx.workdir / 'bag', attack, rogue, forged)
+        cost = scored_bag(ev, rig, ctx.workdir / 'bag')
         rel = (cost - ref.cost) / ref.cost if ref.cost else math.nan
         ev.check(abs(rel) <= COST_TOLERANCE,
                  f'closed-loop cost {cost:.10g}, undisturbed {ref.cost:.10g} ({ref.text}): '
@@ -267,8 +295,8 @@ def _closed_loop_body(kind: str):
 
 EXPECTED = (f'closed-loop cost within {COST_TOLERANCE * 100:g} % of the undisturbed run of the '
             'same rig (measured once per suite run); the impostor refused and reported at '
-            'ERROR with its gid by every node it attacked; applied torques within the limit; '
-            'the bag complete')
+            'ERROR with its gid by every node it attacked and by the recorder, whose bag holds '
+            'none of its messages; applied torques within the limit; the bag complete')
 #: the cases of this family, in the order of ``dnc-mpc faults --list``; quick: the two dnc cases
 #: (their pair of runs, the reference and the attacked one, 31 to 34 s here; the dnc_iter
 #: pair 34 to 38 s)
