@@ -32,7 +32,7 @@ from dnc_mpc_ros.recording.delivery import check_messages, published_values
 from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
 from dnc_mpc_ros.ros_common.pinned_subscription import gid_hex
 from dnc_mpc_ros.runner.run import RunSpec, commands
-from dnc_mpc_ros.writers import command_writers
+from dnc_mpc_ros.interface import command_writers
 
 TS_NS = 10_000_000
 CLOCK = ifc.TOPIC_CLOCK

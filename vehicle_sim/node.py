@@ -101,7 +101,7 @@ from dnc_mpc_ros.ros_common.params import (
 )
 from dnc_mpc_ros.ros_common.ros_main import EXIT_OK, run_node
 from dnc_mpc_ros.ros_common.sources import SourceGuard
-from dnc_mpc_ros.writers import command_writers
+from dnc_mpc_ros.interface import command_writers
 from dnc_mpc_ros.ros_common.safe_state import ENTERED as SAFE_ENTERED
 from dnc_mpc_ros.ros_common.safe_state import LEFT as SAFE_LEFT
 

@@ -7,7 +7,7 @@ flushed and closed on SIGINT/SIGTERM through :meth:`BagRecorderNode.on_process_e
 drain of what is already queued. Topic names in the bag are fully qualified (``/vehicle/...``).
 
 Every single-writer topic is recorded only from its pinned writer
-(:func:`dnc_mpc_ros.writers.topic_writers`): ``/clock``, the states, the driver's inputs and
+(:func:`dnc_mpc_ros.interface.topic_writers`): ``/clock``, the states, the driver's inputs and
 the linear model from ``plant_writer`` (the simulator), each wheel's torque command and plan
 from its writer among ``controllers`` / ``command_sources`` (the simulator's parameters of the
 same names and meaning). The subscriptions are
@@ -61,7 +61,6 @@ from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.writers import topic_writers
 from dnc_mpc_ros.paths import new_output_dir
 from dnc_mpc_ros.recording.delivery import DeliveryLedger
 from dnc_mpc_ros.recording.bags import BagWriter, message_class
@@ -211,7 +210,7 @@ class BagRecorderNode(Node):
         if not output:
             raise ValueError("parameter 'output' must be a non-empty directory path")
         #: contract topic -> its legitimate writers (None: every writer's, /diagnostics)
-        self.writers = topic_writers(plant, controllers, sources)
+        self.writers = ifc.topic_writers(plant, controllers, sources)
         self.plant_writer = plant
         if not topics:
             raise ValueError("parameter 'topics' must name at least one topic")
