@@ -23,8 +23,11 @@ writer.
 
 Caveat: DDS keeps order per topic, not across topics. A data message that reaches the recorder
 before its sample's ``/clock`` tick is stamped with the previous tick (one Ts early). When both
-are waiting, the SingleThreadedExecutor serves the guarded ``/clock`` (a waitable) before the
-subscriptions, so with the lock-step simulator this shows only if a tick is delayed in transit.
+are waiting, the SingleThreadedExecutor serves a node's waitables in the order the node holds
+them, and ``/clock`` is kept first (:meth:`BagRecorderNode._subscribe_clock`); the
+EventsExecutor serves them as they arrive, and the simulator publishes a sample's tick first.
+With the lock-step simulator this shows only if a tick is delayed in transit (test_system
+checks every stamped message of a run against its header).
 Messages with a header (``vehicle/wheel_states``, ``/diagnostics``) also carry their own sim-time
 stamp.
 
