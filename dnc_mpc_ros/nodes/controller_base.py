@@ -539,7 +539,8 @@ class ControllerNodeBase(LifecycleNode):
             self.get_logger().warning('simulation time went backwards: a new run; forgetting '
                                       'the plans of the previous one')
             self.new_run()
-            self.safety.reset()
+            if self.safety is not None:
+                self.safety.reset()
             for sample in samples:       # the new run's first sets, come before its /clock
                 self._dispatch(sample, time.monotonic())
 
@@ -580,7 +581,8 @@ class ControllerNodeBase(LifecycleNode):
             self._dispatch(sample, now)
 
     def _dispatch(self, sample: Sample, arrived: float) -> None:
-        self.safety.observe(sample)
+        if self.safety is not None:
+            self.safety.observe(sample)
         self.guarded(self.on_sample, sample, arrived)
 
     def guarded(self, fn, *args) -> None:
@@ -621,6 +623,8 @@ class ControllerNodeBase(LifecycleNode):
         self._record(result, arrived)
 
     def _safe_state(self, result: CommandResult) -> None:
+        if self.safety is None:      # not configured: nothing is commanded yet
+            return
         why = result.status
         event = self.safety.apply(result)
         if event == ENTERED:
