@@ -40,6 +40,15 @@ def ros():
 
 
 @pytest.fixture
+def other():
+    """A second rclpy context beside ``ros``: another participant, like another process on
+    the domain."""
+    from ros_helpers import RosHarness
+    with RosHarness() as harness:
+        yield harness
+
+
+@pytest.fixture
 def bus(ros, ctrl):
     """The simulator's side of the bus with the linear model published (latched)."""
     from controller_harness import Bus

@@ -320,3 +320,19 @@ class NodeProcess:
         """Stop the child (SIGINT, then SIGKILL), whatever happened in the block."""
         if self._proc is not None:
             self.stop()
+
+
+def clock_msg(ns: int):
+    """A ``rosgraph_msgs/Clock`` of sim time ``ns`` (integer nanoseconds)."""
+    from rosgraph_msgs.msg import Clock
+
+    from dnc_mpc_ros.ros_common.messages import time_msg
+    return Clock(clock=time_msg(ns))
+
+
+def twist_msg(v: float):
+    """A ``geometry_msgs/TwistStamped`` with ``twist.linear.x = v`` (a velocity message)."""
+    from geometry_msgs.msg import TwistStamped
+    msg = TwistStamped()
+    msg.twist.linear.x = float(v)
+    return msg

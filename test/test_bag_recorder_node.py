@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
@@ -26,7 +25,7 @@ from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.bag_recorder import TOPIC_TYPES, BagRecorderNode
 from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, plan_msg
 from dnc_mpc_ros.recording.bags import read_bag, summarize_bag
-from ros_helpers import NodeProcess, RosHarness, wait_for_subscribers
+from ros_helpers import NodeProcess, RosHarness, clock_msg, twist_msg, wait_for_subscribers
 
 pytestmark = pytest.mark.ros   # ROS nodes or processes: make test, not make check
 
@@ -40,16 +39,6 @@ def fq(topic: str) -> str:
     return '/' + topic.lstrip('/')
 
 
-def _clock(ns: int) -> Clock:
-    return Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000))
-
-
-def _twist(v: float) -> TwistStamped:
-    msg = TwistStamped()
-    msg.twist.linear.x = float(v)
-    return msg
-
-
 def _recorder(ros: RosHarness, output: Path, **params) -> BagRecorderNode:
     overrides = [Parameter('output', value=str(output))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -60,11 +49,11 @@ def _samples(k: int) -> dict[str, object]:
     """The messages of sample k on the per-sample topics."""
     ns = k * TS_NS
     js = JointState(name=list(ifc.WHEELS), velocity=[10.0 + k] * 4, effort=[1.0 * k] * 4)
-    js.header.stamp = _clock(ns).clock
+    js.header.stamp = clock_msg(ns).clock
     diag = DiagnosticArray(status=[DiagnosticStatus(name='wheel_controller', message='ok')])
     diag.header.stamp = js.header.stamp
     return {
-        ifc.TOPIC_VELOCITY: _twist(20.0 + k),  # floats: an int here serializes as junk
+        ifc.TOPIC_VELOCITY: twist_msg(20.0 + k),  # floats: an int here serializes as junk
         ifc.TOPIC_WHEEL_STATES: js,
         ifc.plan_topic('front_left'): plan_msg('front_left', ns, 0, [0.1 * k, 0.2 * k], TS_NS),
         ifc.TOPIC_DIAGNOSTICS: diag,
@@ -90,7 +79,7 @@ def test_in_process_recording(tmp_path: Path) -> None:
         published: dict[str, list[tuple[int, bytes]]] = {}
         for k in range(1, N_SAMPLES + 1):
             # DDS orders messages per topic, not across topics: let the tick land first.
-            clock_pub.publish(_clock(k * TS_NS))
+            clock_pub.publish(clock_msg(k * TS_NS))
             ros.spin_until(lambda k=k: recorder.counts[ifc.TOPIC_CLOCK] == k, what=f'tick {k}')
             for topic, msg in _samples(k).items():
                 # Publish pre-serialized bytes: FastCDR leaves alignment padding uninitialized,
@@ -142,11 +131,11 @@ def test_stamps_hold_when_clock_goes_back_and_bad_bytes_do_not_crash(tmp_path: P
     bag_dir = tmp_path / 'bag'
     with RosHarness() as ros:
         recorder = _recorder(ros, bag_dir, topics=[ifc.TOPIC_VELOCITY, ifc.TOPIC_CLOCK])
-        velocity = serialize_message(_twist(1.5))
+        velocity = serialize_message(twist_msg(1.5))
         # Callbacks driven directly: the same code paths as a subscription, no DDS timing.
-        recorder.on_clock(serialize_message(_clock(3 * TS_NS)))
+        recorder.on_clock(serialize_message(clock_msg(3 * TS_NS)))
         recorder.record('/vehicle/velocity', velocity)
-        recorder.on_clock(serialize_message(_clock(1 * TS_NS)))  # sim time goes back
+        recorder.on_clock(serialize_message(clock_msg(1 * TS_NS)))  # sim time goes back
         recorder.record('/vehicle/velocity', velocity)
         recorder.on_clock(b'\x00\x01')  # undecodable Clock: logged, counted
         recorder.record('/vehicle/velocity', b'')  # rejected by the writer: logged, counted
@@ -164,8 +153,8 @@ def test_clock_followed_even_when_not_recorded(tmp_path: Path) -> None:
     bag_dir = tmp_path / 'bag'
     with RosHarness() as ros:
         recorder = _recorder(ros, bag_dir, topics=['/vehicle/yaw_rate'])
-        recorder.on_clock(serialize_message(_clock(7)))
-        recorder.record('/vehicle/yaw_rate', serialize_message(_twist(0.1)))
+        recorder.on_clock(serialize_message(clock_msg(7)))
+        recorder.record('/vehicle/yaw_rate', serialize_message(twist_msg(0.1)))
         ros.remove(recorder)
     assert [(m.topic, m.stamp_ns) for m in read_bag(bag_dir)] == [('/vehicle/yaw_rate', 7)]
 
@@ -212,8 +201,8 @@ def _record_five_samples(ros: RosHarness, recorder: NodeProcess, stop_signal: in
     velocity_pub = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
     wait_for_subscribers(ros, [clock_pub, velocity_pub])  # DDS discovery
     for k in range(1, N_SAMPLES + 1):
-        clock_pub.publish(_clock(k * TS_NS))
-        velocity_pub.publish(_twist(float(k)))
+        clock_pub.publish(clock_msg(k * TS_NS))
+        velocity_pub.publish(twist_msg(float(k)))
     # Reliable: acked means queued in the recorder; its shutdown drain takes it into the bag.
     # FastDDS acks fast right after matching, else only on its 3 s heartbeat: so publish at
     # once after matching (as here), and the wait is usually 0.1 s, sometimes 3 s.
@@ -348,8 +337,8 @@ def test_recorder_process_compares_counts_with_what_publishers_reported(
         diag_pub.publish(_counts_status('probe', {fq(ifc.TOPIC_VELOCITY): 0,
                                                   ifc.TOPIC_DIAGNOSTICS: 1}))
         for k in range(1, sent + 1):
-            clock_pub.publish(_clock(k * TS_NS))
-            velocity_pub.publish(_twist(float(k)))
+            clock_pub.publish(clock_msg(k * TS_NS))
+            velocity_pub.publish(twist_msg(float(k)))
         diag_pub.publish(_counts_status('probe', {fq(ifc.TOPIC_VELOCITY): 5,
                                                   ifc.TOPIC_DIAGNOSTICS: 2}))
         for pub in (clock_pub, velocity_pub, diag_pub):

@@ -13,7 +13,7 @@ import pytest
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
-from ros_helpers import RosHarness, RosoutLog
+from ros_helpers import RosoutLog
 from std_msgs.msg import Float64
 
 from dnc_mpc_ros.ros_common import sources
@@ -22,19 +22,6 @@ from dnc_mpc_ros.ros_common.pinned_subscription import create_gid_subscription, 
 from dnc_mpc_ros.ros_common.sources import SourceGuard
 
 TOPIC = '/pinning/value'
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture
-def other():
-    """A second context: another participant, like another process on the domain."""
-    with RosHarness() as harness:
-        yield harness
 
 
 def graph_gids(node, topic: str = TOPIC) -> dict[bytes, str]:

@@ -144,19 +144,6 @@ class Rig:
                 [(m.stamp_ns, m.msg.twist.linear.x) for m in msgs if m.topic == VELOCITY])
 
 
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture
-def other():
-    """A second context: another participant, like another process on the domain."""
-    with RosHarness() as harness:
-        yield harness
-
-
 def test_a_foreign_clock_writer_before_and_after_the_genuine_one_is_refused(ros, tmp_path):
     """The recorder is ready before any /clock writer exists (the simulator is pinned at its
     first tick). A rogue sends a forged tick before the simulator exists, and one before and

@@ -16,12 +16,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
-from ros_helpers import RosHarness, RosoutLog
+from ros_helpers import RosoutLog, clock_msg, twist_msg
 from rosgraph_msgs.msg import Clock
 
 from dnc_mpc_ros import interface as ifc
@@ -40,16 +39,6 @@ FORGED = 1000.0                     # a forged value: no genuine message carries
 CMD = ifc.torque_cmd_topic('front_left')
 
 
-def clock(ns: int) -> Clock:
-    return Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000))
-
-
-def twist(v: float) -> TwistStamped:
-    msg = TwistStamped()
-    msg.twist.linear.x = float(v)
-    return msg
-
-
 def wrench(v: float) -> WrenchStamped:
     msg = WrenchStamped()
     msg.wrench.torque.y = float(v)
@@ -58,7 +47,8 @@ def wrench(v: float) -> WrenchStamped:
 
 #: topic under attack -> (message type, message of a value, the value of a message, writer)
 TOPICS = {
-    ifc.TOPIC_VELOCITY: (TwistStamped, twist, lambda m: m.twist.linear.x, ifc.SIMULATOR_NODE),
+    ifc.TOPIC_VELOCITY: (TwistStamped, twist_msg, lambda m: m.twist.linear.x,
+                         ifc.SIMULATOR_NODE),
     CMD: (WrenchStamped, wrench, lambda m: m.wrench.torque.y,
           ifc.wheel_node_name('front_left')),
 }
@@ -68,19 +58,6 @@ def gids(node, topic: str, name: str) -> list[str]:
     return [gid_hex(bytes(i.endpoint_gid)[:16])
             for i in node.get_publishers_info_by_topic('/' + topic.lstrip('/'))
             if i.node_name == name]
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
-
-
-@pytest.fixture
-def other():
-    """A second context: another participant, like another process on the domain."""
-    with RosHarness() as harness:
-        yield harness
 
 
 @pytest.mark.ros
@@ -132,7 +109,7 @@ def test_a_rogue_and_an_impostor_are_kept_out_of_the_bag(ros, other, tmp_path: P
         for f in forgers:
             refuse(f, FORGED + k)
         n = rec.counts[fq]
-        tick.publish(clock(k * TS_NS))
+        tick.publish(clock_msg(k * TS_NS))
         genuine.publish(make(float(k)))
         sent[0] += 1
         ros.spin_until(lambda: rec.counts[fq] == n + 1, 5.0, f'genuine {k} recorded')
