@@ -87,9 +87,8 @@ READY_STABLE_S = 0.3
 #: sample is acknowledged without them
 ACK_WAIT_S = 0.05
 READY_WAIT_S = 10.0
-#: the guarded topics: wall s between graph surveys (a legitimate writer pinned once the graph
-#: names it, a foreign one reported before it sends, a message that came before the graph
-#: named its writer delivered)
+#: the guarded /clock: wall s between graph surveys (a foreign writer reported before it
+#: sends, a tick that came before the graph named its writer delivered)
 GUARD_REFRESH_S = 0.1
 NS_PER_S = 1_000_000_000
 
@@ -282,10 +281,7 @@ class BagRecorderNode(Node):
             self.subscriptions_by_topic[topic] = self.guard.subscribe(
                 msg_type, name, self._make_callback(topic), qos, writers, raw=True,
                 keep_unverified=latched)
-        # settled(), not refresh(): every legitimate writer is pinned as soon as the graph
-        # names it alone, before its first message (a controller's first command comes at
-        # sample 0, and an impostor that joins before it would make a duplicate of the two)
-        self._guard_timer = self.create_timer(GUARD_REFRESH_S, self.guard.settled,
+        self._guard_timer = self.create_timer(GUARD_REFRESH_S, self.guard.refresh,
                                               clock=steady_clock())
 
     def _subscribe_clock_when_ready(self) -> None:
