@@ -316,7 +316,11 @@ class BagRecorderNode(Node):
             self._ready_timer.cancel()
             return
         now = time.monotonic()
-        self._stable_since = (self._stable_since or now) if self.connected() else None
+        # under a run (wait_for_commands) also every writer known by name, so that the pins
+        # made when /clock is subscribed are the legitimate writers', before sample 0
+        ready = self.connected() and (not self.wait_for_commands
+                                      or self.guard.settled(pin=False))
+        self._stable_since = (self._stable_since or now) if ready else None
         waited = now - self._created_at
         if not (self._stable_since is not None and now - self._stable_since >= READY_STABLE_S
                 or waited >= READY_WAIT_S):
