@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import itertools
 import os
 import random
 import re
@@ -242,7 +243,11 @@ def test_sqlite3_kill_mid_run(tmp_path: Path) -> None:
 
 
 def _recorded_velocities(bag_dir: Path) -> list[float]:
-    return [m.msg.twist.linear.x for m in read_bag(bag_dir) if m.topic == '/vehicle/velocity']
+    """The velocities recorded, without the leading sample-0 messages that primed the
+    recorder (any 0 after them is kept, and fails the test's sequence check)."""
+    recorded = [m.msg.twist.linear.x for m in read_bag(bag_dir)
+                if m.topic == '/vehicle/velocity']
+    return list(itertools.dropwhile(lambda v: v == 0.0, recorded))
 
 
 @pytest.mark.ros
@@ -278,6 +283,18 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
         pubs = (probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10),
                 probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS))
         wait_for_subscribers(ros, pubs, timeout=60)
+        # the recorder refuses a writer its graph does not name yet (a discovery lag, longer
+        # under load): sample 0 is sent until both writers are pinned, so that the burst
+        # counted below is not lost before the kill this test is about
+        deadline = time.monotonic() + 60
+        pinned = [f'{topic}: writer /probe pinned' for topic in (ifc.TOPIC_CLOCK,
+                                                                  ifc.TOPIC_VELOCITY)]
+        while not all(line in recorder.read_stderr() + recorder.read_stdout()
+                      for line in pinned):
+            assert time.monotonic() < deadline, 'the recorder never pinned the probe'
+            assert recorder.poll() is None, recorder.read_stderr()
+            publish(pubs, 0)
+            time.sleep(0.05)
         for k in range(1, 21):
             publish(pubs, k)
         assert all(p.wait_for_all_acked(Duration(seconds=10)) for p in pubs)
