@@ -229,7 +229,14 @@ def test_run_reports_bad_input_in_one_line_with_exit_code_2(tmp_path, capsys, ca
 def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_path, reference):
     """SIGSTOP of bag_recorder for 3 s in the middle of a lock-step run (SIGCONT after): the
     simulator waits for it (at most max_recorder_lag samples ahead) instead of running on, so
-    the bag holds every sample and the delivery check finds no gap."""
+    the bag holds every sample and the delivery check finds no gap.
+
+    The stop freezes the recorder's DDS threads too. When it lands while the recorder's
+    shared-memory listener holds the lock of its port (Fast DDS), every message the others send
+    it waits Fast DDS's interprocess lock timeout (1 s) first, which delays the commands of
+    the sample in flight and the states of the next one (docs/reliability.md, "A frozen
+    process"): those two samples may time out, and the simulator tolerates that here. A
+    simulator that is not paced runs on past them, and its bag misses samples."""
     import signal
     import time
 
@@ -242,7 +249,9 @@ def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_p
                    out_dir=tmp_path)
     bag = tmp_path / 'bag'
     with Supervisor(tmp_path, ros_env()) as sup:   # every child stopped (and continued)
-        for name, cmd in commands(spec, bag).items():
+        cmds = commands(spec, bag)
+        cmds['vehicle_sim'] += ['-p', 'tolerate_timeouts:=true']     # counted, checked below
+        for name, cmd in cmds.items():
             sup.start(name, cmd)
         sim, recorder = sup['vehicle_sim'], sup['bag_recorder']
         sim.wait_for_log('starting: sample 0', 120.0)
@@ -253,7 +262,9 @@ def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_p
         recorder.send(signal.SIGCONT)
         sim.wait(timeout=180)
     assert stalled_sim_alive, 'the run was over before the stall ended: not a test of pacing'
-    assert sup.exit_codes() == dict.fromkeys(sup.children, 0), recorder.log()[-2000:]
+    failed = {n: c for n, c in sup.exit_codes().items() if c != 0}
+    assert not failed, '\n'.join(f'{n} exited {c}:\n{sup[n].log()[-2500:]}'
+                                  for n, c in failed.items())
     assert delivery_gaps(bag) == []
     msgs = read_bag(bag)
     assert sum(m.topic == '/vehicle/wheel_states' for m in msgs) == 601
@@ -262,8 +273,10 @@ def test_a_stalled_recorder_paces_the_simulator_and_the_bag_stays_complete(tmp_p
            for s in m.msg.status if s.name == 'vehicle_sim'][-1]
     assert int(sim['recorder_waits']) >= 1 and int(sim['recorder_stalls']) == 0
     assert int(sim['recorder_lag_max']) <= 20
-    assert sum(int(sim[f'timeouts.{w}']) for w in ('front_left', 'front_right', 'rear_left',
-                                                    'rear_right')) == 0
+    timeouts = sum(int(sim[f'timeouts.{w}']) for w in ('front_left', 'front_right',
+                                                        'rear_left', 'rear_right'))
+    assert timeouts <= 2 * 4, f'{timeouts} commands timed out: more than the two samples ' \
+                              'around the stop'
 
 
 @pytest.mark.slow
