@@ -252,3 +252,19 @@ def test_writers_must_be_given_and_agree_per_topic(ros):
         c.guard.subscribe(Float64, '/pinning/other', print, SAMPLE_QOS, [])
     with pytest.raises(ValueError, match='two different sets'):
         c.guard.subscribe(Float64, TOPIC, print, SAMPLE_QOS, ['other_sim'])
+
+
+def test_steady_holds_only_after_an_unbroken_settle() -> None:
+    """The settle every node waits before it pins: true only once the condition has held for
+    the whole hold time; a break in between starts the wait again (a consumer that pinned on
+    a graph that was complete only for a moment could pin the endpoint discovered first)."""
+    steady = sources.Steady(hold_s=0.3)
+    assert not steady.update(True, 10.0)
+    assert not steady.update(True, 10.29)
+    assert not steady.update(False, 10.31)       # the break: the 0.3 s start again
+    assert steady.since is None
+    assert not steady.update(True, 10.4)
+    assert not steady.update(True, 10.69)
+    assert steady.update(True, 10.71)
+    assert steady.update(True, 11.5)
+    assert sources.Steady().hold_s == sources.SETTLE_S == 0.3

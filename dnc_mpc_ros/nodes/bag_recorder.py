@@ -77,12 +77,12 @@ from dnc_mpc_ros.ros_common.params import (
 )
 from dnc_mpc_ros.ros_common.pinned_subscription import GidSubscription
 from dnc_mpc_ros.ros_common.ros_main import run_node
-from dnc_mpc_ros.ros_common.sources import SourceGuard
+from dnc_mpc_ros.ros_common.sources import SourceGuard, Steady
 
 NODE_NAME = 'bag_recorder'
-#: readiness: poll period, how long the matching must hold, and the longest wait, s
+#: readiness: poll period and the longest wait, s (the matching must hold for
+#: :data:`~dnc_mpc_ros.ros_common.sources.SETTLE_S`)
 READY_POLL_S = 0.05
-READY_STABLE_S = 0.3
 #: durable_ack: longest wait (wall s) for a sample's states after its /clock before the
 #: sample is acknowledged without them
 ACK_WAIT_S = 0.05
@@ -288,7 +288,7 @@ class BagRecorderNode(Node):
         # /clock last, once connected: a simulator waiting for this recorder starts only when
         # it has subscribed to every per-sample topic, /clock included (see _check_ready)
         self._created_at = time.monotonic()
-        self._stable_since: float | None = None
+        self._ready = Steady()       # connected (and settled) for SETTLE_S: /clock
         # wall time: with use_sim_time the node's clock stands at 0 until the first /clock,
         # which comes only after this timer has subscribed it
         if self.durable_ack:
@@ -320,12 +320,11 @@ class BagRecorderNode(Node):
         # made when /clock is subscribed are the legitimate writers', before sample 0
         ready = self.connected() and (not self.wait_for_commands
                                       or self.guard.settled(pin=False))
-        self._stable_since = (self._stable_since or now) if ready else None
+        steady = self._ready.update(ready, now)
         waited = now - self._created_at
-        if not (self._stable_since is not None and now - self._stable_since >= READY_STABLE_S
-                or waited >= READY_WAIT_S):
+        if not (steady or waited >= READY_WAIT_S):
             return
-        if self._stable_since is None:
+        if not steady:
             self.get_logger().warning(f'subscribing /clock although not every publisher '
                                       f'matched within {READY_WAIT_S:g} s: the bag may miss '
                                       'the first messages of a topic')

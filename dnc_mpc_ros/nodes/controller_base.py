@@ -65,7 +65,7 @@ from dnc_mpc_ros.ros_common.params import (
     one_of,
     parameter_type,
 )
-from dnc_mpc_ros.ros_common.sources import SourceGuard
+from dnc_mpc_ros.ros_common.sources import SourceGuard, Steady
 from dnc_mpc_ros.ros_common.safe_state import SafeStatePolicy
 from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearModelData,
                                                     VehicleController)
@@ -79,11 +79,6 @@ TIMINGS = ('lockstep', 'realtime')
 WAIT_LOG_PERIOD_S = 5.0      # wall s between "waiting for the linear model" lines
 EXIT_NO_MODEL = 3            # exit code when the linear model never came or was unusable
 PLANT_CHECK_S = 0.1          # wall s between checks for a lost plant
-#: wall s the graph must stay complete (:meth:`ControllerNodeBase.connected`) before the node
-#: pins its writers and activates: participants that already exist are discovered meanwhile,
-#: so a duplicate of a legitimate writer's name among them refuses the activation instead of
-#: the one discovered first being pinned
-ACTIVATE_SETTLE_S = 0.3
 
 
 
@@ -271,7 +266,7 @@ class ControllerNodeBase(LifecycleNode):
             self.trigger_configure()
             if self.ctrl is not None:   # activate once connected (see _try_activate)
                 self._configured_at = time.monotonic()
-                self._connected_since: float | None = None
+                self._connected = Steady()     # connected() for SETTLE_S: activate
                 self._activate_timer = self.create_timer(0.02, self._try_activate,
                                                          clock=self._wall)
 
@@ -326,12 +321,7 @@ class ControllerNodeBase(LifecycleNode):
         now = time.monotonic()
         waited = now - self._configured_at
         connected = self.connected()
-        if not connected:
-            self._connected_since = None
-        elif self._connected_since is None:
-            self._connected_since = now
-        settled = (self._connected_since is not None
-                   and now - self._connected_since >= ACTIVATE_SETTLE_S)
+        settled = self._connected.update(connected, now)
         if not settled and waited < self.activate_timeout:
             return
         self.guard.settled()     # pin every legitimate writer the graph lists alone

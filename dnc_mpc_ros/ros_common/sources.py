@@ -64,6 +64,31 @@ RECHECK_S = 0.5
 UNVERIFIED_RECHECK_S = 0.001
 #: a refused writer that left the graph stays reported this long after its last message (s)
 FOREIGN_MEMORY_S = 2.0
+#: wall s the graph must stay complete (:meth:`SourceGuard.settled` with ``pin=False``, and
+#: the node's own matching) before a node pins its writers and goes on (a controller
+#: activates, the recorder subscribes /clock): participants that already exist are discovered
+#: meanwhile, so a duplicate of a legitimate writer's name among them is seen as one instead of
+#: the endpoint discovered first being pinned
+SETTLE_S = 0.3
+
+
+class Steady:
+    """Whether a condition has held without a break for ``hold_s`` wall s (the settle of a
+    node's graph before it pins, :data:`SETTLE_S`)."""
+
+    def __init__(self, hold_s: float = SETTLE_S) -> None:
+        self.hold_s = hold_s
+        #: the monotonic time since which the condition has held, None while it does not
+        self.since: float | None = None
+
+    def update(self, ok: bool, now: float) -> bool:
+        """Note the condition (``ok``) at monotonic time ``now``; True once it has held for
+        ``hold_s`` (a False in between starts the wait again)."""
+        if not ok:
+            self.since = None
+        elif self.since is None:
+            self.since = now
+        return self.since is not None and now - self.since >= self.hold_s
 
 
 def qualified(name: str, namespace: str) -> str:
