@@ -39,8 +39,10 @@ class CommandSafety:
                  u_ss: Sequence[float]) -> None:
         self.wheels = tuple(wheels)
         self.policy = policy
-        self.split = self._mean(u_ss, 'u_ss')
-        self._u_ss = self.split
+        #: the equal split of the design's steady-state torques (until a valid sample)
+        self.design_split = self._mean(u_ss, 'u_ss')
+        #: the split the safe state ramps to now
+        self.split = self.design_split
         self.machine = SafeState(self.wheels, policy)
         self._last: np.ndarray | None = None
 
@@ -86,7 +88,7 @@ class CommandSafety:
         (the counts of entries and samples go on)."""
         old, self.machine = self.machine, SafeState(self.wheels, self.policy)
         self.machine.entries, self.machine.samples = old.entries, old.samples
-        self.split = self._u_ss
+        self.split = self.design_split
         self._last = None
 
     def status_values(self) -> dict:
