@@ -25,33 +25,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: the writer: waits for a subscription, then publishes argv[1] ticks at argv[2] per second
-WRITER = '''
-import sys, time
-import rclpy
-from builtin_interfaces.msg import Time
-from rosgraph_msgs.msg import Clock
-from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
-n, rate = int(sys.argv[1]), float(sys.argv[2])
-rclpy.init()
-node = rclpy.create_node('vehicle_sim', start_parameter_services=False)
-pub = node.create_publisher(Clock, '/clock', SAMPLE_QOS)
-while pub.get_subscription_count() < 1:
-    time.sleep(0.01)
-time.sleep(1.0)                      # the reader's graph names the writer
-start = time.monotonic()
-for k in range(n):
-    pause = start + k / rate - time.monotonic()
-    if pause > 0:
-        time.sleep(pause)
-    ns = k * 10_000_000
-    pub.publish(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)))
-pub.wait_for_all_acked()
-node.destroy_node()
-rclpy.shutdown()
-'''
-
-
 def measure(executor_name: str, kind: str, messages: int, rate: float,
             index: int) -> tuple[float, float | None]:
     """CPU us per message of one reader, fed by a writer process of its own, and (guarded)
@@ -83,8 +56,9 @@ def measure(executor_name: str, kind: str, messages: int, rate: float,
     executor = (EventsExecutor if executor_name == 'EventsExecutor'
                 else SingleThreadedExecutor)(context=ctx)
     executor.add_node(node)
-    writer = subprocess.Popen([sys.executable, '-c', WRITER, str(messages), str(rate)],
-                              cwd=ROOT)
+    writer = subprocess.Popen([sys.executable, str(ROOT / 'test' / 'bench_writer.py'),
+                               ifc.SIMULATOR_NODE, 'clock', str(messages), str(rate)],
+                              cwd=ROOT, stdout=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 30.0 + messages / rate
         while len(got) < messages:
