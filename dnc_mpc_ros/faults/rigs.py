@@ -97,9 +97,10 @@ def extra_params(**params) -> list[str]:
     return ros_args(params)[1:]
 
 
-def start_recorder(ctx: CaseContext, output: str = 'bag', **params):
-    """The real recorder as ``dnc-mpc run`` starts it, into ``output``, with ``params``."""
-    argv = run_commands(ctx, bag=output)['bag_recorder']
+def start_recorder(ctx: CaseContext, output: str = 'bag', mode: str = 'dnc', **params):
+    """The real recorder as ``dnc-mpc run`` starts it for ``mode`` (whose controllers are the
+    legitimate writers of the commands), into ``output``, with ``params``."""
+    argv = run_commands(ctx, mode=mode, bag=output)['bag_recorder']
     return ctx.start_argv('bag_recorder', argv + extra_params(**params))
 
 
@@ -154,7 +155,8 @@ def controller_rig(ctx: CaseContext, *, mode: str = 'dnc', params: dict | None =
     if before_start is not None:
         before_start(sim, probe)
     # a plain recorder: with wait_for_commands it would wait for all four command topics
-    rec = start_recorder(ctx, wait_for_commands=False) if record else None
+    rec = (start_recorder(ctx, mode='centralized' if centralized else 'dnc',
+                          wait_for_commands=False) if record else None)
     extra = extra_params(**(params or {}))
     if centralized:
         name, diag = ifc.CENTRALIZED_NODE, CENTRAL_DIAG

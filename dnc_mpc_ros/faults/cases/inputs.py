@@ -336,7 +336,7 @@ CASES: list[Case] = [
          _bad_inputs_body([_set(ifc.TOPIC_VELOCITY, '', NAN),
                            _set(ifc.TOPIC_YAW_RATE, '', INF),
                            _set(ifc.TOPIC_WHEEL_STATES, 'effort.2', 1e300)],
-                          centralized=True)),
+                          centralized=True), quick=True),
     Case('samples_duplicated_replayed', 'the same V twice; a second, different V for a '
          'pending stamp; whole sets replayed (the last, older ones)', 'the duplicate and the '
          'replays ignored and counted (duplicates, stale); the different V an integrity '
