@@ -32,6 +32,9 @@ NEW_RECORDING = 'recording without silent loss'
 NEW_CRASH_SAFE = 'crash-safe bags and dnc-mpc bag repair'
 #: the most a recorder SIGKILL may lose in real time, s of samples
 REALTIME_LOSS_S = 0.5
+#: lock-step commands that may time out around a recorder's SIGSTOP: two samples' four
+#: (the frozen reader's shared-memory lock, see _recorder_stop_body)
+FROZEN_LOCK_TIMEOUTS = 2 * len(ifc.WHEELS)
 
 
 def _repair(ctx, ev, bag) -> None:
@@ -161,12 +164,21 @@ def _recorder_stop_body(kind: str):
     """SIGSTOP of the recorder: 'lockstep' (paced: nothing may be lost), 'realtime' (3 s:
     whatever is lost must be reported), 'unpaced' (a lock-step run with paced_by '' and the
     recorder stopped until the run ended: more than the publishers keep, so a loss that must
-    be reported)."""
+    be reported).
+
+    A SIGSTOP that lands while the recorder's shared-memory listener holds its port's lock
+    makes each message sent to it wait 1 s for that lock (docs/reliability.md, "A frozen
+    process"), so the commands of the sample in flight and the next states may come late:
+    the simulator tolerates timeouts here; in the paced lock-step case they are checked to be
+    at most those two samples' (the others note them: a reader frozen for the rest of a run
+    delayed a command later on too)."""
     def body(ctx: CaseContext, ev: Evidence) -> None:
         realtime = kind == 'realtime'
         duration = {'lockstep': 20.0, 'realtime': 8.0, 'unpaced': 60.0}[kind]
-        rig = system_rig(ctx, duration=duration, realtime=realtime,
-                         sim_params={'paced_by': ''} if kind == 'unpaced' else None)
+        sim_params: dict = {'tolerate_timeouts': True}
+        if kind == 'unpaced':
+            sim_params['paced_by'] = ''
+        rig = system_rig(ctx, duration=duration, realtime=realtime, sim_params=sim_params)
         at = wait_sample(ctx, rig, 20)
         rig.rec.send(signal.SIGSTOP)
         if kind == 'unpaced':
@@ -184,6 +196,12 @@ def _recorder_stop_body(kind: str):
         else:
             ctx.sleep(3.0)       # time to take what the publishers still hold
         ev.check(code == 0, f'vehicle_sim ran to the end, exit {code}')
+        late = sum(rig.probe.value(SIM_DIAG, f'timeouts.{w}', 0.0) for w in ifc.WHEELS)
+        if kind != 'lockstep':
+            ev.note(f'{late:g} late commands (tolerated)')
+        else:
+            ev.check(late <= FROZEN_LOCK_TIMEOUTS, f'{late:g} commands timed out (at most '
+                     f'{FROZEN_LOCK_TIMEOUTS}: the two samples around the stop)')
         stop_others(ctx, rig)
         check_alive(ev, rig.rec)
         rcode = rig.rec.stop()
