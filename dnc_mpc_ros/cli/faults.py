@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 130
     print()
-    print(markdown_table(outcomes) if args.markdown else text_table(outcomes))
+    print(markdown_table(outcomes, out) if args.markdown else text_table(outcomes))
     failed = [o for o in outcomes if not o.passed]
     total = sum(o.seconds for o in outcomes)
     print(f'\n{len(outcomes) - len(failed)} of {len(outcomes)} cases passed in {total:.0f} s; '
@@ -111,8 +111,18 @@ def _result(o) -> str:
     return 'pass' if o.passed else 'FAIL'
 
 
-def markdown_table(outcomes) -> str:
+def markdown_table(outcomes, out: Path | None = None) -> str:
+    """The table as markdown, for docs/faults.md: the run's ``out`` directory written as
+    ``<out>`` and the repository's root left out of the paths in the observations, so that
+    no path of this machine gets into the docs."""
+    root = str(Path(__file__).resolve().parents[2]) + '/'
+    outs = sorted({str(out.resolve()), str(out.absolute())} if out is not None else (),
+                  key=len, reverse=True)
+
     def cell(text: str) -> str:
+        for o in outs:
+            text = text.replace(o, '<out>')
+        text = text.replace(root, '')
         return text.replace('|', '\\|').replace('\n', ' ')
     rows = ['| case | fault | expected | observed | result |', '|---|---|---|---|---|']
     rows += [f'| `{o.name}` | {cell(o.fault)} | {cell(o.expected)} | {cell(o.observed)} | '
