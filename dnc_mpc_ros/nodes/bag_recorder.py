@@ -316,10 +316,11 @@ class BagRecorderNode(Node):
             self._ready_timer.cancel()
             return
         now = time.monotonic()
-        # under a run (wait_for_commands) also every writer known by name, so that the pins
-        # made when /clock is subscribed are the legitimate writers', before sample 0
-        ready = self.connected() and (not self.wait_for_commands
-                                      or self.guard.settled(pin=False))
+        # also every writer there is known by name (run or not): the pins made when /clock
+        # is subscribed are then the legitimate writers', and a writer that sends its first
+        # samples once /clock is subscribed (a simulator waiting for this recorder) is not
+        # refused as not yet named by the graph (a discovery lag under load)
+        ready = self.connected() and self.guard.settled(pin=False)
         steady = self._ready.update(ready, now)
         waited = now - self._created_at
         if not (steady or waited >= READY_WAIT_S):
