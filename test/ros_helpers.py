@@ -336,3 +336,29 @@ def twist_msg(v: float):
     msg = TwistStamped()
     msg.twist.linear.x = float(v)
     return msg
+
+
+def prime_recorder(recorder: NodeProcess, node: Node, timeout: float = 60.0) -> int:
+    """Send ``vehicle/sideslip`` (a topic the caller does not check) from ``node`` until the
+    recorder process logs that writer pinned, and return how many were sent. Its graph then
+    names the node, and so every publisher the node made before this call: the recorder
+    refuses a writer its graph does not name yet, and under load the naming can come after a
+    burst sent at once after the DDS match."""
+    from geometry_msgs.msg import Vector3Stamped
+
+    from dnc_mpc_ros import interface as ifc
+    from dnc_mpc_ros.ros_common.messages import SAMPLE_QOS
+
+    pub = node.create_publisher(Vector3Stamped, ifc.TOPIC_SIDESLIP, SAMPLE_QOS)
+    line = f'/{ifc.TOPIC_SIDESLIP}: writer {node.get_fully_qualified_name()} pinned'
+    deadline, sent = time.monotonic() + timeout, 0
+    while line not in recorder.read_stderr() + recorder.read_stdout():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'{recorder.name} did not pin {node.get_name()} within '
+                               f'{timeout:g} s')
+        if recorder.poll() is not None:
+            raise RuntimeError(f'{recorder.name} exited: {recorder.read_stderr()[-2000:]}')
+        pub.publish(Vector3Stamped())
+        sent += 1
+        time.sleep(0.05)
+    return sent

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import itertools
 import os
 import random
 import re
@@ -41,7 +40,7 @@ from dnc_mpc_ros.recording.metadata import jazzy_typestore
 from dnc_mpc_ros.recording.scan import scan_mcap
 from dnc_mpc_ros.recording.bags import (BagBeingWrittenError, BagNeedsRepairError, BagWriter,
                                         open_bag, read_bag, summarize_bag)
-from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, wait_for_subscribers
+from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, prime_recorder, wait_for_subscribers
 
 WRITER = str(Path(__file__).with_name('bag_crash_writer.py'))
 RANDOM_KILLS = 20
@@ -243,11 +242,7 @@ def test_sqlite3_kill_mid_run(tmp_path: Path) -> None:
 
 
 def _recorded_velocities(bag_dir: Path) -> list[float]:
-    """The velocities recorded, without the leading sample-0 messages that primed the
-    recorder (any 0 after them is kept, and fails the test's sequence check)."""
-    recorded = [m.msg.twist.linear.x for m in read_bag(bag_dir)
-                if m.topic == '/vehicle/velocity']
-    return list(itertools.dropwhile(lambda v: v == 0.0, recorded))
+    return [m.msg.twist.linear.x for m in read_bag(bag_dir) if m.topic == '/vehicle/velocity']
 
 
 @pytest.mark.ros
@@ -282,19 +277,8 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
         probe = ros.node('probe')
         pubs = (probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10),
                 probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS))
+        prime_recorder(recorder, probe)      # its graph names the probe (a discovery lag)
         wait_for_subscribers(ros, pubs, timeout=60)
-        # the recorder refuses a writer its graph does not name yet (a discovery lag, longer
-        # under load): sample 0 is sent until both writers are pinned, so that the burst
-        # counted below is not lost before the kill this test is about
-        deadline = time.monotonic() + 60
-        pinned = [f'{topic}: writer /probe pinned' for topic in (ifc.TOPIC_CLOCK,
-                                                                  ifc.TOPIC_VELOCITY)]
-        while not all(line in recorder.read_stderr() + recorder.read_stdout()
-                      for line in pinned):
-            assert time.monotonic() < deadline, 'the recorder never pinned the probe'
-            assert recorder.poll() is None, recorder.read_stderr()
-            publish(pubs, 0)
-            time.sleep(0.05)
         for k in range(1, 21):
             publish(pubs, k)
         assert all(p.wait_for_all_acked(Duration(seconds=10)) for p in pubs)

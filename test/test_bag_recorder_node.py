@@ -25,7 +25,14 @@ from dnc_mpc_ros import interface as ifc
 from dnc_mpc_ros.nodes.bag_recorder import TOPIC_TYPES, BagRecorderNode
 from dnc_mpc_ros.ros_common.messages import LATCHED_QOS, SAMPLE_QOS, array_to_msg, plan_msg
 from dnc_mpc_ros.recording.bags import read_bag, summarize_bag
-from ros_helpers import NodeProcess, RosHarness, clock_msg, twist_msg, wait_for_subscribers
+from ros_helpers import (
+    NodeProcess,
+    RosHarness,
+    clock_msg,
+    prime_recorder,
+    twist_msg,
+    wait_for_subscribers,
+)
 
 pytestmark = pytest.mark.ros   # ROS nodes or processes: make test, not make check
 
@@ -199,6 +206,7 @@ def _record_five_samples(ros: RosHarness, recorder: NodeProcess, stop_signal: in
     probe = ros.node('probe')
     clock_pub = probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10)
     velocity_pub = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
+    prime_recorder(recorder, probe)                        # its graph names the probe
     wait_for_subscribers(ros, [clock_pub, velocity_pub])  # DDS discovery
     for k in range(1, N_SAMPLES + 1):
         clock_pub.publish(clock_msg(k * TS_NS))
@@ -333,6 +341,7 @@ def test_recorder_process_compares_counts_with_what_publishers_reported(
         clock_pub = probe.create_publisher(Clock, ifc.TOPIC_CLOCK, 10)
         velocity_pub = probe.create_publisher(TwistStamped, ifc.TOPIC_VELOCITY, SAMPLE_QOS)
         diag_pub = probe.create_publisher(DiagnosticArray, ifc.TOPIC_DIAGNOSTICS, SAMPLE_QOS)
+        prime_recorder(recorder, probe)                    # its graph names the probe
         wait_for_subscribers(ros, [clock_pub, velocity_pub, diag_pub])
         diag_pub.publish(_counts_status('probe', {fq(ifc.TOPIC_VELOCITY): 0,
                                                   ifc.TOPIC_DIAGNOSTICS: 1}))
