@@ -17,13 +17,12 @@ import time
 from collections.abc import Callable
 
 import rclpy
-from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
 from dnc_mpc_ros import interface as ifc
-from dnc_mpc_ros.ros_common.messages import PUBLISH_QOS, SAMPLE_QOS
+from dnc_mpc_ros.ros_common.messages import PUBLISH_QOS, SAMPLE_QOS, time_msg
 
 #: the topic of the ``stamp`` messages
 FLOOD_TOPIC = '/flood/x'
@@ -32,8 +31,7 @@ NAMED_WAIT_S = 1.0
 
 
 def _clock(k: int) -> Clock:
-    ns = k * 10_000_000
-    return Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9))
+    return Clock(clock=time_msg(k * 10_000_000))
 
 
 def kinds(name: str) -> dict[str, tuple[type, str, object, Callable[[int], object]]]:

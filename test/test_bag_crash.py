@@ -40,7 +40,15 @@ from dnc_mpc_ros.recording.metadata import jazzy_typestore
 from dnc_mpc_ros.recording.scan import scan_mcap
 from dnc_mpc_ros.recording.bags import (BagBeingWrittenError, BagNeedsRepairError, BagWriter,
                                         open_bag, read_bag, summarize_bag)
-from ros_helpers import REPO_ROOT, NodeProcess, RosHarness, prime_recorder, wait_for_subscribers
+from ros_helpers import (
+    REPO_ROOT,
+    NodeProcess,
+    RosHarness,
+    clock_msg,
+    prime_recorder,
+    twist_msg,
+    wait_for_subscribers,
+)
 
 WRITER = str(Path(__file__).with_name('bag_crash_writer.py'))
 RANDOM_KILLS = 20
@@ -250,7 +258,6 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
     """The real bag_recorder, SIGKILLed while samples come in: its bag opens as it is (or, if
     the kill tore the checkpoint being written, after the repair) and
     holds every sample the recorder had checkpointed (it is read while the recorder runs)."""
-    from builtin_interfaces.msg import Time
     from geometry_msgs.msg import TwistStamped
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
@@ -267,10 +274,8 @@ def test_recorder_node_killed_during_a_run(tmp_path: Path) -> None:
 
     def publish(pubs, k: int) -> None:
         clock, velocity = pubs
-        clock.publish(Clock(clock=Time(sec=k * ts_ns // 10**9, nanosec=k * ts_ns % 10**9)))
-        msg = TwistStamped()
-        msg.twist.linear.x = float(k)
-        velocity.publish(msg)
+        clock.publish(clock_msg(k * ts_ns))
+        velocity.publish(twist_msg(float(k)))
 
     with RosHarness() as ros, recorder:
         recorder.wait_for_output(f'recording {len(TOPIC_TYPES)} topics', timeout=60)
