@@ -25,7 +25,7 @@
                                      # realizations of (A_d, b_j, C_i)
     # how the measured deviation becomes each node's xbar_j:
     # 'value_optimal' | 'equal' | 'kalman'
-    attribution: 'value_optimal'
+    attribution: 'value_optimal'     # the one-point design's; scheduled: envelope.yaml's
     kalman_process_noise: 1.0e-2     # Kalman filter (attribution 'kalman'): Qn = q I
     kalman_measurement_noise: 1.0e-4 # Rn = r I on y_i
     # physical ranges of the inputs; a message outside them is rejected like NaN (the node

@@ -13,3 +13,8 @@ steering_scale_deg: 1.0         # deg
 # certified point regulating to a refused neighbour's steady state (whose torques differ by at
 # most the margin) still plans within the limit
 torque_margin: 30.0             # N m
+# how the scheduled controllers attribute the measured deviation to the four wheel nodes
+# (value_optimal, equal or kalman; the controller parameter `attribution` is the one-point
+# design's): equal, as with value_optimal the D&C controllers without enough iterations let
+# the car spin in the sine with dwell from 5.5 A (docs/envelope.md)
+attribution: equal

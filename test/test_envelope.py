@@ -44,6 +44,7 @@ def test_the_shipped_grid_covers_5_to_30_m_s_and_the_manoeuvres_steering():
     ('speeds: [5]\nsteering_deg: [0]\nspeed_scale: 0\n', 'speed_scale'),
     ('speeds: [5]\nsteering_deg: [0]\nsteering_scale_deg: -1\n', 'steering_scale_deg'),
     ('speeds: [5]\nsteering_deg: [0]\nspeeds_typo: [1]\n', 'speeds_typo'),
+    ('speeds: [5]\nsteering_deg: [0]\nattribution: optimal\n', 'attribution'),
 ])
 def test_a_bad_grid_file_is_refused_naming_the_field(tmp_path, text, field):
     path = tmp_path / 'envelope.yaml'
@@ -83,6 +84,54 @@ def test_the_rule_is_the_nearest_certified_point_and_says_when_it_substitutes():
         assert (pick.index, pick.wanted) == (index, wanted)
         assert certified[pick.index]
         assert pick.substituted == (not certified[wanted])
+
+
+def brute_force_substitute(V, delta, certified, steady, s_v, s_d, speed, d):
+    """The rule with the points' steady states, with loops: a wanted point without one is
+    replaced by the nearest certified point of its speed steered to its side, if any."""
+    dist = [math.hypot((V[i] - speed) / s_v, (delta[i] - d) / s_d) for i in range(len(V))]
+    wanted = min(range(len(V)), key=lambda i: (dist[i], i))
+    pool = [i for i in range(len(V)) if certified[i]]
+    if not certified[wanted] and not steady[wanted]:
+        row = [i for i in pool if V[i] == V[wanted]
+               and (delta[i] > 0) == (delta[wanted] > 0) and (delta[i] < 0) == (delta[wanted] < 0)]
+        pool = row or pool
+    return min(pool, key=lambda i: (dist[i], i)), wanted
+
+
+def test_beyond_the_tyres_limit_the_substitute_is_the_nearest_certified_point_of_that_speed():
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n = int(rng.integers(2, 30))
+        V = rng.choice([10.0, 15.0, 20.0, 25.0], n)
+        delta = np.radians(rng.choice([-4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0], n))
+        certified = rng.random(n) < 0.5
+        certified[rng.integers(n)] = True
+        steady = certified | (rng.random(n) < 0.3)
+        u_ss = np.where(steady[:, None], rng.uniform(0, 60, (n, 4)), np.nan)
+        s_v, s_d = float(rng.uniform(1, 6)), math.radians(float(rng.uniform(0.5, 2)))
+        sched = Schedule(V, delta, certified, s_v, s_d, u_ss=u_ss, torque_margin=30.0)
+        speed, d = float(rng.uniform(8, 27)), math.radians(float(rng.uniform(-5, 5)))
+        pick = sched.pick(speed, d)
+        assert (pick.index, pick.wanted) == brute_force_substitute(
+            V, delta, certified, steady, s_v, s_d, speed, d)
+        if pick.substituted and not steady[pick.wanted]:
+            assert pick.target == pick.index
+
+
+def test_the_sine_with_dwell_beyond_the_limit_regulates_to_the_limit_corner_of_its_speed():
+    # the shipped grid's neighbourhood of 80 km/h, 4.1 deg right: 20 m/s has no steady state
+    # at 4 deg; its limit corner (20, 2) substitutes, not the tighter corner at 15 m/s
+    V = [15.0, 15.0, 20.0, 20.0]
+    delta = np.radians([-4.0, -2.0, -4.0, -2.0])
+    u_ss = [[25.0] * 4, [5.6] * 4, [math.nan] * 4, [19.0] * 4]
+    sched = Schedule(V, delta, [True, True, False, True], 5.0, math.radians(1.0), u_ss=u_ss,
+                     torque_margin=30.0)
+    pick = sched.pick(22.22, math.radians(-4.1))
+    assert (pick.wanted, pick.index, pick.target) == (2, 3, 3)
+    # without the steady states the rule cannot tell: the nearest certified point anywhere
+    blind = Schedule(V, delta, [True, True, False, True], 5.0, math.radians(1.0))
+    assert blind.pick(22.22, math.radians(-4.1)).index == 0
 
 
 def test_equal_distances_go_to_the_lower_index_on_every_copy_of_the_rule():
@@ -192,6 +241,8 @@ def _flip_b(data):
     (lambda d: d['config'].update(horizon=9), 'horizon'),
     (lambda d: d['vehicle'].update(mass=d['vehicle']['mass'] + 1.0), 'mass'),
     (lambda d: d['spec'].update(sample_time=0.05), 'Ts'),
+    (lambda d: d['spec'].update(attribution='best'), 'attribution'),
+    (lambda d: d['spec'].pop('attribution'), 'attribution'),
     (lambda d: d['points'][0].update(V=12.0), 'not the grid'),
     (lambda d: d['points'][0].update(status='sure'), 'status'),
     (lambda d: d['points'][0].pop('lm'), 'without its linear model'),

@@ -51,7 +51,7 @@ class CentralizedControllerNode(ControllerNodeBase):
         if self.envelope is not None:
             self.core = ScheduledCentralizedCore(self.envelope.controllers, self.schedule,
                                                  self.initial_point,
-                                                 attribution=self.config.attribution,
+                                                 attribution=self.envelope.spec.attribution,
                                                  targets=envelope_targets(self.envelope),
                                                  config=self.config)
         else:

@@ -442,7 +442,8 @@ class ControllerNodeBase(LifecycleNode):
         if self.envelope is not None:
             c = self.envelope.counts()
             return (f'envelope {self.envelope.path.name}: {c["certified"]} certified points '
-                    f'of {len(self.envelope.points)}')
+                    f'of {len(self.envelope.points)}, attribution '
+                    f'{self.envelope.spec.attribution}')
         return f'design: {ctrl.design.terminal.method}'
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -166,7 +166,8 @@ class WheelControllerNode(ControllerNodeBase):
         if self.envelope is not None:
             self.core = ScheduledWheelCore(self.envelope.controllers, self.schedule,
                                            self.initial_point, self.wheel, self.mode,
-                                           self.iterations, attribution=self.config.attribution,
+                                           self.iterations,
+                                           attribution=self.envelope.spec.attribution,
                                            targets=envelope_targets(self.envelope),
                                            config=self.config)
         else:

@@ -71,8 +71,9 @@ class _EqualTorqueCore:
 
 def make_cores(mode: Mode | str, iterations: int, ctrl=None, envelope=None, config=None):
     """The cores of ``mode``: four wheel cores or one centralized core, on the one-point
-    controller ``ctrl`` or scheduled over ``envelope`` (clipping at ``config``'s limit); the
-    baseline's speed controller for ``equal_torque``."""
+    controller ``ctrl`` or scheduled over ``envelope`` (clipping at ``config``'s limit, with
+    the envelope's attribution, as the nodes schedule); the baseline's speed controller for
+    ``equal_torque``."""
     mode = Mode.parse(mode)
     if mode is Mode.EQUAL_TORQUE:
         return [_EqualTorqueCore(float(config.torque_limit), float(ctrl.lm.Ts))]
@@ -82,9 +83,11 @@ def make_cores(mode: Mode | str, iterations: int, ctrl=None, envelope=None, conf
         targets = envelope_targets(envelope)
         if mode is Mode.CENTRALIZED:
             return [ScheduledCentralizedCore(envelope.controllers, sched, start,
+                                             attribution=envelope.spec.attribution,
                                              targets=targets, config=config)]
         return [ScheduledWheelCore(envelope.controllers, sched, start, w, mode, iterations,
-                                   targets=targets, config=config) for w in WHEELS]
+                                   attribution=envelope.spec.attribution, targets=targets,
+                                   config=config) for w in WHEELS]
     if mode is Mode.CENTRALIZED:
         return [CentralizedControllerCore(ctrl)]
     return [WheelControllerCore(ctrl, w, mode, iterations) for w in WHEELS]

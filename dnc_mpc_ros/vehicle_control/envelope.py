@@ -41,8 +41,8 @@ import yaml
 from dnc_mpc_ros.core.design_cache import default_cache_dir
 from dnc_mpc_ros.errors import ConfigError, DesignError, DncMpcError
 from dnc_mpc_ros.paths import config_file
-from dnc_mpc_ros.vehicle_control.controller import (ControllerConfig, LinearModelData,
-                                                    VehicleController)
+from dnc_mpc_ros.vehicle_control.controller import (ATTRIBUTIONS, ControllerConfig,
+                                                    LinearModelData, VehicleController)
 
 ENVELOPE_CONFIG_NAME = 'envelope.yaml'
 #: the point statuses, in the order the table and the figure list them
@@ -71,6 +71,11 @@ class EnvelopeSpec:
             that a design regulating to a neighbour's steady state (a substitute) still
             plans within the limit.
         sample_time: Ts of the points' linear models, s.
+        attribution: how the scheduled controllers attribute the measured deviation to the
+            nodes (one of ``ATTRIBUTIONS``; the controller parameter ``attribution`` is the
+            one-point design's). Default ``equal``: with ``value_optimal`` the D&C
+            controllers without enough iterations let the car spin in the sine with dwell
+            from 5.5 A (docs/envelope.md).
     """
 
     speeds: tuple[float, ...]
@@ -79,6 +84,7 @@ class EnvelopeSpec:
     steering_scale_deg: float = 1.0
     torque_margin: float = 30.0
     sample_time: float = 0.1
+    attribution: str = 'equal'
 
     def design_config(self, cfg: ControllerConfig) -> ControllerConfig:
         """The configuration every point is designed with (:func:`design_config`)."""
@@ -103,6 +109,9 @@ class EnvelopeSpec:
         v = self.torque_margin
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             bad('torque_margin', f'must be >= 0 N m, got {v!r}')
+        if self.attribution not in ATTRIBUTIONS:
+            bad('attribution', f'must be one of {", ".join(ATTRIBUTIONS)}, got '
+                               f'{self.attribution!r}')
 
     @property
     def grid(self) -> list[tuple[float, float]]:
@@ -112,7 +121,8 @@ class EnvelopeSpec:
     def to_dict(self) -> dict:
         return {'speeds': list(self.speeds), 'steering_deg': list(self.steering_deg),
                 'speed_scale': self.speed_scale, 'steering_scale_deg': self.steering_scale_deg,
-                'torque_margin': self.torque_margin, 'sample_time': self.sample_time}
+                'torque_margin': self.torque_margin, 'sample_time': self.sample_time,
+                'attribution': self.attribution}
 
 
 def load_envelope_spec(path: str | Path | None = None, sample_time: float = 0.1,
@@ -141,7 +151,8 @@ def load_envelope_spec(path: str | Path | None = None, sample_time: float = 0.1,
                         speed_scale=data.get('speed_scale', 5.0),
                         steering_scale_deg=data.get('steering_scale_deg', 1.0),
                         torque_margin=data.get('torque_margin', 30.0),
-                        sample_time=float(sample_time))
+                        sample_time=float(sample_time),
+                        attribution=data.get('attribution', 'equal'))
     spec.validate(path.name)
     return spec
 
@@ -325,7 +336,8 @@ def load_envelope(path: str | Path, cfg: ControllerConfig, sample_time: float,
                                    speed_scale=float(data['spec']['speed_scale']),
                                    steering_scale_deg=float(data['spec']['steering_scale_deg']),
                                    torque_margin=float(data['spec']['torque_margin']),
-                                   sample_time=float(data['spec']['sample_time']))
+                                   sample_time=float(data['spec']['sample_time']),
+                                   attribution=str(data['spec']['attribution']))
         stored_spec.validate(where)
         points = [EnvelopePoint.from_dict(p) for p in data['points']]
         config, stored_vehicle = dict(data['config']), dict(data['vehicle'])

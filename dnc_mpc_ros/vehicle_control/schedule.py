@@ -8,6 +8,16 @@ in the distance ``sqrt(((V - V_g) / speed_scale)^2 + ((delta - delta_g) / steeri
 the design used is the nearest *certified* point's (the same when the wanted one is
 certified; otherwise :attr:`Pick.substituted` says so). Ties go to the lower index.
 
+A wanted point without a steady state lies beyond the tyres' limit at its speed: the driver
+asks for more cornering than the car has there. Its substitute is then the nearest certified
+point *at the wanted point's speed, steered to the same side* (the grid's limit of cornering at
+that speed), not the nearest anywhere: the nearest anywhere is a tighter corner at a lower
+speed, whose steady state asks the car for a yaw rate beyond the tyres' limit at the speed it
+drives (in the sine with dwell at 80 km/h, the 15 m/s, 4 deg point: 0.44 rad/s, 9.7 m/s^2
+at 22 m/s), and the car spins. A vehicle controller saturates its yaw-rate reference at the
+limit in the same way. Without such a point (or without the points' steady states,
+``u_ss=None``) the nearest certified point anywhere substitutes.
+
 The *target*, the steady state the sample regulates to, is the design's own, except when
 the design substitutes for a wanted point that has a steady state (its design was refused):
 then the target is the wanted point's steady state, provided the two steady-state torques
@@ -94,6 +104,8 @@ class Schedule:
         if not (math.isfinite(torque_margin) and torque_margin >= 0):
             raise ModelError('torque_margin', f'must be >= 0, got {torque_margin!r}')
         self.torque_margin = float(torque_margin)
+        #: which points have a steady state (None: not known, ``u_ss`` not given)
+        self.steady = None if u_ss is None else np.all(np.isfinite(self.u_ss), axis=1)
 
     @classmethod
     def of(cls, envelope) -> 'Schedule':
@@ -120,13 +132,24 @@ class Schedule:
             raise ModelError('schedule: delta', f'must be finite, got {delta!r}')
         d = self.distances(float(V), float(delta))
         wanted = int(np.argmin(d))          # argmin: the first of equal minima
-        index = wanted if self.certified[wanted] else int(self._usable[np.argmin(
-            d[self._usable])])
+        index = wanted if self.certified[wanted] else self.substitute(wanted, d)
         target = index
         if index != wanted and np.all(np.isfinite(self.u_ss[wanted])) and np.all(
                 np.abs(self.u_ss[wanted] - self.u_ss[index]) <= self.torque_margin):
             target = wanted
         return Pick(index=index, wanted=wanted, target=target)
+
+
+    def substitute(self, wanted: int, d: np.ndarray) -> int:
+        """The certified point that replaces the uncertified ``wanted`` one, ``d`` the
+        points' distances from the sample (see the module docstring)."""
+        usable = self._usable
+        if self.steady is not None and not self.steady[wanted]:
+            row = usable[(self.V[usable] == self.V[wanted])
+                         & (np.sign(self.delta[usable]) == np.sign(self.delta[wanted]))]
+            if row.size:
+                usable = row
+        return int(usable[np.argmin(d[usable])])
 
 
 def carry_plan(U_abs: np.ndarray, u_ss_new, lower_new, upper_new) -> np.ndarray:
