@@ -55,7 +55,7 @@ bench: $(STAMP)
 MUTATE_TESTS := test/test_core.py test/test_chordal.py test/test_block_radius.py \
 	test/test_design_fallback.py test/test_invariant_scale.py test/test_qp_backends.py \
 	test/test_validation.py test/test_vehicle_model.py test/test_vehicle_controller.py \
-	test/test_errors.py $(wildcard test/test_definitions*.py)
+	test/test_errors.py test/test_envelope.py $(wildcard test/test_definitions*.py)
 MUTATE_OUT    ?= runs/mutation
 MUTATE_JOBS   ?= 2
 MUTATE_BUDGET ?= 90
