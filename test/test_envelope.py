@@ -86,9 +86,11 @@ def test_the_rule_is_the_nearest_certified_point_and_says_when_it_substitutes():
         assert pick.substituted == (not certified[wanted])
 
 
-def brute_force_substitute(V, delta, certified, steady, s_v, s_d, speed, d):
+def brute_force_substitute(V, delta, certified, steady, u_ss, margin, s_v, s_d, speed, d):
     """The rule with the points' steady states, with loops: a wanted point without one is
-    replaced by the nearest certified point of its speed steered to its side, if any."""
+    replaced by the nearest certified point of its speed steered to its side, if any; a
+    substitute regulates to the wanted point's steady state when it has one within the
+    torque margin. Returns (index, wanted, target)."""
     dist = [math.hypot((V[i] - speed) / s_v, (delta[i] - d) / s_d) for i in range(len(V))]
     wanted = min(range(len(V)), key=lambda i: (dist[i], i))
     pool = [i for i in range(len(V)) if certified[i]]
@@ -96,7 +98,12 @@ def brute_force_substitute(V, delta, certified, steady, s_v, s_d, speed, d):
         row = [i for i in pool if V[i] == V[wanted]
                and (delta[i] > 0) == (delta[wanted] > 0) and (delta[i] < 0) == (delta[wanted] < 0)]
         pool = row or pool
-    return min(pool, key=lambda i: (dist[i], i)), wanted
+    index = min(pool, key=lambda i: (dist[i], i))
+    target = index
+    if index != wanted and steady[wanted] and all(
+            abs(u_ss[wanted][j] - u_ss[index][j]) <= margin for j in range(4)):
+        target = wanted
+    return index, wanted, target
 
 
 def test_beyond_the_tyres_limit_the_substitute_is_the_nearest_certified_point_of_that_speed():
@@ -108,15 +115,14 @@ def test_beyond_the_tyres_limit_the_substitute_is_the_nearest_certified_point_of
         certified = rng.random(n) < 0.5
         certified[rng.integers(n)] = True
         steady = certified | (rng.random(n) < 0.3)
-        u_ss = np.where(steady[:, None], rng.uniform(0, 60, (n, 4)), np.nan)
+        # torques on a 10 N m grid: some differences sit exactly at the margin
+        u_ss = np.where(steady[:, None], 10.0 * rng.integers(0, 7, (n, 4)), np.nan)
         s_v, s_d = float(rng.uniform(1, 6)), math.radians(float(rng.uniform(0.5, 2)))
         sched = Schedule(V, delta, certified, s_v, s_d, u_ss=u_ss, torque_margin=30.0)
         speed, d = float(rng.uniform(8, 27)), math.radians(float(rng.uniform(-5, 5)))
         pick = sched.pick(speed, d)
-        assert (pick.index, pick.wanted) == brute_force_substitute(
-            V, delta, certified, steady, s_v, s_d, speed, d)
-        if pick.substituted and not steady[pick.wanted]:
-            assert pick.target == pick.index
+        assert (pick.index, pick.wanted, pick.target) == brute_force_substitute(
+            V, delta, certified, steady, u_ss, 30.0, s_v, s_d, speed, d)
 
 
 def test_the_sine_with_dwell_beyond_the_limit_regulates_to_the_limit_corner_of_its_speed():
@@ -132,6 +138,22 @@ def test_the_sine_with_dwell_beyond_the_limit_regulates_to_the_limit_corner_of_i
     # without the steady states the rule cannot tell: the nearest certified point anywhere
     blind = Schedule(V, delta, [True, True, False, True], 5.0, math.radians(1.0))
     assert blind.pick(22.22, math.radians(-4.1)).index == 0
+    # a refused point with a steady state but no stored model (its worker failed) is no
+    # point beyond the limit: the nearest certified point anywhere
+    told = Schedule(V, delta, [True, True, False, True], 5.0, math.radians(1.0), u_ss=u_ss,
+                    steady=[True, True, True, True])
+    assert told.pick(22.22, math.radians(-4.1)).index == 0
+    with pytest.raises(ModelError, match='steady'):
+        Schedule(V, delta, [True] * 4, 5.0, 0.1, steady=[True])
+
+
+def test_a_schedule_from_an_envelope_takes_the_steady_states_from_the_statuses():
+    from dnc_mpc_ros.vehicle_control.envelope import REFUSED
+    pts = [EnvelopePoint(V=20.0, delta=math.radians(a), status=st)
+           for a, st in ((2.0, CERTIFIED), (4.0, REFUSED), (6.0, NO_STEADY_STATE))]
+    env = Envelope(spec=EnvelopeSpec(speeds=(20.0,), steering_deg=(2.0, 4.0, 6.0)),
+                   points=pts, config={}, vehicle={})
+    assert Schedule.of(env).steady.tolist() == [True, True, False]
 
 
 def test_equal_distances_go_to_the_lower_index_on_every_copy_of_the_rule():
@@ -156,6 +178,28 @@ def test_the_rule_refuses_inputs_it_cannot_place(V_ref, delta, V_meas, field):
     sched = Schedule([10.0], [0.0], [True], 5.0, 0.1)
     with pytest.raises(ModelError, match=field):
         sched.pick(V_ref, delta, V_meas)
+
+
+def test_a_small_positive_speed_request_schedules():
+    sched = Schedule([0.5, 20.0], [0.0, 0.0], [True, True], 5.0, math.radians(1))
+    assert sched.pick(0.5, 0.0, V_measured=19.0).index == 0
+    assert sched.pick(math.nan, 0.0, V_measured=0.5).index == 0
+
+
+@pytest.mark.parametrize('kwargs, field', [
+    ({'V': [[10.0]], 'delta': [[0.0]], 'certified': [[True]]}, 'one entry per point'),
+    ({'delta': [0.0, 0.0]}, 'one entry per point'),
+    ({'speed_scale': 0.0}, 'speed_scale'), ({'speed_scale': math.inf}, 'speed_scale'),
+    ({'steering_scale': 0.0}, 'steering_scale'),
+    ({'steering_scale': math.nan}, 'steering_scale'),
+    ({'torque_margin': -1.0}, 'torque_margin'), ({'torque_margin': math.inf}, 'torque_margin'),
+])
+def test_a_schedule_refuses_bad_arguments_naming_them(kwargs, field):
+    args = {'V': [10.0], 'delta': [0.0], 'certified': [True], 'speed_scale': 5.0,
+            'steering_scale': 0.1, **kwargs}
+    with pytest.raises(ModelError, match=field) as exc:
+        Schedule(**args)
+    assert field.split()[0] in str(exc.value)
 
 
 def test_a_schedule_without_a_certified_point_is_refused():
@@ -269,6 +313,27 @@ def test_an_envelope_whose_stored_design_was_altered_is_refused(stored, tmp_path
     design.write_text(json.dumps(data))
     with pytest.raises(EnvelopeError, match='no stored design that re-certifies'):
         load_envelope(bad, ctrl.config, ctrl.lm.Ts)
+
+
+def test_the_envelope_attribution_is_stored_keyed_and_the_node_parameter_is_not(stored,
+                                                                               tmp_path):
+    import dataclasses
+
+    from dnc_mpc_ros.vehicle_control.envelope import envelope_path
+    path, ctrl = stored
+    bad = _tampered(path, tmp_path, lambda d: d['spec'].update(attribution='kalman'))
+    assert load_envelope(bad, ctrl.config, ctrl.lm.Ts).spec.attribution == 'kalman'
+    # the node's own attribution is the one-point design's: it neither refuses the
+    # envelope nor changes its key
+    kalman = dataclasses.replace(ctrl.config, attribution='kalman')
+    assert load_envelope(path, kalman, ctrl.lm.Ts).spec.attribution == 'equal'
+    spec = EnvelopeSpec(speeds=(10.0,), steering_deg=(1.0,))
+    assert envelope_path(spec, ctrl.config, {}) == envelope_path(spec, kalman, {})
+    other = dataclasses.replace(spec, attribution='kalman')
+    assert envelope_path(spec, ctrl.config, {}) != envelope_path(other, ctrl.config, {})
+    with pytest.raises(EnvelopeError, match='attribution'):
+        load_envelope(bad, ctrl.config, ctrl.lm.Ts, spec=dataclasses.replace(
+            load_envelope(path, ctrl.config, ctrl.lm.Ts).spec))
 
 
 def test_loading_for_another_controller_configuration_names_the_field(stored):

@@ -1,8 +1,9 @@
 """The scheduled controller beyond the tyres' limit, on an envelope designed in the suite
 (15 and 20 m/s, -4 to 4 deg: the 20 m/s points at 4 deg have no steady state, straight
-ahead is refused by assumption A1): the FMVSS 126 sine with dwell at its largest amplitude
-passed by every D&C variant and the baselines, on the nonlinear plant (the simulator's core),
-with the envelope's attribution on every node."""
+ahead is refused by assumption A1; designing it takes about a minute): the FMVSS 126 sine
+with dwell at its largest amplitude passed by every D&C variant and the centralized
+baseline, on the nonlinear plant (the simulator's core), with the envelope's attribution on
+every node."""
 import math
 
 import pytest

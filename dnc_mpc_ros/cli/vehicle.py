@@ -129,7 +129,9 @@ def _driven(args: argparse.Namespace) -> int:
                 rec = run_driven(sim, cores, mode, Mode(mode).label(it))
                 row = driven_criteria(rec, scenario, model, cfg)
                 row.update({'strategy': rec.label, 'schedule': schedule,
-                            'amplitude_factor': k})
+                            'amplitude_factor': k, 'attribution': (
+                                None if mode is Mode.EQUAL_TORQUE else env.spec.attribution
+                                if schedule == 'envelope' else cfg.attribution)})
                 rows.append(row)
                 _print_driven_row(row)
     tmp.cleanup()

@@ -90,8 +90,9 @@ class ControllerNodeBase(LifecycleNode):
         node_name: the ROS node name.
         controller: an already designed controller (tests). It is used once the linear model
             arrives if that model equals ``controller.lm``; otherwise the node designs (or
-            loads the stored design) itself. The attribution is always this node's
-            ``attribution`` parameter: it does not change the design.
+            loads the stored design) itself. The attribution is this node's ``attribution``
+            parameter (scheduled over an envelope: the envelope's); it does not change the
+            design.
         **kwargs: passed to ``LifecycleNode`` (``context``, ``parameter_overrides``, ...).
     """
 

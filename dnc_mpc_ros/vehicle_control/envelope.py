@@ -49,7 +49,7 @@ ENVELOPE_CONFIG_NAME = 'envelope.yaml'
 CERTIFIED, REFUSED, NO_STEADY_STATE = 'certified', 'refused', 'no_steady_state'
 STATUSES = (CERTIFIED, REFUSED, NO_STEADY_STATE)
 #: the manifest's format (a stored manifest of another format is refused)
-FORMAT = 1
+FORMAT = 2
 
 
 def design_config(cfg: ControllerConfig, torque_margin: float) -> ControllerConfig:
@@ -234,9 +234,11 @@ def fingerprint(value) -> str:
 
 
 def config_record(cfg: ControllerConfig) -> dict:
-    """The controller parameters as stored in the manifest (every field)."""
+    """The controller parameters as stored in the manifest: every field but
+    ``attribution``, which is the one-point design's (the scheduled controllers use
+    :attr:`EnvelopeSpec.attribution`) and no part of a design."""
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in
-            dataclasses.asdict(cfg).items()}
+            dataclasses.asdict(cfg).items() if k != 'attribution'}
 
 
 def vehicle_record(params) -> dict:

@@ -15,8 +15,8 @@ that speed), not the nearest anywhere: the nearest anywhere is a tighter corner 
 speed, whose steady state asks the car for a yaw rate beyond the tyres' limit at the speed it
 drives (in the sine with dwell at 80 km/h, the 15 m/s, 4 deg point: 0.44 rad/s, 9.7 m/s^2
 at 22 m/s), and the car spins. A vehicle controller saturates its yaw-rate reference at the
-limit in the same way. Without such a point (or without the points' steady states,
-``u_ss=None``) the nearest certified point anywhere substitutes.
+limit in the same way. Without such a point (or when it is not known which points have a
+steady state) the nearest certified point anywhere substitutes.
 
 The *target*, the steady state the sample regulates to, is the design's own, except when
 the design substitutes for a wanted point that has a steady state (its design was refused):
@@ -43,6 +43,7 @@ from typing import Sequence
 import numpy as np
 
 from dnc_mpc_ros.errors import ModelError
+from dnc_mpc_ros.vehicle_control.envelope import NO_STEADY_STATE
 
 
 @dataclass(frozen=True)
@@ -78,14 +79,16 @@ class Schedule:
         V: the points' speeds, m/s; delta: their angles, rad (one entry per point).
         certified: which points have a certified design (at least one).
         speed_scale: m/s; steering_scale: rad (the distance's units).
-        u_ss: the points' steady-state torques (rows of NaN without a steady state; None:
+        u_ss: the points' steady-state torques (rows of NaN where none is known; None:
             no point but the certified ones has a steady state to regulate to).
         torque_margin: N m, see the module docstring.
+        steady: which points have a steady state below the tyres' limit (default: the
+            rows of ``u_ss`` that are finite; neither given: not known).
     """
 
     def __init__(self, V: Sequence[float], delta: Sequence[float], certified: Sequence[bool],
                  speed_scale: float, steering_scale: float, u_ss=None,
-                 torque_margin: float = 0.0):
+                 torque_margin: float = 0.0, steady: Sequence[bool] | None = None):
         self.V = np.asarray(V, dtype=float)
         self.delta = np.asarray(delta, dtype=float)
         self.certified = np.asarray(certified, dtype=bool)
@@ -104,17 +107,23 @@ class Schedule:
         if not (math.isfinite(torque_margin) and torque_margin >= 0):
             raise ModelError('torque_margin', f'must be >= 0, got {torque_margin!r}')
         self.torque_margin = float(torque_margin)
-        #: which points have a steady state (None: not known, ``u_ss`` not given)
-        self.steady = None if u_ss is None else np.all(np.isfinite(self.u_ss), axis=1)
+        #: which points have a steady state (None: not known)
+        self.steady = (np.asarray(steady, dtype=bool) if steady is not None
+                       else None if u_ss is None else np.all(np.isfinite(self.u_ss), axis=1))
+        if self.steady is not None and self.steady.shape != self.V.shape:
+            raise ModelError('schedule', 'steady needs one entry per point')
 
     @classmethod
     def of(cls, envelope) -> 'Schedule':
         """The rule of an :class:`~dnc_mpc_ros.vehicle_control.envelope.Envelope`."""
         pts = envelope.points
         u_ss = [p.lm.u_ss if p.lm is not None else np.full(4, np.nan) for p in pts]
+        # a refused point may have no stored model (its worker failed): its status says
+        # whether it has a steady state
         return cls([p.V for p in pts], [p.delta for p in pts], [p.certified for p in pts],
                    envelope.spec.speed_scale, math.radians(envelope.spec.steering_scale_deg),
-                   u_ss=u_ss, torque_margin=envelope.spec.torque_margin)
+                   u_ss=u_ss, torque_margin=envelope.spec.torque_margin,
+                   steady=[p.status != NO_STEADY_STATE for p in pts])
 
     def distances(self, V: float, delta: float) -> np.ndarray:
         """Every point's distance from ``(V, delta)``."""
@@ -138,7 +147,6 @@ class Schedule:
                 np.abs(self.u_ss[wanted] - self.u_ss[index]) <= self.torque_margin):
             target = wanted
         return Pick(index=index, wanted=wanted, target=target)
-
 
     def substitute(self, wanted: int, d: np.ndarray) -> int:
         """The certified point that replaces the uncertified ``wanted`` one, ``d`` the
