@@ -148,12 +148,32 @@ def test_the_sine_with_dwell_beyond_the_limit_regulates_to_the_limit_corner_of_i
 
 
 def test_a_schedule_from_an_envelope_takes_the_steady_states_from_the_statuses():
+    from dnc_mpc_ros.vehicle_control.controller import LinearModelData
     from dnc_mpc_ros.vehicle_control.envelope import REFUSED
-    pts = [EnvelopePoint(V=20.0, delta=math.radians(a), status=st)
-           for a, st in ((2.0, CERTIFIED), (4.0, REFUSED), (6.0, NO_STEADY_STATE))]
-    env = Envelope(spec=EnvelopeSpec(speeds=(20.0,), steering_deg=(2.0, 4.0, 6.0)),
+
+    def lm(u):
+        return LinearModelData(A_d=np.eye(7), B_d=np.zeros((7, 4)), x_ss=np.zeros(7),
+                               u_ss=np.full(4, u), Ts=0.1)
+    pts = [EnvelopePoint(V=20.0, delta=math.radians(a), status=st, lm=m)
+           for a, st, m in ((0.0, REFUSED, lm(0.0)), (2.0, CERTIFIED, lm(19.0)),
+                            (4.0, REFUSED, None), (6.0, NO_STEADY_STATE, None))]
+    env = Envelope(spec=EnvelopeSpec(speeds=(20.0,), steering_deg=(0.0, 2.0, 4.0, 6.0)),
                    points=pts, config={}, vehicle={})
-    assert Schedule.of(env).steady.tolist() == [True, True, False]
+    sched = Schedule.of(env)
+    # the refused 4 deg point lost its model (its worker failed) but has a steady state
+    assert sched.steady.tolist() == [True, True, True, False]
+    assert sched.u_ss[0].tolist() == [0.0] * 4 and sched.u_ss[1].tolist() == [19.0] * 4
+    assert sched.torque_margin == env.spec.torque_margin == 30.0
+    # straight ahead: the 2 deg design about the refused straight point's steady state
+    pick = sched.pick(20.0, 0.0)
+    assert (pick.index, pick.wanted, pick.target) == (1, 0, 0)
+
+
+def test_without_a_torque_margin_a_substitute_keeps_its_own_steady_state():
+    sched = Schedule([20.0, 20.0], [0.0, math.radians(1)], [False, True], 5.0,
+                     math.radians(1), u_ss=[[0.0] * 4, [0.5] * 4])
+    pick = sched.pick(20.0, 0.0)
+    assert (pick.index, pick.wanted, pick.target) == (1, 0, 1)
 
 
 def test_equal_distances_go_to_the_lower_index_on_every_copy_of_the_rule():
@@ -186,20 +206,47 @@ def test_a_small_positive_speed_request_schedules():
     assert sched.pick(math.nan, 0.0, V_measured=0.5).index == 0
 
 
-@pytest.mark.parametrize('kwargs, field', [
-    ({'V': [[10.0]], 'delta': [[0.0]], 'certified': [[True]]}, 'one entry per point'),
-    ({'delta': [0.0, 0.0]}, 'one entry per point'),
-    ({'speed_scale': 0.0}, 'speed_scale'), ({'speed_scale': math.inf}, 'speed_scale'),
-    ({'steering_scale': 0.0}, 'steering_scale'),
-    ({'steering_scale': math.nan}, 'steering_scale'),
-    ({'torque_margin': -1.0}, 'torque_margin'), ({'torque_margin': math.inf}, 'torque_margin'),
+@pytest.mark.parametrize('kwargs, text', [
+    ({'V': [[10.0]], 'delta': [[0.0]], 'certified': [[True]]},
+     'schedule: V, delta and certified need one entry per point'),
+    ({'delta': [0.0, 0.0]}, 'schedule: V, delta and certified need one entry per point'),
+    ({'certified': [False]}, 'schedule: no certified point in the envelope'),
+    ({'speed_scale': 0.0}, 'speed_scale: must be positive, got 0.0'),
+    ({'speed_scale': math.inf}, 'speed_scale: must be positive, got inf'),
+    ({'steering_scale': 0.0}, 'steering_scale: must be positive, got 0.0'),
+    ({'steering_scale': math.nan}, 'steering_scale: must be positive, got nan'),
+    ({'torque_margin': -1.0}, 'torque_margin: must be >= 0, got -1.0'),
+    ({'torque_margin': math.inf}, 'torque_margin: must be >= 0, got inf'),
+    ({'steady': [True, False]}, 'schedule: steady needs one entry per point'),
 ])
-def test_a_schedule_refuses_bad_arguments_naming_them(kwargs, field):
+def test_a_schedule_refuses_bad_arguments_naming_them(kwargs, text):
     args = {'V': [10.0], 'delta': [0.0], 'certified': [True], 'speed_scale': 5.0,
             'steering_scale': 0.1, **kwargs}
-    with pytest.raises(ModelError, match=field) as exc:
+    with pytest.raises(ModelError) as exc:
         Schedule(**args)
-    assert field.split()[0] in str(exc.value)
+    assert str(exc.value) == text
+    assert exc.value.field == text.split(':')[0]
+
+
+@pytest.mark.parametrize('V_ref, delta, V_meas, text', [
+    (math.nan, 0.0, math.nan,
+     'schedule: V: needs a positive speed request or measured speed, got nan and nan'),
+    (-1.0, 0.0, 0.0,
+     'schedule: V: needs a positive speed request or measured speed, got -1.0 and 0.0'),
+    (10.0, math.inf, 10.0, 'schedule: delta: must be finite, got inf'),
+])
+def test_the_rule_names_what_it_cannot_place(V_ref, delta, V_meas, text):
+    with pytest.raises(ModelError) as exc:
+        Schedule([10.0], [0.0], [True], 5.0, 0.1).pick(V_ref, delta, V_meas)
+    assert str(exc.value) == text
+    assert exc.value.field == text.rsplit(':', 1)[0]
+
+
+def test_carry_names_the_plan_of_another_width():
+    with pytest.raises(ModelError) as exc:
+        carry_plan(np.zeros((8, 3)), np.zeros(4), -np.ones(4), np.ones(4))
+    assert str(exc.value) == 'carry_plan: U_abs: expected shape (N, 4), got (8, 3)'
+    assert exc.value.field == 'carry_plan: U_abs'
 
 
 def test_a_schedule_without_a_certified_point_is_refused():
@@ -211,6 +258,7 @@ def test_a_schedule_without_a_certified_point_is_refused():
 def test_a_carried_plan_is_the_absolute_torques_in_the_new_coordinates_within_the_new_box():
     rng = np.random.default_rng(3)
     U_abs = rng.uniform(-420, 420, (8, 4))
+    U_abs[0], U_abs[1] = 450.0, -450.0           # beyond both limits on every wheel
     u_ss_new = rng.uniform(-300, 300, 4)
     limit = 400.0
     got = carry_plan(U_abs, u_ss_new, -limit - u_ss_new, limit - u_ss_new)
