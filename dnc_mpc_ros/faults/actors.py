@@ -202,12 +202,25 @@ class FakeSim:
         return out
 
     def connected(self, controllers: list[str], recorder: bool = True) -> bool:
-        """The controllers (and the recorder) subscribe our topics and everything matched."""
+        """The controllers (and the recorder) subscribe our topics and everything matched.
+
+        The graph is read first and the publishers' matches after it, /clock's included when
+        the recorder records: a match counted before the graph listed the recorder's /clock
+        reader (which it makes only once its graph names every writer) would let the first
+        samples go out before that reader matched, and the recorder would miss them."""
         n = self.node
         names = list(controllers) + (['bag_recorder'] if recorder else [])
-        return (all(subscribed(n, c, ifc.STATE_TOPICS) for c in names)
-                and matched(n, list(self.pubs.values()))
-                and (not recorder or subscribed(n, 'bag_recorder', [ifc.TOPIC_CLOCK])))
+        if not all(subscribed(n, c, ifc.STATE_TOPICS) for c in names):
+            return False
+        if recorder and not subscribed(n, 'bag_recorder', [ifc.TOPIC_CLOCK]):
+            return False
+        if not matched(n, list(self.pubs.values())):
+            return False
+        # /clock: matched at least the readers of the nodes named (the graph may still list
+        # a reader of a process that is gone, which no publisher matches)
+        readers = sum(i.node_name in names for i in
+                      n.get_subscriptions_info_by_topic('/' + ifc.TOPIC_CLOCK.lstrip('/')))
+        return not recorder or self.pub_clock.get_subscription_count() >= readers
 
 
 # ====================================================================== wheel controllers
