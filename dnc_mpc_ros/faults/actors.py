@@ -38,11 +38,13 @@ def stamp(k: int) -> int:
     return k * TS_NS
 
 
-def matched(node, publishers) -> bool:
+def matched(node, publishers, nodes=None) -> bool:
     """Every publisher has matched every subscription the graph lists for its topic (and at
-    least one)."""
+    least one); with ``nodes``, every subscription of those node names (the graph may still
+    list a reader of a process that is gone, which no publisher matches)."""
     for pub in publishers:
-        n = len(node.get_subscriptions_info_by_topic(pub.topic_name))
+        n = sum(nodes is None or i.node_name in nodes
+                for i in node.get_subscriptions_info_by_topic(pub.topic_name))
         if n == 0 or pub.get_subscription_count() < n:
             return False
     return True
@@ -214,13 +216,8 @@ class FakeSim:
             return False
         if recorder and not subscribed(n, 'bag_recorder', [ifc.TOPIC_CLOCK]):
             return False
-        if not matched(n, list(self.pubs.values())):
-            return False
-        # /clock: matched at least the readers of the nodes named (the graph may still list
-        # a reader of a process that is gone, which no publisher matches)
-        readers = sum(i.node_name in names for i in
-                      n.get_subscriptions_info_by_topic('/' + ifc.TOPIC_CLOCK.lstrip('/')))
-        return not recorder or self.pub_clock.get_subscription_count() >= readers
+        return (matched(n, list(self.pubs.values()))
+                and (not recorder or matched(n, [self.pub_clock], nodes=names)))
 
 
 # ====================================================================== wheel controllers
